@@ -1,0 +1,64 @@
+"""cjik: constrained differential inverse kinematics with an insertion constraint.
+
+The end effector follows a full 6-D command while a point of the arm that sits in an
+opening (the insertion point, a remote centre of motion) does not move sideways:
+the constrained-Jacobian law of Novais, Coutinho & Lizarralde (analytic) and the
+same constraint as a hard equality in a QP with limits, behind one interface.
+"""
+
+from .constraint import InsertionConstraint, selection_matrix
+from .control import PoseLaw, quaternion_error
+from .exceptions import (
+    BackendNotFound,
+    CjikError,
+    ConstraintDefinitionError,
+    FlipperRangeError,
+    FlipperSingularityError,
+    InvalidInputError,
+    ModelError,
+    SolverError,
+    SolverNotFound,
+    TaskFileError,
+    UnknownNameError,
+)
+from .flippers import Flipper
+from .robot import Robot, load_robot
+from .solvers import (
+    ConstrainedJacobianSolver,
+    Solution,
+    Solver,
+    Status,
+    available_solvers,
+    make_solver,
+    register_solver,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "BackendNotFound",
+    "CjikError",
+    "ConstrainedJacobianSolver",
+    "ConstraintDefinitionError",
+    "Flipper",
+    "FlipperRangeError",
+    "FlipperSingularityError",
+    "InsertionConstraint",
+    "InvalidInputError",
+    "ModelError",
+    "PoseLaw",
+    "Robot",
+    "Solution",
+    "Solver",
+    "SolverError",
+    "SolverNotFound",
+    "Status",
+    "TaskFileError",
+    "UnknownNameError",
+    "available_solvers",
+    "load_robot",
+    "make_solver",
+    "quaternion_error",
+    "register_solver",
+    "selection_matrix",
+]

@@ -1,0 +1,65 @@
+"""cjik's exception types, all derived from :class:`CjikError`.
+
+cjik re-raises the failures of the libraries it wraps (Pinocchio, MuJoCo, the QP
+backends) as its own types, so a caller needs to catch only ``CjikError``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+
+class CjikError(Exception):
+    """Root of every error cjik raises on purpose."""
+
+
+class InvalidInputError(CjikError, ValueError):
+    """A number, array shape or option is not acceptable (NaN/inf, wrong shape, dt <= 0...)."""
+
+
+class UnknownNameError(CjikError, LookupError):
+    """A body, frame, joint, robot, solver or backend name that does not exist."""
+
+    def __init__(self, kind: str, name: object, valid: Iterable[str], hint: str = "") -> None:
+        self.kind = kind
+        self.name = name
+        self.valid = sorted(valid)
+        message = f"unknown {kind} {name!r}; valid names: {', '.join(self.valid) or '(none)'}"
+        if hint:
+            message += f". {hint}"
+        super().__init__(message)
+
+    def __str__(self) -> str:  # LookupError would otherwise quote the message
+        return str(self.args[0])
+
+
+class SolverNotFound(UnknownNameError):
+    """``make_solver`` was given a name that is not registered."""
+
+
+class BackendNotFound(UnknownNameError):
+    """A QP backend that qpsolvers does not know or that is not installed."""
+
+
+class ConstraintDefinitionError(CjikError, ValueError):
+    """A constraint that cannot be built: empty or rank-deficient H, bad axes, bad point."""
+
+
+class FlipperRangeError(CjikError, ValueError):
+    """A flipper angle outside [alpha_min, alpha_max], or a height outside [0, l_f]."""
+
+
+class FlipperSingularityError(FlipperRangeError):
+    """sin(alpha) -> 0: the flipper speed that gives a height speed is unbounded (eq. 5)."""
+
+
+class ModelError(CjikError):
+    """A robot model that cannot be loaded or lacks what cjik needs."""
+
+
+class TaskFileError(CjikError):
+    """A task file that is missing, not TOML, or has a missing/bad entry."""
+
+
+class SolverError(CjikError):
+    """A solver failed in a way that is not a status (a backend crashed, say)."""

@@ -1,0 +1,42 @@
+r"""Joint speed bounds for one control step.
+
+.. math::
+
+    \max\!\big(\underline{\dot\theta},\ \min(0, (q_{min} - q)/dt)\big) \;\le\; \dot\theta
+    \;\le\; \min\!\big(\overline{\dot\theta},\ \max(0, (q_{max} - q)/dt)\big)
+
+The speed limits :math:`\overline{\dot\theta}` include the flipper's 45 °/s mapped to a
+height speed at the current angle (eq. 5); the position part keeps
+:math:`q + \dot\theta\,dt` inside the joint ranges. Zero is always inside the bounds,
+so stopping is always allowed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .robot import Robot
+
+
+def step_bounds(robot: Robot, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) joint speed bounds for a step of length dt from q."""
+    lo, hi = robot.velocity_bounds(q)
+    qmin, qmax = robot.position_limits
+    with np.errstate(invalid="ignore"):
+        lo_pos = np.minimum(0.0, (qmin - q) / dt)
+        hi_pos = np.maximum(0.0, (qmax - q) / dt)
+    return np.maximum(lo, lo_pos), np.minimum(hi, hi_pos)
+
+
+def bound_violation(qdot: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
+    """Largest amount by which qdot leaves [lower, upper] (0 when inside)."""
+    return float(max(0.0, np.max(qdot - upper), np.max(lower - qdot)))
+
+
+def active_bounds(
+    qdot: np.ndarray, lower: np.ndarray, upper: np.ndarray, names: tuple[str, ...], tol: float = 1e-9
+) -> tuple[str, ...]:
+    """Names of the joints whose speed sits on a bound (within tol, relative)."""
+    scale = np.maximum(1.0, np.maximum(np.abs(lower), np.abs(upper)))
+    at = (qdot >= upper - tol * scale) | (qdot <= lower + tol * scale)
+    return tuple(n for n, a in zip(names, at) if a)

@@ -1,0 +1,43 @@
+"""Small dense linear-algebra helpers (SVD-based, with damping near singularities)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+
+class LeastSquares(NamedTuple):
+    """x minimising |J x − u|² (+ λ²|x|² near singularities), with J's conditioning."""
+
+    x: np.ndarray
+    rank: int
+    sigma_min: float
+    damping: float
+
+
+def damped_least_squares(
+    J: np.ndarray, u: np.ndarray, threshold: float, max_damping: float, rtol: float = 1e-12
+) -> LeastSquares:
+    r"""Damped pseudo-inverse solution x = J^† u (Nakamura-Hanafusa / Maciejewski).
+
+    .. math::  x = \sum_i \frac{\sigma_i}{\sigma_i^2 + \lambda^2} v_i u_i^\top u,\qquad
+               \lambda^2 = \lambda_{max}^2 \big(1 - (\sigma_{min}/\varepsilon)^2\big)
+               \text{ if } \sigma_{min} < \varepsilon \text{ else } 0
+
+    so x is the exact (minimum-norm least-squares) J^† u wherever J is well
+    conditioned and stays bounded at a singularity. ``sigma_min`` is the smallest of
+    the min(rows, cols) singular values; rank counts those above rtol·σ_max.
+    """
+    if J.shape[1] == 0:
+        return LeastSquares(np.zeros(0), 0, 0.0, 0.0)
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    sigma_min = float(s[-1])
+    rank = int(np.sum(s > rtol * max(float(s[0]), 1e-300)))
+    lam2 = 0.0
+    if sigma_min < threshold:
+        lam2 = max_damping**2 * (1.0 - (sigma_min / threshold) ** 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gains = np.where(s > rtol * s[0], s / (s**2 + lam2), 0.0)
+    x = Vt.T @ (gains * (U.T @ u))
+    return LeastSquares(x, rank, sigma_min, float(np.sqrt(lam2)))

@@ -1,0 +1,270 @@
+"""One robot model, loaded by both Pinocchio (kinematics) and MuJoCo (simulation).
+
+The MJCF file is the single source of the kinematics: Pinocchio builds its model
+with ``pinocchio.buildModelFromMJCF`` and MuJoCo compiles the same file; the two
+must agree on joint order (checked here) and on every pose and Jacobian (checked
+by the tests). Speed limits, flipper parameters and the home posture live in the
+MJCF too (``<custom><numeric>`` and ``<keyframe>``), because MJCF joints carry no
+speed limits and Pinocchio would otherwise read them as infinite.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from .exceptions import ModelError, UnknownNameError
+from .flippers import Flipper
+from .validation import as_vector
+
+FLIPPER_JOINT = "flipper_height"
+_VELOCITY_LIMIT_PREFIX = "velocity_limit:"
+
+
+def data_dir(kind: str) -> Path:
+    """Folder of the shipped ``robots`` or ``tasks`` files (installed wheel or source tree)."""
+    here = Path(__file__).resolve().parent
+    for candidate in (here / "_data" / kind, here.parent / kind):
+        if candidate.is_dir():
+            return candidate
+    raise ModelError(f"cannot find the '{kind}' folder next to the cjik package ({here})")
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """What cjik needs to know about a shipped robot beyond its MJCF file."""
+
+    file: str
+    ee_site: str
+
+
+ROBOTS: dict[str, RobotSpec] = {
+    "rosi_gen3": RobotSpec(file="rosi_gen3.xml", ee_site="end_effector"),
+    "rosi_gen3_10dof": RobotSpec(file="rosi_gen3_10dof.xml", ee_site="end_effector"),
+}
+
+
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array = np.array(array, dtype=float)
+    array.setflags(write=False)
+    return array
+
+
+class Robot:
+    """A serial robot described by one MJCF file.
+
+    Attributes:
+        name: robot name.
+        mjcf_path: the MJCF file both Pinocchio and MuJoCo load.
+        model: Pinocchio model (joint order = MuJoCo's).
+        mj_model: compiled MuJoCo model of the robot alone.
+        joint_names: joint names in velocity order.
+        nq, nv: sizes of q and of the joint speeds (equal: 1-DOF joints only).
+        q_home: the documented start posture (MJCF keyframe ``home``), (nv,).
+        ee_site: MuJoCo site name of the end effector (a Pinocchio frame of the same name).
+        velocity_limits: nominal joint speed limits [rad/s or m/s], (nv,); the flipper
+            height entry is its largest value l_f * alpha_dot_max (at alpha = 90 deg);
+            use :meth:`velocity_bounds` for the bound at a configuration.
+        position_limits: (lower, upper) joint ranges, ±inf for continuous joints.
+        flipper: flipper parameters, or None for a robot without the flipper joint.
+        flipper_index: velocity index of ``flipper_height`` (None without flippers).
+    """
+
+    def __init__(self, mjcf_path: str | Path, ee_site: str, name: str | None = None) -> None:
+        path = Path(mjcf_path).resolve()
+        if not path.is_file():
+            raise ModelError(f"MJCF file not found: {path}")
+        self.mjcf_path = path
+        self.name = name or path.stem
+        try:
+            self.mj_model = mujoco.MjModel.from_xml_path(str(path))
+            self.model = pin.buildModelFromMJCF(str(path))
+        except Exception as exc:  # both libraries raise their own generic errors
+            raise ModelError(f"cannot load {path.name}: {exc}") from exc
+        self.data = self.model.createData()
+        self._check_joints()
+        self.joint_names: tuple[str, ...] = tuple(self.model.names[1:])
+        self.nq = self.model.nq
+        self.nv = self.model.nv
+
+        if ee_site not in {f.name for f in self.model.frames}:
+            sites = [self.mj_model.site(i).name for i in range(self.mj_model.nsite)]
+            raise UnknownNameError("end-effector site", ee_site, sites)
+        self.ee_site = ee_site
+        self.ee_frame_id = self.model.getFrameId(ee_site)
+
+        self.flipper, self.flipper_index = self._read_flipper()
+        self.velocity_limits = _frozen(self._read_velocity_limits())
+        self.model.velocityLimit = np.array(self.velocity_limits)
+        self.position_limits = (
+            _frozen(self.model.lowerPositionLimit),
+            _frozen(self.model.upperPositionLimit),
+        )
+        self.q_home = _frozen(self._read_home())
+
+    # -- loading ---------------------------------------------------------------
+    def _check_joints(self) -> None:
+        mj_names = [self.mj_model.joint(i).name for i in range(self.mj_model.njnt)]
+        pin_names = list(self.model.names[1:])
+        if self.model.nq != self.model.nv or self.mj_model.nq != self.mj_model.nv:
+            raise ModelError("cjik supports 1-DOF joints only (hinge, slide); no free or ball joints")
+        if mj_names != pin_names:
+            raise ModelError(f"joint order differs: MuJoCo {mj_names} vs Pinocchio {pin_names}")
+
+    def _numeric(self, name: str) -> np.ndarray | None:
+        m = self.mj_model
+        for i in range(m.nnumeric):
+            if m.numeric(i).name == name:
+                return np.array(m.numeric(i).data, dtype=float)
+        return None
+
+    def _read_flipper(self) -> tuple[Flipper | None, int | None]:
+        if FLIPPER_JOINT not in self.model.names:
+            return None, None
+        length = self._numeric("flipper_length")
+        alpha_range = self._numeric("flipper_alpha_range")
+        speed = self._numeric("flipper_speed_limit")
+        if length is None or alpha_range is None or speed is None:
+            raise ModelError(
+                f"{self.mjcf_path.name}: joint '{FLIPPER_JOINT}' needs <numeric> entries "
+                "flipper_length, flipper_alpha_range and flipper_speed_limit"
+            )
+        flipper = Flipper(
+            length=float(length[0]),
+            alpha_min=float(alpha_range[0]),
+            alpha_max=float(alpha_range[1]),
+            speed_limit=float(speed[0]),
+        )
+        index = self.joint_index(FLIPPER_JOINT)
+        lo, hi = flipper.height_range
+        jrange = (self.model.lowerPositionLimit[index], self.model.upperPositionLimit[index])
+        if not np.allclose(jrange, (lo, hi), atol=1e-9):
+            raise ModelError(
+                f"{FLIPPER_JOINT} range {jrange} differs from l_f cos(alpha) over the angle range "
+                f"({lo:.6g}, {hi:.6g})"
+            )
+        return flipper, index
+
+    def _read_velocity_limits(self) -> np.ndarray:
+        limits = np.full(self.nv, np.inf)
+        for i, joint in enumerate(self.joint_names):
+            if i == self.flipper_index and self.flipper is not None:
+                limits[i] = self.flipper.length * self.flipper.speed_limit
+                continue
+            value = self._numeric(_VELOCITY_LIMIT_PREFIX + joint)
+            if value is None:
+                raise ModelError(
+                    f"{self.mjcf_path.name}: no speed limit for joint '{joint}' "
+                    f"(add <numeric name=\"{_VELOCITY_LIMIT_PREFIX}{joint}\" data=\"...\"/>)"
+                )
+            limits[i] = float(value[0])
+        if not np.all(limits > 0):
+            raise ModelError("joint speed limits must be > 0")
+        return limits
+
+    def _read_home(self) -> np.ndarray:
+        m = self.mj_model
+        for i in range(m.nkey):
+            if m.key(i).name == "home":
+                return np.array(m.key(i).qpos, dtype=float)
+        return np.array(m.qpos0, dtype=float)
+
+    # -- names -----------------------------------------------------------------
+    def joint_index(self, name: str) -> int:
+        """Velocity index of joint ``name``."""
+        if name not in self.model.names[1:]:
+            raise UnknownNameError("joint", name, self.model.names[1:])
+        return self.model.idx_vs[self.model.getJointId(name)]
+
+    @cached_property
+    def body_names(self) -> tuple[str, ...]:
+        return tuple(f.name for f in self.model.frames if f.type == pin.FrameType.BODY)
+
+    def body_frame_id(self, name: str) -> int:
+        """Pinocchio frame id of the body ``name`` (its MJCF body frame)."""
+        for i, frame in enumerate(self.model.frames):
+            if frame.name == name and frame.type == pin.FrameType.BODY:
+                return i
+        raise UnknownNameError("body", name, self.body_names)
+
+    # -- kinematics ------------------------------------------------------------
+    def check_q(self, q: npt.ArrayLike, name: str = "q") -> np.ndarray:
+        """``q`` as a finite (nq,) float array, or InvalidInputError."""
+        return as_vector(q, self.nq, name)
+
+    def forward(self, q: npt.ArrayLike, data: pin.Data | None = None) -> pin.Data:
+        """Joint placements, joint Jacobians and frame placements at q, in ``data``."""
+        data = self.data if data is None else data
+        q = self.check_q(q)
+        pin.computeJointJacobians(self.model, data, q)
+        pin.updateFramePlacements(self.model, data)
+        return data
+
+    def ee_pose(self, q: npt.ArrayLike) -> pin.SE3:
+        """End-effector pose in the world (base) frame F_0."""
+        return pin.SE3(self.forward(q).oMf[self.ee_frame_id])
+
+    def ee_jacobian(self, q: npt.ArrayLike) -> np.ndarray:
+        """World-aligned 6 x nv Jacobian of the end effector: [v; omega] (eq. 9).
+
+        v is the velocity of the end-effector point, omega its angular velocity,
+        both in world axes (Pinocchio LOCAL_WORLD_ALIGNED; MuJoCo ``mj_jacSite``).
+        """
+        data = self.forward(q)
+        return pin.getFrameJacobian(
+            self.model, data, self.ee_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )
+
+    def velocity_bounds(self, q: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Joint speed bounds (lower, upper) at q.
+
+        Every joint gets ±velocity_limits, except the flipper height, whose bound is
+        l_f sin(alpha) alpha_dot_max at the current alpha = arccos(h / l_f) (eq. 5).
+        """
+        q = self.check_q(q)
+        upper = np.array(self.velocity_limits)
+        if self.flipper is not None and self.flipper_index is not None:
+            lo, hi = self.flipper.height_range
+            # beyond the range end (servo overshoot, a faulty reading) the bound is the end's
+            h = min(max(q[self.flipper_index], lo), hi)
+            upper[self.flipper_index] = self.flipper.height_rate_bound(h)
+        return -upper, upper
+
+    def random_configuration(self, rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
+        """Uniform sample inside the joint ranges shrunk by ``margin`` (fraction of range).
+
+        Continuous joints are sampled in [-pi, pi].
+        """
+        lower, upper = (np.array(x) for x in self.position_limits)
+        lower = np.where(np.isfinite(lower), lower, -math.pi)
+        upper = np.where(np.isfinite(upper), upper, math.pi)
+        span = upper - lower
+        return rng.uniform(lower + margin * span, upper - margin * span)
+
+    def __repr__(self) -> str:
+        return f"Robot({self.name!r}, nv={self.nv}, ee_site={self.ee_site!r})"
+
+
+def load_robot(name: str = "rosi_gen3") -> Robot:
+    """Load a shipped robot by name (``rosi_gen3``, ``rosi_gen3_10dof``) or an MJCF path.
+
+    A path must name an MJCF file whose end-effector site is called ``end_effector``;
+    build :class:`Robot` directly for another site name.
+    """
+    if name in ROBOTS:
+        spec = ROBOTS[name]
+        path = data_dir("robots") / spec.file
+        if not path.is_file():
+            raise ModelError(f"robot '{name}' is registered but {path} is missing")
+        return Robot(path, spec.ee_site, name=name)
+    if str(name).endswith(".xml") and Path(name).is_file():
+        return Robot(name, "end_effector")
+    available = [n for n, s in ROBOTS.items() if (data_dir("robots") / s.file).is_file()]
+    raise UnknownNameError("robot", name, available, hint="or give the path of an MJCF file")

@@ -1,0 +1,206 @@
+"""The one solver interface: ``Solver.solve(q, twist, dt) -> Solution``.
+
+Every solver computes joint speeds θ̇ that make the end effector move with the
+world-aligned twist ū = [v; ω] while the insertion constraint holds,
+A θ̇ = −k c(q) (H V_0r = 0 plus drift feedback, DESIGN trap 3). What it achieved is
+reported in a :class:`Solution`; a solver never raises for a configuration it cannot
+handle (that is a status), only for misuse (bad input: :class:`cjik.CjikError`).
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from ..constraint import InsertionConstraint
+from ..exceptions import InvalidInputError
+from ..limits import bound_violation, step_bounds
+from ..robot import Robot
+from ..validation import as_positive, as_vector
+
+
+class Status(str, Enum):
+    """Outcome of one solve."""
+
+    OK = "ok"  #: command tracked, constraint met, bounds respected
+    LIMITED = "limited"  #: bounds active: tracking reduced, constraint and bounds kept
+    LIMITS_EXCEEDED = "limits_exceeded"  #: the law's output leaves the speed/position bounds
+    CONSTRAINT_VIOLATED = "constraint_violated"  #: the output does not meet the constraint
+    SINGULAR = "singular"  #: J_r (or A) near singular: damped or zero output
+    INFEASIBLE = "infeasible"  #: constraint and bounds cannot hold together: zero output
+    FAILED = "failed"  #: the backend failed: zero output
+
+
+@dataclass
+class Solution:
+    """Result of one solve.
+
+    Attributes:
+        qdot: joint speeds θ̇ (nv,) [rad/s, m/s for the flipper height].
+        status: what was achieved (:class:`Status`).
+        constraint_velocity: achieved H V_0r = A θ̇ (r,) [m/s, rad/s].
+        constraint_target: what it should be, −k c (r,).
+        constraint_residual: max |A θ̇ − target|.
+        twist_error: J_e θ̇ − ū (6,): end-effector twist missed.
+        bound_violation: largest excess of θ̇ over the step's bounds (0 when inside).
+        active_bounds: joints whose speed is on a bound.
+        rank: numerical rank of the task Jacobian used (J_r for CJ solvers).
+        sigma_min: smallest singular value of that Jacobian.
+        solve_time: wall time of the whole solve [s].
+        timings: split of solve_time [s] ("kinematics", "build", "solve").
+        message: human-readable detail of the status.
+    """
+
+    qdot: np.ndarray
+    status: Status
+    constraint_velocity: np.ndarray
+    constraint_target: np.ndarray
+    constraint_residual: float
+    twist_error: np.ndarray
+    bound_violation: float = 0.0
+    active_bounds: tuple[str, ...] = ()
+    rank: int = -1
+    sigma_min: float = float("nan")
+    solve_time: float = 0.0
+    timings: dict[str, float] = field(default_factory=dict)
+    message: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.status is Status.OK
+
+
+@dataclass
+class Step:
+    """Everything one solve needs at q (computed once per step)."""
+
+    q: np.ndarray
+    twist: np.ndarray
+    dt: float
+    data: pin.Data
+    J_e: np.ndarray  # (6, nv) world-aligned end-effector Jacobian
+    A: np.ndarray  # (r, nv) constraint Jacobian
+    target: np.ndarray  # (r,) -k c
+    lower: np.ndarray  # (nv,) step speed bounds
+    upper: np.ndarray
+
+
+class Solver(ABC):
+    """Base of every cjik solver.
+
+    Args:
+        robot: the robot.
+        constraint: the insertion constraint (engaged at the first solve if needed).
+        drift_gain: k [1/s] of the drift feedback A θ̇ = −k c (DESIGN trap 3);
+            0 gives the paper's velocity-only law.
+        constraint_tol: residual above which the constraint counts as not met,
+            relative to max(1, |ū|) [m/s].
+    """
+
+    name = "solver"
+
+    def __init__(
+        self,
+        robot: Robot,
+        constraint: InsertionConstraint,
+        *,
+        drift_gain: float = 10.0,
+        constraint_tol: float = 1e-9,
+    ) -> None:
+        if not isinstance(robot, Robot):
+            raise InvalidInputError(f"robot must be a cjik.Robot, got {type(robot).__name__}")
+        if not isinstance(constraint, InsertionConstraint):
+            raise InvalidInputError(
+                f"constraint must be an InsertionConstraint, got {type(constraint).__name__}"
+            )
+        if constraint.robot is not robot:
+            raise InvalidInputError("the constraint was built for another Robot instance")
+        self.robot = robot
+        self.constraint = constraint
+        self.drift_gain = as_positive(drift_gain, "drift_gain", allow_zero=True)
+        self.constraint_tol = as_positive(constraint_tol, "constraint_tol")
+        self.data = robot.model.createData()
+
+    # -- template --------------------------------------------------------------
+    def solve(self, q: npt.ArrayLike, twist: npt.ArrayLike, dt: float) -> Solution:
+        """Joint speeds for the end-effector twist ū (6,) at q, for a step of dt [s]."""
+        t0 = time.perf_counter()
+        step = self.prepare(q, twist, dt)
+        t1 = time.perf_counter()
+        solution = self._solve(step)
+        t2 = time.perf_counter()
+        solution.timings.setdefault("kinematics", t1 - t0)
+        solution.timings.setdefault("solve", t2 - t1)
+        solution.solve_time = t2 - t0
+        return solution
+
+    def prepare(self, q: npt.ArrayLike, twist: npt.ArrayLike, dt: float) -> Step:
+        """Validate inputs, engage the constraint, and compute the step's kinematics."""
+        robot = self.robot
+        q = robot.check_q(q)
+        twist = as_vector(twist, 6, "twist")
+        dt = as_positive(dt, "dt")
+        c = self.constraint
+        if not c.engaged:
+            c.engage(q)
+        data = robot.forward(q, self.data)
+        J_e = pin.getFrameJacobian(
+            robot.model, data, robot.ee_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )
+        A = c.jacobian(data=data)
+        target = -self.drift_gain * c.error(data=data) if self.drift_gain else np.zeros(c.r)
+        lower, upper = step_bounds(robot, q, dt)
+        return Step(q, twist, dt, data, J_e, A, target, lower, upper)
+
+    @abstractmethod
+    def _solve(self, step: Step) -> Solution:
+        """Compute the Solution for a prepared step."""
+
+    # -- helpers ---------------------------------------------------------------
+    def _solution(self, step: Step, qdot: np.ndarray, status: Status, **fields: object) -> Solution:
+        """Fill the residuals of θ̇ and upgrade the status if the constraint is not met."""
+        achieved = step.A @ qdot
+        residual = float(np.max(np.abs(achieved - step.target))) if achieved.size else 0.0
+        violation = bound_violation(qdot, step.lower, step.upper)
+        message = str(fields.pop("message", ""))
+        tol = self.constraint_tol * max(1.0, float(np.linalg.norm(step.twist)))
+        if residual > tol and status in (Status.OK, Status.LIMITED, Status.LIMITS_EXCEEDED):
+            status = Status.CONSTRAINT_VIOLATED
+            message = (message + "; " if message else "") + (
+                f"constraint residual {residual:.3g} exceeds {tol:.3g}"
+            )
+        return Solution(
+            qdot=qdot,
+            status=status,
+            constraint_velocity=achieved,
+            constraint_target=step.target.copy(),
+            constraint_residual=residual,
+            twist_error=step.J_e @ qdot - step.twist,
+            bound_violation=violation,
+            message=message,
+            **fields,  # type: ignore[arg-type]
+        )
+
+    def _zero(self, step: Step, status: Status, message: str, **fields: object) -> Solution:
+        """The safe output: zero joint speeds, with the reason."""
+        qdot = np.zeros(self.robot.nv)
+        achieved = step.A @ qdot
+        return Solution(
+            qdot=qdot,
+            status=status,
+            constraint_velocity=achieved,
+            constraint_target=step.target.copy(),
+            constraint_residual=float(np.max(np.abs(step.target))) if step.target.size else 0.0,
+            twist_error=-step.twist,
+            message=message,
+            **fields,  # type: ignore[arg-type]
+        )
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r}, constraint={self.constraint!r})"

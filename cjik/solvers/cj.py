@@ -1,0 +1,157 @@
+r"""The constrained-Jacobian law (seed paper §3), analytic, no optimiser.
+
+Two variants of θ̇_1a (the m joints before the insertion point):
+
+``paper`` — literally eq. 12, 17, 18, 20, with drift feedback target b = −k c:
+
+.. math::
+    \dot\theta_{1a} = J_{0a}^{B\dagger}(\Lambda^\dagger b + \Lambda^\# \bar v)        \quad (12)
+
+    J_r = [\,J_{e1} J_{0a}^{B\dagger}\Lambda^\#,\; J_{e2}\,]                         \quad (17)
+
+    \nu = [\bar v; \dot\theta_{bn}] = J_r^\dagger (\bar u - J_{e1} J_{0a}^{B\dagger}\Lambda^\dagger b) \quad (18, 20)
+
+Exact only when range(Λ^#) ⊆ range(J_0a^B), i.e. J_0a^B (6×m) has rank 6 (m ≥ 6);
+for m < 6 it leaks constraint motion (DESIGN trap 1) and says so in its status.
+
+``nullspace`` — θ̇_1a in the joint-space null space N_A of A_1 = H Ad_{g_ra} J_0a^B (r×m),
+exact for any split:
+
+.. math::
+    \dot\theta_{1a} = A_1^\dagger b + N_A w,\quad J_r = [\,J_{e1} N_A,\; J_{e2}\,],\quad
+    [w; \dot\theta_{bn}] = J_r^\dagger(\bar u - J_{e1} A_1^\dagger b)
+
+J_r is 6 × ((m − r) + (n − m)) for ``nullspace`` and 6 × ((6 − r) + (n − m)) for
+``paper`` (the paper's "(n−r)×6" is a slip, DESIGN trap 2); J_r^† is a damped
+pseudo-inverse that is exact where σ_min(J_r) ≥ ``singular_threshold``.
+
+The law knows no limits. ``on_limit`` says what to do when θ̇ leaves the step's
+speed/position bounds: ``"report"`` (default; the paper's law, status
+LIMITS_EXCEEDED, θ̇ unchanged), ``"scale"`` (shrink the homogeneous part — the part
+with A θ̇ = 0 — uniformly until every bound holds: the constraint is linear in θ̇,
+so it still holds; status LIMITED), or ``"clip"`` (clip joint by joint, which breaks
+the constraint; for demonstration, status CONSTRAINT_VIOLATED).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..constraint import InsertionConstraint
+from ..exceptions import InvalidInputError
+from ..linalg import damped_least_squares
+from ..robot import Robot
+from .base import Solution, Solver, Status, Step
+
+VARIANTS = ("nullspace", "paper")
+LIMIT_MODES = ("report", "scale", "clip")
+
+
+def largest_feasible_scale(
+    base: np.ndarray, direction: np.ndarray, lower: np.ndarray, upper: np.ndarray
+) -> float:
+    """Largest s in [0, 1] with lower <= base + s * direction <= upper (0 if base is outside)."""
+    s = 1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        up = np.where(direction > 0, (upper - base) / direction, np.inf)
+        down = np.where(direction < 0, (lower - base) / direction, np.inf)
+    s = min(s, float(np.min(up)), float(np.min(down)))
+    return max(0.0, s)
+
+
+class ConstrainedJacobianSolver(Solver):
+    """The paper's constrained-Jacobian law (see module docstring).
+
+    Args:
+        robot, constraint, drift_gain, constraint_tol: as :class:`Solver`.
+        variant: ``"nullspace"`` (exact for any split) or ``"paper"`` (eq. 12 literally).
+        on_limit: ``"report"``, ``"scale"`` or ``"clip"`` (see module docstring).
+        singular_threshold: σ_min(J_r) below which damping starts (and status SINGULAR).
+        max_damping: damping λ reached at σ_min = 0.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        constraint: InsertionConstraint,
+        *,
+        variant: str = "nullspace",
+        on_limit: str = "report",
+        singular_threshold: float = 1e-3,
+        max_damping: float = 1e-2,
+        drift_gain: float = 10.0,
+        constraint_tol: float = 1e-9,
+    ) -> None:
+        super().__init__(robot, constraint, drift_gain=drift_gain, constraint_tol=constraint_tol)
+        if variant not in VARIANTS:
+            raise InvalidInputError(f"unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")
+        if on_limit not in LIMIT_MODES:
+            raise InvalidInputError(f"unknown on_limit {on_limit!r}; valid: {', '.join(LIMIT_MODES)}")
+        self.variant = variant
+        self.on_limit = on_limit
+        self.singular_threshold = float(singular_threshold)
+        self.max_damping = float(max_damping)
+        self.name = "cj" if variant == "nullspace" else "cj-paper"
+
+    def _split_parameterisation(self, step: Step) -> tuple[np.ndarray, np.ndarray] | str:
+        """(particular θ̇_1a with A θ̇ = b, basis of θ̇_1a that keeps A θ̇ = 0), or a reason."""
+        c = self.constraint
+        ia = c.joints_before
+        if self.variant == "nullspace":
+            A1 = step.A[:, ia]
+            U, s, Vt = np.linalg.svd(A1)
+            if s.size < c.r or s[-1] < 1e-9 * max(1.0, s[0]):
+                return (
+                    f"constraint Jacobian A is singular (σ_min = {s[-1] if s.size else 0:.3g}, "
+                    f"r = {c.r}, m = {c.m}): the insertion point cannot be held"
+                )
+            particular = Vt[: c.r].T @ ((U.T @ step.target) / s[: c.r])
+            return particular, Vt[c.r :].T
+        Ja_pinv = np.linalg.pinv(c.body_jacobian(data=step.data)[:, ia])
+        return Ja_pinv @ (c.Lambda_pinv @ step.target), Ja_pinv @ c.Lambda_null
+
+    def _solve(self, step: Step) -> Solution:
+        c = self.constraint
+        ia, ib = c.joints_before, c.joints_after
+        parts = self._split_parameterisation(step)
+        if isinstance(parts, str):
+            return self._zero(step, Status.SINGULAR, parts)
+        particular, basis = parts
+        J1 = step.J_e[:, ia]
+        Jr = np.hstack([J1 @ basis, step.J_e[:, ib]])  # eq. 17
+        ls = damped_least_squares(
+            Jr, step.twist - J1 @ particular, self.singular_threshold, self.max_damping
+        )  # eq. 18
+        k = basis.shape[1]
+        base = np.zeros(self.robot.nv)
+        base[ia] = particular
+        homogeneous = np.zeros(self.robot.nv)  # eq. 20
+        homogeneous[ia] = basis @ ls.x[:k]
+        homogeneous[ib] = ls.x[k:]
+
+        status, message = Status.OK, ""
+        if ls.damping > 0.0:
+            status = Status.SINGULAR
+            message = f"J_r near singular (σ_min = {ls.sigma_min:.3g}): damped λ = {ls.damping:.3g}"
+        qdot = base + homogeneous
+        inside = np.all(qdot <= step.upper) and np.all(qdot >= step.lower)
+        if not inside:
+            if self.on_limit == "scale":
+                s = largest_feasible_scale(base, homogeneous, step.lower, step.upper)
+                if s == 0.0 and not (np.all(base <= step.upper) and np.all(base >= step.lower)):
+                    qdot = qdot * largest_feasible_scale(np.zeros_like(qdot), qdot, step.lower, step.upper)
+                else:
+                    qdot = base + s * homogeneous
+                status, message = Status.LIMITED, f"speeds scaled by {s:.4g} to meet the bounds"
+            elif self.on_limit == "clip":
+                qdot = np.clip(qdot, step.lower, step.upper)
+                status, message = Status.LIMITED, "speeds clipped joint by joint"
+            else:
+                status = Status.LIMITS_EXCEEDED
+                excess = np.maximum(qdot - step.upper, step.lower - qdot)
+                worst = int(np.argmax(excess))
+                message = (
+                    f"joint {self.robot.joint_names[worst]} speed {qdot[worst]:.4g} leaves "
+                    f"[{step.lower[worst]:.4g}, {step.upper[worst]:.4g}] (law ignores limits)"
+                )
+        return self._solution(step, qdot, status, rank=ls.rank, sigma_min=ls.sigma_min, message=message)

@@ -1,0 +1,32 @@
+"""Shared fixtures: the shipped robot, the paper's default constraint, a seeded RNG."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import cjik
+
+
+@pytest.fixture(scope="session")
+def robot() -> cjik.Robot:
+    return cjik.load_robot("rosi_gen3")
+
+
+@pytest.fixture
+def constraint(robot: cjik.Robot) -> cjik.InsertionConstraint:
+    return cjik.InsertionConstraint(robot)
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(20261213)
+
+
+def random_configurations(robot: cjik.Robot, rng: np.random.Generator, n: int, margin: float = 0.05):
+    """n configurations inside the joint ranges (flipper angle away from 0 and 90 deg)."""
+    qs = []
+    for _ in range(n):
+        q = robot.random_configuration(rng, margin=margin)
+        qs.append(q)
+    return qs

@@ -1,0 +1,109 @@
+"""InsertionConstraint: Λ, Λ^# (eq. 14-15), the joint split, A(q) and c(q) against finite differences."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import cjik
+from cjik.constraint import null_space
+from conftest import random_configurations
+
+
+def test_paper_lambda_and_null_basis(robot):
+    la = 0.05
+    c = cjik.InsertionConstraint(robot, "spherical_wrist_1_link", [0, 0, -la], "xy")
+    eq14 = np.array([[1, 0, 0, 0, -la, 0], [0, 1, 0, la, 0, 0]])
+    eq15 = np.array(
+        [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, -1 / la, 0, 0], [1 / la, 0, 0, 0], [0, 0, 0, 1]]
+    )
+    assert np.allclose(c.H, [[1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0]])  # eq. 13
+    assert np.allclose(c.Lambda, eq14, atol=1e-15)
+    assert c.closed_form
+    assert np.allclose(c.Lambda_null, eq15, atol=1e-15)
+    assert np.allclose(c.Lambda @ c.Lambda_null, 0, atol=1e-15)
+
+
+def test_lambda_null_basis_in_general(robot, rng):
+    axes_choices = ["xy", "x", "xyz", ("x", "y", "rx", "ry"), ("rz",), ("y", "rx")]
+    for axes in axes_choices:
+        for _ in range(5):
+            point = rng.normal(scale=0.1, size=3)
+            R = pin.exp3(rng.normal(size=3))
+            c = cjik.InsertionConstraint(robot, "forearm_link", point, axes, rotation=R)
+            assert c.Lambda_null.shape == (6, 6 - c.r)
+            assert np.allclose(c.Lambda @ c.Lambda_null, 0, atol=1e-12)
+            assert np.linalg.matrix_rank(c.Lambda_null) == 6 - c.r
+            assert not c.closed_form
+
+
+def test_joint_split_from_tree(robot):
+    c = cjik.InsertionConstraint(robot)  # paper default: spherical_wrist_1_link
+    assert c.joint_names_before == ("flipper_height", "joint_1", "joint_2", "joint_3", "joint_4", "joint_5")
+    assert c.m == 6 and list(c.joints_after) == [6, 7]
+    f = cjik.InsertionConstraint(robot, "forearm_link", [0, -0.1, 0])
+    assert f.m == 5 and f.joint_names_before[-1] == "joint_4"
+
+
+def _fd(fun, q, eps=1e-6):
+    cols = []
+    for i in range(len(q)):
+        e = np.zeros_like(q)
+        e[i] = eps
+        cols.append((fun(q + e) - fun(q - e)) / (2 * eps))
+    return np.array(cols).T
+
+
+def test_A_matches_finite_differences_of_the_insertion_point(robot, rng):
+    """Rows of A = lateral velocity of F_r in F_r axes = R_rᵀ ∂p_r/∂q (selected by H)."""
+    for body, point in [("spherical_wrist_1_link", [0, 0, -0.05]), ("forearm_link", [0.01, -0.1, 0.02])]:
+        c = cjik.InsertionConstraint(robot, body, point, "xyz")
+        for q in random_configurations(robot, rng, 20):
+            R = c.pose(q).rotation
+            fd = R.T @ _fd(lambda x: c.pose(x).translation, q)
+            assert np.allclose(c.jacobian(q), fd, atol=1e-8)
+
+
+def test_rotational_rows_match_finite_differences(robot, rng):
+    c = cjik.InsertionConstraint(robot, axes=("rx", "ry", "rz"))
+    for q in random_configurations(robot, rng, 10):
+        R0 = c.pose(q).rotation
+        fd = _fd(lambda x: pin.log3(R0.T @ c.pose(x).rotation), q)
+        assert np.allclose(c.jacobian(q), fd, atol=1e-8)
+
+
+def test_error_jacobian_matches_finite_differences(robot, rng):
+    """ċ is the lateral velocity of the material point at o (DESIGN trap 4), not of F_r."""
+    c = cjik.InsertionConstraint(robot, axes=("x", "y", "rx", "ry"))
+    for q in random_configurations(robot, rng, 10):
+        c.reset()
+        # an opening a few cm off F_r and a reference orientation away from F_r's
+        c.engage(q, opening=c.pose(q).translation + rng.normal(scale=0.03, size=3))
+        c.reference_rotation = c.reference_rotation @ pin.exp3(rng.normal(scale=0.2, size=3))
+        fd = _fd(lambda x: c.error(x), q)
+        assert np.allclose(c.error_jacobian(q), fd, atol=1e-7)
+        assert not np.allclose(c.jacobian(q), fd, atol=1e-4)  # A is not the error's Jacobian off o
+
+
+def test_error_is_lateral_offset_from_link_axis(robot):
+    c = cjik.InsertionConstraint(robot)
+    q = robot.q_home
+    oMr = c.pose(q)
+    shift = np.array([0.002, -0.001, 0.03])  # in F_r axes; the axial part does not count
+    c.engage(q, opening=oMr.translation - oMr.rotation @ shift)
+    assert np.allclose(c.error(q), shift[:2], atol=1e-15)
+    assert c.axis_distance(q) == pytest.approx(np.hypot(0.002, 0.001))
+
+
+def test_velocity_is_A_qdot(robot, rng):
+    c = cjik.InsertionConstraint(robot)
+    q = robot.q_home
+    qdot = rng.normal(size=robot.nv)
+    assert np.allclose(c.velocity(q, qdot), c.jacobian(q) @ qdot)
+
+
+def test_null_space_helper():
+    M = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0]])
+    N = null_space(M)
+    assert N.shape == (3, 2) and np.allclose(M @ N, 0)

@@ -1,0 +1,97 @@
+"""The one MJCF file: MuJoCo and Pinocchio agree on it, and it carries the paper's figures."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import cjik
+from conftest import random_configurations
+
+
+def test_joint_order_and_names(robot):
+    assert robot.joint_names == (
+        "flipper_height", "joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6", "joint_7",
+    )
+    assert robot.nv == robot.nq == 8
+    m = robot.mj_model
+    assert [m.joint(i).name for i in range(m.njnt)] == list(robot.joint_names)
+    assert m.jnt_type[0] == mujoco.mjtJoint.mjJNT_SLIDE
+
+
+@pytest.mark.parametrize("name", ["rosi_gen3", "rosi_gen3_10dof"])
+def test_mujoco_and_pinocchio_agree(name, rng):
+    """End-effector pose and world-aligned 6-D Jacobian at 100 random configurations, 1e-9."""
+    try:
+        robot = cjik.load_robot(name)
+    except cjik.ModelError:
+        pytest.skip(f"{name} not shipped")
+    m = robot.mj_model
+    d = mujoco.MjData(m)
+    sid = m.site(robot.ee_site).id
+    for q in random_configurations(robot, rng, 100):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        pose = robot.ee_pose(q)
+        assert np.allclose(pose.translation, d.site_xpos[sid], atol=1e-9, rtol=0)
+        assert np.allclose(pose.rotation, d.site_xmat[sid].reshape(3, 3), atol=1e-9, rtol=0)
+        jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+        mujoco.mj_jacSite(m, d, jacp, jacr, sid)
+        assert np.allclose(robot.ee_jacobian(q), np.vstack([jacp, jacr]), atol=1e-9, rtol=0)
+
+
+def test_kinova_figures(robot):
+    assert np.allclose(robot.velocity_limits[1:5], 1.3963)
+    assert np.allclose(robot.velocity_limits[5:], 1.2218)
+    lo, hi = robot.position_limits
+    assert hi[robot.joint_index("joint_2")] == pytest.approx(2.2497)
+    assert hi[robot.joint_index("joint_4")] == pytest.approx(2.5796)
+    assert hi[robot.joint_index("joint_6")] == pytest.approx(2.0996)
+    assert np.isinf(hi[robot.joint_index("joint_1")])  # continuous
+    masses = robot.mj_model.body_mass[robot.mj_model.body("base_link").id :]
+    assert np.allclose(masses, [1.697, 1.3773, 1.1636, 1.1636, 0.9302, 0.6781, 0.6781, 0.5])
+
+
+def test_flipper_parameters_and_home(robot):
+    f = robot.flipper
+    assert f is not None and f.length == pytest.approx(0.3)
+    assert f.speed_limit == pytest.approx(math.radians(45))
+    lo, hi = robot.position_limits
+    assert (lo[0], hi[0]) == pytest.approx((0.0, f.length))
+    # home: alpha = 45 deg, every joint inside its range
+    assert f.alpha(robot.q_home[0]) == pytest.approx(math.pi / 4)
+    assert np.all(robot.q_home >= lo) and np.all(robot.q_home <= hi)
+
+
+def test_every_link_has_collision_geometry(robot):
+    m = robot.mj_model
+    for b in range(1, m.nbody):
+        geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == b and m.geom_contype[g]]
+        assert geoms, f"body {m.body(b).name} has no collision geometry"
+        kinds = {int(mujoco.mjtGeom.mjGEOM_CAPSULE), int(mujoco.mjtGeom.mjGEOM_BOX)}
+        assert all(int(m.geom_type[g]) in kinds for g in geoms)
+
+
+def test_velocity_bounds_follow_flipper_angle(robot):
+    q = robot.q_home.copy()
+    lo, hi = robot.velocity_bounds(q)
+    f = robot.flipper
+    assert hi[0] == pytest.approx(f.length * math.sin(math.pi / 4) * f.speed_limit)
+    assert np.allclose(lo, -hi)
+    q[0] = f.length  # alpha = 0: the height cannot change at bounded flipper speed
+    assert robot.velocity_bounds(q)[1][0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_pinocchio_frame_placement_matches_kinova_table(robot):
+    """spherical_wrist_2 sits 0.10593 m along spherical_wrist_1's -z (robot-figures.md)."""
+    data = robot.forward(robot.q_home)
+    a = data.oMf[robot.body_frame_id("spherical_wrist_1_link")]
+    b = data.oMf[robot.body_frame_id("spherical_wrist_2_link")]
+    rel = a.inverse() * b
+    assert np.allclose(rel.translation, [0, 0.00017505, -0.10593], atol=1e-12)
+    assert isinstance(rel, pin.SE3)
