@@ -95,3 +95,20 @@ def test_pinocchio_frame_placement_matches_kinova_table(robot):
     rel = a.inverse() * b
     assert np.allclose(rel.translation, [0, 0.00017505, -0.10593], atol=1e-12)
     assert isinstance(rel, pin.SE3)
+
+
+def test_10dof_file_is_generated_from_the_8dof_one():
+    from cjik.robot import data_dir
+    from cjik.variants import make_10dof
+
+    assert (data_dir("robots") / "rosi_gen3_10dof.xml").read_text() == make_10dof()
+
+
+def test_10dof_extends_the_8dof_chain():
+    r8, r10 = cjik.load_robot("rosi_gen3"), cjik.load_robot("rosi_gen3_10dof")
+    assert r10.joint_names == (r8.joint_names[0], "chassis_roll", "chassis_pitch", *r8.joint_names[1:])
+    q10 = np.insert(r8.q_home, 1, [0.0, 0.0])
+    assert np.allclose(r10.q_home, q10)
+    assert np.allclose(r10.ee_pose(q10).homogeneous, r8.ee_pose(r8.q_home).homogeneous, atol=1e-12)
+    lo, hi = r10.position_limits
+    assert hi[1] == pytest.approx(0.12) and lo[2] == pytest.approx(-0.12)
