@@ -164,6 +164,14 @@ class InsertionConstraint:
             return basis, True
         return null_space(self.Lambda), False
 
+    def lambda_matrices(self, data: pin.Data) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Λ, Λ^#, Λ^†) at the current state: constant for a material point (eq. 14-15)."""
+        return self.Lambda, self.Lambda_null, self.Lambda_pinv
+
+    def problem(self, q: npt.ArrayLike | None = None, data: pin.Data | None = None) -> str | None:
+        """Why the constraint cannot be held at q, or None (a material point always can)."""
+        return None
+
     @property
     def l_a(self) -> float:
         """Distance of F_r from F_a along the link [m] (|p_ra| of eq. 14)."""

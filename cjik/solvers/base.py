@@ -89,6 +89,7 @@ class Step:
     target: np.ndarray  # (r,) -k c
     lower: np.ndarray  # (nv,) step speed bounds
     upper: np.ndarray
+    problem: str | None = None  # why the constraint cannot be held here (solvers stop)
 
 
 class Solver(ABC):
@@ -133,7 +134,10 @@ class Solver(ABC):
         t0 = time.perf_counter()
         step = self.prepare(q, twist, dt)
         t1 = time.perf_counter()
-        solution = self._solve(step)
+        if step.problem is not None:
+            solution = self._zero(step, Status.INFEASIBLE, step.problem)
+        else:
+            solution = self._solve(step)
         t2 = time.perf_counter()
         solution.timings.setdefault("kinematics", t1 - t0)
         solution.timings.setdefault("solve", t2 - t1)
@@ -150,13 +154,14 @@ class Solver(ABC):
         if not c.engaged:
             c.engage(q)
         data = robot.forward(q, self.data)
+        problem = c.problem(data=data)
         J_e = pin.getFrameJacobian(
             robot.model, data, robot.ee_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
         A = c.jacobian(data=data)
         target = -self.drift_gain * c.error(data=data) if self.drift_gain else np.zeros(c.r)
         lower, upper = step_bounds(robot, q, dt)
-        return Step(q, twist, dt, data, J_e, A, target, lower, upper)
+        return Step(q, twist, dt, data, J_e, A, target, lower, upper, problem)
 
     @abstractmethod
     def _solve(self, step: Step) -> Solution:

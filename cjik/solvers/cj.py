@@ -107,8 +107,9 @@ class ConstrainedJacobianSolver(Solver):
                 )
             particular = Vt[: c.r].T @ ((U.T @ step.target) / s[: c.r])
             return particular, Vt[c.r :].T
+        _, Lambda_null, Lambda_pinv = c.lambda_matrices(step.data)
         Ja_pinv = np.linalg.pinv(c.body_jacobian(data=step.data)[:, ia])
-        return Ja_pinv @ (c.Lambda_pinv @ step.target), Ja_pinv @ c.Lambda_null
+        return Ja_pinv @ (Lambda_pinv @ step.target), Ja_pinv @ Lambda_null
 
     def _solve(self, step: Step) -> Solution:
         c = self.constraint
