@@ -207,6 +207,11 @@ class Robot:
         pin.updateFramePlacements(self.model, data)
         return data
 
+    def placements(self, q: np.ndarray, data: pin.Data) -> pin.Data:
+        """Joint and frame placements only (no Jacobians) at an already-checked q."""
+        pin.framesForwardKinematics(self.model, data, q)
+        return data
+
     def ee_pose(self, q: npt.ArrayLike) -> pin.SE3:
         """End-effector pose in the world (base) frame F_0."""
         return pin.SE3(self.forward(q).oMf[self.ee_frame_id])

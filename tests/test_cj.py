@@ -109,11 +109,15 @@ def test_limits_report_scale_clip(robot):
     assert rep.status is Status.LIMITS_EXCEEDED and rep.bound_violation > 0.1
     assert "leaves" in rep.message
     c.reset()
-    sc = cjik.make_solver("cj", robot, c, on_limit="scale").solve(q, fast, 0.025)
+    sc = cjik.make_solver("cj", robot, c, on_limit="scale", discrete=False).solve(q, fast, 0.025)
     assert sc.status is Status.LIMITED
     assert sc.bound_violation <= 1e-12 and sc.constraint_residual <= 1e-12
-    # scaling keeps the direction of the motion
+    # with no drift target, scaling keeps the direction of the motion
     assert np.allclose(sc.qdot / np.linalg.norm(sc.qdot), rep.qdot / np.linalg.norm(rep.qdot))
+    c.reset()
+    sd = cjik.make_solver("cj", robot, c, on_limit="scale").solve(q, fast, 0.025)
+    assert sd.status is Status.LIMITED and sd.bound_violation <= 1e-12
+    assert sd.constraint_residual <= 1e-12 and sd.discrete_residual <= 1e-7  # scaled: Newton is approximate
     c.reset()
     cl = cjik.make_solver("cj", robot, c, on_limit="clip").solve(q, fast, 0.025)
     assert cl.bound_violation <= 1e-12

@@ -1,10 +1,23 @@
-"""The one solver interface: ``Solver.solve(q, twist, dt) -> Solution``.
+r"""The one solver interface: ``Solver.solve(q, twist, dt) -> Solution``.
 
 Every solver computes joint speeds θ̇ that make the end effector move with the
 world-aligned twist ū = [v; ω] while the insertion constraint holds,
 A θ̇ = −k c(q) (H V_0r = 0 plus drift feedback, DESIGN trap 3). What it achieved is
 reported in a :class:`Solution`; a solver never raises for a configuration it cannot
 handle (that is a status), only for misuse (bad input: :class:`cjik.CjikError`).
+
+Discrete-time form (default when drift_gain > 0). The velocity-level constraint holds
+at q, but over one control period the joints carry the insertion point along a
+curve, so the opening error grows with dt. Each solve therefore predicts
+q⁺ = q + θ̇ dt and corrects θ̇ with a few Gauss–Newton steps so that the position-level
+constraint holds at the next sample:
+
+.. math::  c(q + \dot\theta\,dt) = (1 - \min(k\,dt, 1))\, c(q),
+
+moving the equality's target by A(q) δ, where δ is the Newton step that cancels the
+predicted residual r with the exact Jacobian of c at q⁺ while keeping J_e δ = 0, and
+solving again. ``discrete=False``, or drift_gain = 0 (the paper's velocity-only law),
+turns it off.
 """
 
 from __future__ import annotations
@@ -54,6 +67,8 @@ class Solution:
         sigma_min: smallest singular value of that Jacobian.
         solve_time: wall time of the whole solve [s].
         timings: split of solve_time [s] ("kinematics", "build", "solve").
+        discrete_residual: max |c(q + θ̇ dt) − goal| predicted by the discrete-time form
+            (NaN when it is off).
         message: human-readable detail of the status.
     """
 
@@ -69,6 +84,7 @@ class Solution:
     sigma_min: float = float("nan")
     solve_time: float = 0.0
     timings: dict[str, float] = field(default_factory=dict)
+    discrete_residual: float = float("nan")
     message: str = ""
 
     @property
@@ -90,6 +106,10 @@ class Step:
     lower: np.ndarray  # (nv,) step speed bounds
     upper: np.ndarray
     problem: str | None = None  # why the constraint cannot be held here (solvers stop)
+    error: np.ndarray | None = None  # (r,) c(q), the position-level constraint error
+
+
+_CORRECTABLE = (Status.OK, Status.LIMITED, Status.SINGULAR)
 
 
 class Solver(ABC):
@@ -102,6 +122,9 @@ class Solver(ABC):
             0 gives the paper's velocity-only law.
         constraint_tol: residual above which the constraint counts as not met,
             relative to max(1, |ū|) [m/s].
+        discrete: use the discrete-time form (module docstring) when drift_gain > 0.
+        discrete_iterations: most Gauss–Newton corrections per solve.
+        discrete_tol: predicted position-level residual that ends them [m, rad].
     """
 
     name = "solver"
@@ -113,6 +136,9 @@ class Solver(ABC):
         *,
         drift_gain: float = 10.0,
         constraint_tol: float = 1e-9,
+        discrete: bool = True,
+        discrete_iterations: int = 3,
+        discrete_tol: float = 1e-10,
     ) -> None:
         if not isinstance(robot, Robot):
             raise InvalidInputError(f"robot must be a cjik.Robot, got {type(robot).__name__}")
@@ -126,7 +152,15 @@ class Solver(ABC):
         self.constraint = constraint
         self.drift_gain = as_positive(drift_gain, "drift_gain", allow_zero=True)
         self.constraint_tol = as_positive(constraint_tol, "constraint_tol")
+        if not isinstance(discrete, bool):
+            raise InvalidInputError(f"discrete must be True or False, got {discrete!r}")
+        if not isinstance(discrete_iterations, int) or discrete_iterations < 1:
+            raise InvalidInputError(f"discrete_iterations must be an int >= 1, got {discrete_iterations!r}")
+        self.discrete = discrete
+        self.discrete_iterations = discrete_iterations
+        self.discrete_tol = as_positive(discrete_tol, "discrete_tol")
         self.data = robot.model.createData()
+        self._next_data = robot.model.createData()  # kinematics at the predicted q⁺
 
     # -- template --------------------------------------------------------------
     def solve(self, q: npt.ArrayLike, twist: npt.ArrayLike, dt: float) -> Solution:
@@ -138,6 +172,8 @@ class Solver(ABC):
             solution = self._zero(step, Status.INFEASIBLE, step.problem)
         else:
             solution = self._solve(step)
+            if self.discrete and self.drift_gain > 0.0 and solution.status in _CORRECTABLE:
+                solution = self._correct_discrete(step, solution)
         t2 = time.perf_counter()
         solution.timings.setdefault("kinematics", t1 - t0)
         solution.timings.setdefault("solve", t2 - t1)
@@ -159,9 +195,37 @@ class Solver(ABC):
             robot.model, data, robot.ee_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
         A = c.jacobian(data=data)
-        target = -self.drift_gain * c.error(data=data) if self.drift_gain else np.zeros(c.r)
+        error = c.error(data=data)
+        target = -self.drift_gain * error
         lower, upper = step_bounds(robot, q, dt)
-        return Step(q, twist, dt, data, J_e, A, target, lower, upper, problem)
+        return Step(q, twist, dt, data, J_e, A, target, lower, upper, problem, error)
+
+    def _correct_discrete(self, step: Step, solution: Solution) -> Solution:
+        """Newton steps on c(q + θ̇ dt) = (1 − min(k dt, 1)) c(q) (module docstring).
+
+        Each step finds the smallest δ with J_e δ = 0 and J_c(q⁺) δ dt = −r (J_c the exact
+        Jacobian of c at the predicted q⁺, r the predicted residual) and moves the
+        equality's target by A(q) δ, so every solver keeps its own A θ̇ = target form.
+        """
+        c = self.constraint
+        goal = (1.0 - min(self.drift_gain * step.dt, 1.0)) * step.error
+        zeros = np.zeros(6)
+        for _ in range(self.discrete_iterations):
+            data = self.robot.forward(step.q + solution.qdot * step.dt, self._next_data)
+            residual = c.error(data=data) - goal
+            solution.discrete_residual = float(np.max(np.abs(residual)))
+            if solution.discrete_residual <= self.discrete_tol:
+                return solution
+            M = np.vstack([step.J_e, c.error_jacobian(data=data)])
+            delta = np.linalg.lstsq(M, np.concatenate([zeros, -residual / step.dt]), rcond=None)[0]
+            step.target = step.target + step.A @ delta
+            corrected = self._solve(step)
+            if corrected.status not in _CORRECTABLE:
+                return solution  # keep the last usable solution
+            solution = corrected
+        data = self.robot.placements(step.q + solution.qdot * step.dt, self._next_data)
+        solution.discrete_residual = float(np.max(np.abs(c.error(data=data) - goal)))
+        return solution
 
     @abstractmethod
     def _solve(self, step: Step) -> Solution:

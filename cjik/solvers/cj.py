@@ -63,7 +63,8 @@ class ConstrainedJacobianSolver(Solver):
     """The paper's constrained-Jacobian law (see module docstring).
 
     Args:
-        robot, constraint, drift_gain, constraint_tol: as :class:`Solver`.
+        robot, constraint: as :class:`Solver`; further options (drift_gain,
+            constraint_tol, discrete, ...) go to :class:`Solver`.
         variant: ``"nullspace"`` (exact for any split) or ``"paper"`` (eq. 12 literally).
         on_limit: ``"report"``, ``"scale"`` or ``"clip"`` (see module docstring).
         singular_threshold: σ_min(J_r) below which damping starts (and status SINGULAR).
@@ -79,10 +80,9 @@ class ConstrainedJacobianSolver(Solver):
         on_limit: str = "report",
         singular_threshold: float = 1e-3,
         max_damping: float = 1e-2,
-        drift_gain: float = 10.0,
-        constraint_tol: float = 1e-9,
+        **options: object,
     ) -> None:
-        super().__init__(robot, constraint, drift_gain=drift_gain, constraint_tol=constraint_tol)
+        super().__init__(robot, constraint, **options)  # type: ignore[arg-type]
         if variant not in VARIANTS:
             raise InvalidInputError(f"unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")
         if on_limit not in LIMIT_MODES:
