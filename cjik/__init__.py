@@ -6,6 +6,7 @@ the constrained-Jacobian law of Novais, Coutinho & Lizarralde (analytic) and the
 same constraint as a hard equality in a QP with limits, behind one interface.
 """
 
+from .backends import available_backends
 from .constraint import InsertionConstraint, selection_matrix
 from .control import PoseLaw, quaternion_error
 from .exceptions import (
@@ -22,9 +23,11 @@ from .exceptions import (
     UnknownNameError,
 )
 from .flippers import Flipper
+from .opening import OpeningConstraint
 from .robot import Robot, load_robot
 from .solvers import (
     ConstrainedJacobianSolver,
+    QPSolver,
     Solution,
     Solver,
     Status,
@@ -46,7 +49,9 @@ __all__ = [
     "InsertionConstraint",
     "InvalidInputError",
     "ModelError",
+    "OpeningConstraint",
     "PoseLaw",
+    "QPSolver",
     "Robot",
     "Solution",
     "Solver",
@@ -55,6 +60,7 @@ __all__ = [
     "Status",
     "TaskFileError",
     "UnknownNameError",
+    "available_backends",
     "available_solvers",
     "load_robot",
     "make_solver",

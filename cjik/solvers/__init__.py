@@ -15,6 +15,7 @@ from ..exceptions import InvalidInputError, SolverNotFound
 from ..robot import Robot
 from .base import Solution, Solver, Status, Step
 from .cj import ConstrainedJacobianSolver
+from .qp import QPSolver
 
 SolverFactory = Callable[..., Solver]
 _REGISTRY: dict[str, SolverFactory] = {}
@@ -52,9 +53,11 @@ def make_solver(name: str, robot: Robot, constraint: InsertionConstraint, **opti
 
 register_solver("cj", partial(ConstrainedJacobianSolver, variant="nullspace"))
 register_solver("cj-paper", partial(ConstrainedJacobianSolver, variant="paper"))
+register_solver("qp", QPSolver)
 
 __all__ = [
     "ConstrainedJacobianSolver",
+    "QPSolver",
     "Solution",
     "Solver",
     "Status",

@@ -1,0 +1,329 @@
+r"""The insertion constraint as a hard equality in a QP with speed and position bounds.
+
+DESIGN.md, "The QP alternative" (and trap 5: the analytic law ignores limits,
+saturating its output breaks the constraint; the QP trades tracking instead):
+
+.. math::
+    \min_{\dot\theta}\ \tfrac12 \|W^{1/2}(J_e\dot\theta - \bar u)\|^2
+        + \tfrac12 \lambda \|\dot\theta\|^2
+        + \tfrac12 \rho \|A\dot\theta - b\|^2
+
+    \text{s.t.}\quad A\dot\theta = b = -k\,c(q)
+        \qquad \underline{\dot\theta} \le \dot\theta \le \overline{\dot\theta}
+
+- J_e: world-aligned end-effector Jacobian (6×nv); ū: the commanded twist
+  [v; ω] (eq. 21-22); W = diag(weights) per task axis.
+- A = H Ad_{g_ra} J_0a^B (r×nv), the constraint Jacobian (eq. 11); b = −k c the
+  drift feedback target (DESIGN trap 3), k = ``drift_gain``.
+- The bounds are :func:`cjik.limits.step_bounds`: joint speed limits, the flipper's
+  45 °/s as a height-speed bound l_f sin α α̇_max at the current α (eq. 5), and the
+  joint ranges over the step, (q_min − q)/dt ≤ θ̇ ≤ (q_max − q)/dt.
+- λ (``damping``, default 1e-10) only regularises: with 8 joints and r = 2 the
+  equality leaves 6 DOF for the 6 task rows, so where J_r is regular and no bound is
+  active the QP's θ̇ is the constrained-Jacobian law's (eq. 18, 20), up to a relative
+  λ/σ_min(J_r)² (4e-7 at most over cond(J_r) < 100).
+- The ρ term (ρ = 1) is zero wherever the equality holds, so it leaves the
+  solution unchanged; it makes the Hessian J_eᵀWJ_e + ρAᵀA + λI positive definite
+  wherever [J_e; A] has full column rank (so λ = 0 is allowed), which the dual
+  active-set backends (DAQP, quadprog) need.
+
+Every backend's result is checked (DESIGN.md: QP tolerances leak into the
+constraint): it is clipped to the bounds, then the equality is restored on the joints
+not on a bound with a minimum-norm least-squares step if its residual exceeds
+1e-3 × the acceptance tolerance, and it is accepted only if |Aθ̇ − b| ≤
+``constraint_tol`` · max(1, |ū|). So the returned speeds never leave the bounds.
+
+Status: OK (no bound active, twist tracked); LIMITED (a bound is active: tracking
+traded, constraint and bounds kept; the joints are named in ``active_bounds``);
+SINGULAR (A rank-deficient: zero output; or, with no bound active, J_r
+rank-deficient: the least-squares θ̇, twist not tracked); INFEASIBLE (the equality
+and the bounds cannot hold together: zero output); FAILED (the backend failed or its
+result could not be corrected: zero output). Zero is always inside the bounds.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Mapping
+
+import daqp
+import numpy as np
+import numpy.typing as npt
+import qpsolvers
+
+from ..backends import DEFAULT_BACKEND, backend_settings, check_backend
+from ..constraint import InsertionConstraint
+from ..exceptions import InvalidInputError
+from ..limits import active_bounds
+from ..robot import Robot
+from ..validation import as_positive, as_vector
+from .base import Solution, Solver, Status, Step
+
+SINGULAR_RTOL = 1e-9  #: A is singular when σ_min(A) < SINGULAR_RTOL · max(1, σ_max(A))
+TRACKING_TOL = 1e-6  #: twist tracked when |J_e θ̇ − ū| ≤ TRACKING_TOL · max(1, |ū|)
+_CORRECTION_ROUNDS = 3
+
+# DAQP exit flags (https://darnstrom.github.io/daqp/parameters)
+_DAQP_INFEASIBLE = -1
+_DAQP_EQUALITY = 5  # sense flag of an equality row
+_DAQP_SETTINGS = frozenset(daqp.Model().settings)
+
+
+class QPSolver(Solver):
+    """Joint speeds from a QP with the insertion constraint as a hard equality.
+
+    Args:
+        robot, constraint: as :class:`Solver`; further options (drift_gain,
+            constraint_tol, discrete, ...) go to :class:`Solver`. ``constraint_tol``
+            is also the acceptance tolerance of a backend's result (equality
+            residual, relative to max(1, |ū|)).
+        backend: QP backend, one of :func:`cjik.available_backends` (default DAQP).
+        weights: per-axis task weights W (6,) for [v; ω], > 0 [1] (default ones).
+        damping: λ ≥ 0 of the objective [1] (default 1e-10, see the module docstring).
+        settings: backend settings that override cjik's (:mod:`cjik.backends`).
+        direct: call DAQP directly (a warm-started ``daqp.Model``, no qpsolvers
+            conversion) when the backend is ``"daqp"``: the same θ̇, and the backend
+            call takes about 16 µs instead of 43 µs on the shipped robot.
+
+    The Solution's ``rank`` and ``sigma_min`` are those of A (the QP forms no J_r);
+    ``active_bounds`` names the joints on a bound; ``timings`` has "kinematics",
+    "build" (rank check, objective), "solve" (the backend call) and "check".
+
+    Raises:
+        BackendNotFound: ``backend`` is unknown or not installed.
+        InvalidInputError: bad weights, damping or settings (a backend that
+            rejects its settings is found out here, with a one-variable test solve).
+    """
+
+    name = "qp"
+
+    def __init__(
+        self,
+        robot: Robot,
+        constraint: InsertionConstraint,
+        *,
+        backend: str = DEFAULT_BACKEND,
+        weights: npt.ArrayLike | None = None,
+        damping: float = 1e-10,
+        settings: Mapping[str, object] | None = None,
+        direct: bool = True,
+        **options: object,
+    ) -> None:
+        super().__init__(robot, constraint, **options)  # type: ignore[arg-type]
+        self.backend = check_backend(backend)
+        w = np.ones(6) if weights is None else as_vector(weights, 6, "weights").copy()
+        if np.any(w <= 0.0):
+            raise InvalidInputError(f"weights must be > 0, got {w.tolist()}")
+        w.setflags(write=False)
+        self.weights = w
+        self.damping = as_positive(damping, "damping", allow_zero=True)
+        if settings is not None and not isinstance(settings, Mapping):
+            raise InvalidInputError(f"settings must be a mapping, got {type(settings).__name__}")
+        self.settings = {**backend_settings(self.backend), **dict(settings or {})}
+        self.direct = bool(direct) and self.backend == "daqp"
+        self._sqrt_w = np.sqrt(self.weights)
+        self._daqp: daqp.Model | None = None  # the warm-started workspace of the direct path
+        self._check_settings()
+
+    # -- setup -----------------------------------------------------------------------
+    def _check_settings(self) -> None:
+        """Raise InvalidInputError if the backend rejects the settings (one-variable solve)."""
+        if self.direct:
+            unknown = sorted(set(self.settings) - _DAQP_SETTINGS)
+            if unknown:
+                raise InvalidInputError(
+                    f"unknown DAQP settings {unknown}; valid: {', '.join(sorted(_DAQP_SETTINGS))}"
+                )
+            return
+        one = np.ones(1)
+        problem = qpsolvers.Problem(np.eye(1), one, None, None, None, None, -one, one)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                qpsolvers.solve_problem(problem, solver=self.backend, **self.settings)
+        except Exception as exc:  # every backend has its own error types
+            raise InvalidInputError(
+                f"QP backend {self.backend!r} rejects the settings {self.settings}: {exc}"
+            ) from exc
+
+    # -- the solve ---------------------------------------------------------------------
+    def _solve(self, step: Step) -> Solution:
+        t0 = time.perf_counter()
+        s = np.linalg.svd(step.A, compute_uv=False)
+        rank = int(np.sum(s > SINGULAR_RTOL * max(1.0, float(s[0]))))
+        fields: dict[str, object] = {"rank": rank, "sigma_min": float(s[-1])}
+        if rank < self.constraint.r:
+            fields["timings"] = {"build": time.perf_counter() - t0}
+            return self._zero(
+                step,
+                Status.SINGULAR,
+                f"constraint Jacobian A is singular (σ_min = {s[-1]:.3g}, rank {rank} < "
+                f"r = {self.constraint.r}): the insertion point cannot be held",
+                **fields,
+            )
+        P, f = self._objective(step)
+        t1 = time.perf_counter()
+        solve = self._solve_daqp if self.direct else self._solve_qpsolvers
+        x, why, infeasible = solve(step, P, f)
+        t2 = time.perf_counter()
+        twist_norm = float(np.linalg.norm(step.twist))
+        if x is not None:
+            x, why = self._enforce(step, x, self.constraint_tol * max(1.0, twist_norm))
+            infeasible = None if x is None else False
+        if x is None:
+            if infeasible is None:  # the backend cannot tell: ask DAQP (exact, well posed)
+                infeasible = not self._feasible(step)
+            if infeasible:
+                why = "the insertion constraint cannot hold within the speed/position bounds"
+            fields["timings"] = {
+                "build": t1 - t0,
+                "solve": t2 - t1,
+                "check": time.perf_counter() - t2,
+            }
+            status = Status.INFEASIBLE if infeasible else Status.FAILED
+            return self._zero(step, status, f"{why} ({self.backend}): zero output", **fields)
+
+        active = active_bounds(x, step.lower, step.upper, self.robot.joint_names)
+        status, notes = Status.OK, [why] if why else []
+        if active:
+            status = Status.LIMITED
+            notes.insert(0, f"on a bound: {', '.join(active)} (tracking reduced)")
+        else:
+            miss = float(np.linalg.norm(step.J_e @ x - step.twist))
+            if miss > TRACKING_TOL * max(1.0, twist_norm):
+                status = Status.SINGULAR
+                notes.insert(0, f"J_r near singular: twist missed by {miss:.3g} (least squares)")
+        fields["timings"] = {"build": t1 - t0, "solve": t2 - t1, "check": time.perf_counter() - t2}
+        return self._solution(
+            step, x, status, active_bounds=active, message="; ".join(notes), **fields
+        )
+
+    def _objective(self, step: Step) -> tuple[np.ndarray, np.ndarray]:
+        r"""(P, f) of ½ θ̇ᵀPθ̇ + fᵀθ̇ = ½‖Mθ̇ − g‖² + ½λ‖θ̇‖² + const.
+
+        M = [W^{1/2} J_e; A], g = [W^{1/2} ū; b] (ρ = 1): P = MᵀM + λI, f = −Mᵀg.
+        """
+        M = np.vstack([self._sqrt_w[:, None] * step.J_e, step.A])
+        g = np.concatenate([self._sqrt_w * step.twist, step.target])
+        P = M.T @ M  # exactly symmetric (numpy uses syrk for XᵀX)
+        P.flat[:: P.shape[0] + 1] += self.damping
+        return P, -(g @ M)
+
+    def _solve_daqp(
+        self, step: Step, P: np.ndarray, f: np.ndarray
+    ) -> tuple[np.ndarray | None, str, bool | None]:
+        """DAQP directly: simple bounds first, then the r equality rows (sense 5, both
+        bounds b: qpsolvers 4.13 leaves their lower bound at −1e30, with which DAQP 0.11
+        called some feasible ill-conditioned problems infeasible).
+
+        The workspace is kept between steps, so each solve starts from the previous
+        active set (warm start); it is rebuilt after a failure.
+        """
+        nv, r = self.robot.nv, self.constraint.r
+        bupper = np.concatenate([step.upper, step.target])
+        blower = np.concatenate([step.lower, step.target])
+        A = np.ascontiguousarray(step.A)
+        try:
+            if self._daqp is None:
+                model = daqp.Model()
+                model.settings = dict(self.settings)
+                sense = np.zeros(nv + r, dtype=np.intc)
+                sense[nv:] = _DAQP_EQUALITY
+                flag = model.setup(P, f, A, bupper, blower, sense)[0]
+                if flag < 0:
+                    return None, f"DAQP setup failed (exit flag {flag})", None
+                self._daqp = model
+            else:
+                flag = self._daqp.update(H=P, f=f, A=A, bupper=bupper, blower=blower)
+                if flag < 0:
+                    self._daqp = None
+                    return None, f"DAQP update failed (exit flag {flag})", None
+            x, _, flag, _ = self._daqp.solve()
+        except Exception as exc:  # DAQP raises plain Python errors on bad data
+            self._daqp = None
+            return None, f"DAQP raised {type(exc).__name__}: {exc}", None
+        if flag > 0:
+            return np.array(x, dtype=float), "", False
+        self._daqp = None  # do not warm-start from a failed solve
+        if flag == _DAQP_INFEASIBLE:
+            return None, "DAQP: infeasible", True
+        return None, f"DAQP failed (exit flag {flag})", None
+
+    def _solve_qpsolvers(
+        self, step: Step, P: np.ndarray, f: np.ndarray
+    ) -> tuple[np.ndarray | None, str, bool | None]:
+        """Any backend through ``qpsolvers.solve_problem``."""
+        problem = qpsolvers.Problem(P, f, None, None, step.A, step.target, step.lower, step.upper)
+        try:
+            with warnings.catch_warnings():  # the status says it; keep the control loop quiet
+                warnings.simplefilter("ignore")
+                result = qpsolvers.solve_problem(problem, solver=self.backend, **self.settings)
+        except Exception as exc:  # every backend has its own error types
+            return None, f"backend raised {type(exc).__name__}: {exc}", None
+        if not result.found or result.x is None:
+            return None, "backend found no solution", None
+        return np.asarray(result.x, dtype=float), "", False
+
+    # -- checks ----------------------------------------------------------------------
+    def _enforce(self, step: Step, x: np.ndarray, tol: float) -> tuple[np.ndarray | None, str]:
+        """Clip x to the bounds and restore A x = b on the free joints; (x, note) or (None, why).
+
+        The correction is the minimum-norm δ with A_F δ = b − A x on the joints F strictly
+        inside their bounds (a least-squares step), clipped and repeated at most
+        ``_CORRECTION_ROUNDS`` times; it runs only if the residual exceeds 1e-3 · tol.
+        """
+        if x.shape != (self.robot.nv,) or not np.all(np.isfinite(x)):
+            return None, "backend returned a non-finite or misshapen result"
+        clipped = np.minimum(np.maximum(x, step.lower), step.upper)
+        excess = float(np.abs(clipped - x).max())
+        x = clipped
+        residual = step.target - step.A @ x
+        raw = worst = float(np.abs(residual).max())
+        for _ in range(_CORRECTION_ROUNDS):
+            if worst <= 1e-3 * tol:
+                break
+            free = (x > step.lower) & (x < step.upper)
+            if not np.any(free):
+                break
+            x[free] += np.linalg.lstsq(step.A[:, free], residual, rcond=None)[0]
+            x = np.minimum(np.maximum(x, step.lower), step.upper)
+            residual = step.target - step.A @ x
+            worst = float(np.abs(residual).max())
+        if worst > tol:
+            return None, (
+                f"backend result off (bound excess {excess:.3g}, equality residual {raw:.3g}; "
+                f"{worst:.3g} left after correction)"
+            )
+        note = ""
+        if max(excess, raw) > 1e-3 * tol:  # more than round-off
+            note = (
+                f"corrected the backend's result (bound excess {excess:.3g}, "
+                f"equality residual {raw:.3g})"
+            )
+        return x, note
+
+    def _feasible(self, step: Step) -> bool:
+        """Whether A θ̇ = b and the bounds can hold together (DAQP on min ½‖θ̇‖², exact)."""
+        nv = self.robot.nv
+        sense = np.zeros(nv + self.constraint.r, dtype=np.intc)
+        sense[nv:] = _DAQP_EQUALITY
+        try:
+            flag = daqp.solve(
+                np.eye(nv),
+                np.zeros(nv),
+                np.ascontiguousarray(step.A),
+                np.concatenate([step.upper, step.target]),
+                np.concatenate([step.lower, step.target]),
+                sense,
+                primal_tol=1e-12,
+            )[2]
+        except Exception:  # cannot tell: treat as a backend failure, not infeasibility
+            return True
+        return flag != _DAQP_INFEASIBLE
+
+    def __repr__(self) -> str:
+        return (
+            f"QPSolver(backend={self.backend!r}, direct={self.direct}, "
+            f"constraint={self.constraint!r})"
+        )
