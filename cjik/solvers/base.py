@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -34,8 +35,14 @@ import pinocchio as pin
 from ..constraint import InsertionConstraint
 from ..exceptions import InvalidInputError
 from ..limits import bound_violation, step_bounds
+from ..objectives import Objective
 from ..robot import Robot
-from ..validation import as_positive, as_vector
+from ..validation import as_matrix, as_positive, as_vector
+
+#: Named end-effector tasks: which components of the world-aligned twist [v; ω] to track.
+#: "pointing" tracks the angular rates about the tool's x and y axes (they turn its z
+#: axis, the pointing direction) and leaves the roll about z free.
+TASKS = ("full", "position", "pointing", "position+pointing")
 
 
 class Status(str, Enum):
@@ -107,6 +114,18 @@ class Step:
     upper: np.ndarray
     problem: str | None = None  # why the constraint cannot be held here (solvers stop)
     error: np.ndarray | None = None  # (r,) c(q), the position-level constraint error
+    S: np.ndarray | None = None  # (k, 6) task selection (None: the full 6-D twist)
+    qdot0: np.ndarray | None = None  # (nv,) secondary objective's joint velocity, or None
+
+    @property
+    def J_task(self) -> np.ndarray:
+        """S J_e: the rows of the end-effector Jacobian the task tracks."""
+        return self.J_e if self.S is None else self.S @ self.J_e
+
+    @property
+    def twist_task(self) -> np.ndarray:
+        """S ū: the tracked components of the command."""
+        return self.twist if self.S is None else self.S @ self.twist
 
 
 _CORRECTABLE = (Status.OK, Status.LIMITED, Status.SINGULAR)
@@ -123,8 +142,13 @@ class Solver(ABC):
         constraint_tol: residual above which the constraint counts as not met,
             relative to max(1, |ū|) [m/s].
         discrete: use the discrete-time form (module docstring) when drift_gain > 0.
-        discrete_iterations: most Gauss–Newton corrections per solve.
+        discrete_iterations: most Newton corrections per solve.
         discrete_tol: predicted position-level residual that ends them [m, rad].
+        task: which twist components to track: one of :data:`TASKS` ("full" default;
+            "position+pointing" leaves the tool's roll free), or a (k, 6) selection
+            matrix in world axes.
+        secondary: secondary objective(s) (:mod:`cjik.objectives`) for the redundancy
+            left by the task and the constraint; none by default.
     """
 
     name = "solver"
@@ -139,6 +163,8 @@ class Solver(ABC):
         discrete: bool = True,
         discrete_iterations: int = 3,
         discrete_tol: float = 1e-10,
+        task: str | npt.ArrayLike = "full",
+        secondary: Objective | Sequence[Objective] | None = None,
     ) -> None:
         if not isinstance(robot, Robot):
             raise InvalidInputError(f"robot must be a cjik.Robot, got {type(robot).__name__}")
@@ -159,8 +185,41 @@ class Solver(ABC):
         self.discrete = discrete
         self.discrete_iterations = discrete_iterations
         self.discrete_tol = as_positive(discrete_tol, "discrete_tol")
+        self.task, self._task_matrix = self._check_task(task)
+        if secondary is None:
+            secondary = ()
+        elif isinstance(secondary, Objective):
+            secondary = (secondary,)
+        self.secondary = tuple(secondary)
+        if not all(isinstance(o, Objective) for o in self.secondary):
+            raise InvalidInputError("secondary must be cjik.objectives.Objective instance(s)")
         self.data = robot.model.createData()
         self._next_data = robot.model.createData()  # kinematics at the predicted q⁺
+
+    @staticmethod
+    def _check_task(task: object) -> tuple[str, np.ndarray | None]:
+        if isinstance(task, str):
+            if task not in TASKS:
+                raise InvalidInputError(f"unknown task {task!r}; valid: {', '.join(TASKS)}")
+            return task, None
+        S = as_matrix(task, (None, 6), "task selection")
+        if S.shape[0] == 0 or np.linalg.matrix_rank(S) < S.shape[0]:
+            raise InvalidInputError("a task selection matrix needs full row rank, k >= 1")
+        return "custom", S
+
+    def _selection(self, data: pin.Data) -> np.ndarray | None:
+        """S (k, 6) for this step (the pointing rows follow the tool's current axes)."""
+        if self.task == "full":
+            return None
+        if self.task == "custom":
+            return self._task_matrix
+        R = data.oMf[self.robot.ee_frame_id].rotation
+        rows = []
+        if "position" in self.task:
+            rows.append(np.hstack([np.eye(3), np.zeros((3, 3))]))
+        if "pointing" in self.task:
+            rows.append(np.hstack([np.zeros((2, 3)), R[:, :2].T]))
+        return np.vstack(rows)
 
     # -- template --------------------------------------------------------------
     def solve(self, q: npt.ArrayLike, twist: npt.ArrayLike, dt: float) -> Solution:
@@ -198,7 +257,13 @@ class Solver(ABC):
         error = c.error(data=data)
         target = -self.drift_gain * error
         lower, upper = step_bounds(robot, q, dt)
-        return Step(q, twist, dt, data, J_e, A, target, lower, upper, problem, error)
+        qdot0 = None
+        if self.secondary:
+            qdot0 = sum(o.velocity(robot, q) for o in self.secondary)
+        return Step(
+            q, twist, dt, data, J_e, A, target, lower, upper, problem, error,
+            self._selection(data), qdot0,
+        )
 
     def _correct_discrete(self, step: Step, solution: Solution) -> Solution:
         """Newton steps on c(q + θ̇ dt) = (1 − min(k dt, 1)) c(q) (module docstring).
@@ -209,15 +274,15 @@ class Solver(ABC):
         """
         c = self.constraint
         goal = (1.0 - min(self.drift_gain * step.dt, 1.0)) * step.error
-        zeros = np.zeros(6)
         for _ in range(self.discrete_iterations):
             data = self.robot.forward(step.q + solution.qdot * step.dt, self._next_data)
             residual = c.error(data=data) - goal
             solution.discrete_residual = float(np.max(np.abs(residual)))
             if solution.discrete_residual <= self.discrete_tol:
                 return solution
-            M = np.vstack([step.J_e, c.error_jacobian(data=data)])
-            delta = np.linalg.lstsq(M, np.concatenate([zeros, -residual / step.dt]), rcond=None)[0]
+            M = np.vstack([step.J_task, c.error_jacobian(data=data)])
+            rhs = np.concatenate([np.zeros(M.shape[0] - residual.size), -residual / step.dt])
+            delta = np.linalg.lstsq(M, rhs, rcond=None)[0]
             step.target = step.target + step.A @ delta
             corrected = self._solve(step)
             if corrected.status not in _CORRECTABLE:

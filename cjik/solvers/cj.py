@@ -111,6 +111,21 @@ class ConstrainedJacobianSolver(Solver):
         Ja_pinv = np.linalg.pinv(c.body_jacobian(data=step.data)[:, ia])
         return Ja_pinv @ (Lambda_pinv @ step.target), Ja_pinv @ Lambda_null
 
+    @staticmethod
+    def _secondary(Jr: np.ndarray, T: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+        """The part of ν that moves θ̇ towards the secondary objective inside null(J_r).
+
+        ν_0 = T^† (θ̇_0 − base), projected on the null space of J_r: it changes neither
+        the tracked twist (J_r ν unchanged) nor the constraint (T ν keeps A θ̇ = b).
+        """
+        _, s, Vt = np.linalg.svd(Jr)
+        rank = int(np.sum(s > 1e-9 * max(float(s[0]), 1e-300))) if s.size else 0
+        null = Vt[rank:]
+        if null.shape[0] == 0:
+            return np.zeros(Jr.shape[1])
+        nu0 = np.linalg.lstsq(T, wanted, rcond=None)[0]
+        return null.T @ (null @ nu0)
+
     def _solve(self, step: Step) -> Solution:
         c = self.constraint
         ia, ib = c.joints_before, c.joints_after
@@ -118,17 +133,22 @@ class ConstrainedJacobianSolver(Solver):
         if isinstance(parts, str):
             return self._zero(step, Status.SINGULAR, parts)
         particular, basis = parts
-        J1 = step.J_e[:, ia]
-        Jr = np.hstack([J1 @ basis, step.J_e[:, ib]])  # eq. 17
+        J_task = step.J_task  # S J_e: all of J_e unless a reduced task is chosen
+        J1 = J_task[:, ia]
+        Jr = np.hstack([J1 @ basis, J_task[:, ib]])  # eq. 17
         ls = damped_least_squares(
-            Jr, step.twist - J1 @ particular, self.singular_threshold, self.max_damping
+            Jr, step.twist_task - J1 @ particular, self.singular_threshold, self.max_damping
         )  # eq. 18
         k = basis.shape[1]
         base = np.zeros(self.robot.nv)
         base[ia] = particular
-        homogeneous = np.zeros(self.robot.nv)  # eq. 20
-        homogeneous[ia] = basis @ ls.x[:k]
-        homogeneous[ib] = ls.x[k:]
+        T = np.zeros((self.robot.nv, Jr.shape[1]))  # θ̇ = base + T ν (eq. 20)
+        T[np.ix_(ia, range(k))] = basis
+        T[ib, k + np.arange(len(ib))] = 1.0
+        nu = ls.x
+        if step.qdot0 is not None:
+            nu = nu + self._secondary(Jr, T, step.qdot0 - base)
+        homogeneous = T @ nu
 
         status, message = Status.OK, ""
         if ls.damping > 0.0:

@@ -62,6 +62,7 @@ from .base import Solution, Solver, Status, Step
 
 SINGULAR_RTOL = 1e-9  #: A is singular when σ_min(A) < SINGULAR_RTOL · max(1, σ_max(A))
 TRACKING_TOL = 1e-6  #: twist tracked when |J_e θ̇ − ū| ≤ TRACKING_TOL · max(1, |ū|)
+SECONDARY_TRACKING_TOL = 1e-2  #: the same with a weighted secondary objective on
 _CORRECTION_ROUNDS = 3
 
 # DAQP exit flags (https://darnstrom.github.io/daqp/parameters)
@@ -82,6 +83,8 @@ class QPSolver(Solver):
         weights: per-axis task weights W (6,) for [v; ω], > 0 [1] (default ones).
         damping: λ ≥ 0 of the objective [1] (default 1e-10, see the module docstring).
         settings: backend settings that override cjik's (:mod:`cjik.backends`).
+        secondary_weight: w_s of a secondary objective's cost ½ w_s‖θ̇ − θ̇_0‖² (it
+            trades a little tracking, relative size about w_s/σ_min(J_r)²).
         direct: call DAQP directly (a warm-started ``daqp.Model``, no qpsolvers
             conversion) when the backend is ``"daqp"``: the same θ̇, and the backend
             call takes about 16 µs instead of 43 µs on the shipped robot.
@@ -108,9 +111,11 @@ class QPSolver(Solver):
         damping: float = 1e-10,
         settings: Mapping[str, object] | None = None,
         direct: bool = True,
+        secondary_weight: float = 1e-6,
         **options: object,
     ) -> None:
         super().__init__(robot, constraint, **options)  # type: ignore[arg-type]
+        self.secondary_weight = as_positive(secondary_weight, "secondary_weight")
         self.backend = check_backend(backend)
         w = np.ones(6) if weights is None else as_vector(weights, 6, "weights").copy()
         if np.any(w <= 0.0):
@@ -190,8 +195,10 @@ class QPSolver(Solver):
             status = Status.LIMITED
             notes.insert(0, f"on a bound: {', '.join(active)} (tracking reduced)")
         else:
-            miss = float(np.linalg.norm(step.J_e @ x - step.twist))
-            if miss > TRACKING_TOL * max(1.0, twist_norm):
+            miss = float(np.linalg.norm(step.J_task @ x - step.twist_task))
+            # a weighted secondary objective trades a little tracking on purpose
+            tol = TRACKING_TOL if step.qdot0 is None else SECONDARY_TRACKING_TOL
+            if miss > tol * max(1.0, twist_norm):
                 status = Status.SINGULAR
                 notes.insert(0, f"J_r near singular: twist missed by {miss:.3g} (least squares)")
         fields["timings"] = {"build": t1 - t0, "solve": t2 - t1, "check": time.perf_counter() - t2}
@@ -202,13 +209,22 @@ class QPSolver(Solver):
     def _objective(self, step: Step) -> tuple[np.ndarray, np.ndarray]:
         r"""(P, f) of ½ θ̇ᵀPθ̇ + fᵀθ̇ = ½‖Mθ̇ − g‖² + ½λ‖θ̇‖² + const.
 
-        M = [W^{1/2} J_e; A], g = [W^{1/2} ū; b] (ρ = 1): P = MᵀM + λI, f = −Mᵀg.
+        M = [S W^{1/2} J_e; A], g = [S W^{1/2} ū; b] (ρ = 1; S the task selection, I for
+        the full task): P = MᵀM + λI, f = −Mᵀg; a secondary objective θ̇_0 adds
+        ½ w_s‖θ̇ − θ̇_0‖² (w_s = ``secondary_weight``).
         """
-        M = np.vstack([self._sqrt_w[:, None] * step.J_e, step.A])
-        g = np.concatenate([self._sqrt_w * step.twist, step.target])
+        J, u = self._sqrt_w[:, None] * step.J_e, self._sqrt_w * step.twist
+        if step.S is not None:  # a reduced task: ½‖S W^{1/2}(J_e θ̇ − ū)‖²
+            J, u = step.S @ J, step.S @ u
+        M = np.vstack([J, step.A])
+        g = np.concatenate([u, step.target])
         P = M.T @ M  # exactly symmetric (numpy uses syrk for XᵀX)
+        f = -(g @ M)
         P.flat[:: P.shape[0] + 1] += self.damping
-        return P, -(g @ M)
+        if step.qdot0 is not None:  # secondary objective: + ½ w_s ‖θ̇ − θ̇_0‖²
+            P.flat[:: P.shape[0] + 1] += self.secondary_weight
+            f = f - self.secondary_weight * step.qdot0
+        return P, f
 
     def _solve_daqp(
         self, step: Step, P: np.ndarray, f: np.ndarray
