@@ -25,6 +25,8 @@ from .exceptions import (
 from .flippers import Flipper
 from .opening import OpeningConstraint
 from .robot import Robot, load_robot
+from .scene import ConveyorSpec, Scene, build_scene
+from .sim import ClosedLoop, Disturbance, RunLog, SimOptions
 from .solvers import (
     ConstrainedJacobianSolver,
     QPSolver,
@@ -35,14 +37,18 @@ from .solvers import (
     make_solver,
     register_solver,
 )
+from .taskfile import Task, load_task
 
 __version__ = "0.1.0"
 
 __all__ = [
     "BackendNotFound",
     "CjikError",
+    "ClosedLoop",
     "ConstrainedJacobianSolver",
     "ConstraintDefinitionError",
+    "ConveyorSpec",
+    "Disturbance",
     "Flipper",
     "FlipperRangeError",
     "FlipperSingularityError",
@@ -53,16 +59,22 @@ __all__ = [
     "PoseLaw",
     "QPSolver",
     "Robot",
+    "RunLog",
+    "Scene",
+    "SimOptions",
     "Solution",
     "Solver",
     "SolverError",
     "SolverNotFound",
     "Status",
+    "Task",
     "TaskFileError",
     "UnknownNameError",
     "available_backends",
     "available_solvers",
+    "build_scene",
     "load_robot",
+    "load_task",
     "make_solver",
     "quaternion_error",
     "register_solver",

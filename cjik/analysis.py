@@ -35,7 +35,9 @@ class TaskSpace(NamedTuple):
     lost_directions: np.ndarray
 
 
-def constrained_jacobian(robot: Robot, constraint: InsertionConstraint, q: npt.ArrayLike) -> np.ndarray:
+def constrained_jacobian(
+    robot: Robot, constraint: InsertionConstraint, q: npt.ArrayLike
+) -> np.ndarray:
     """J_r = [J_e1 N_A, J_e2] at q (6 × ((m − r) + (n − m)))."""
     data = robot.forward(q)
     J_e = robot.ee_jacobian(q)

@@ -131,11 +131,17 @@ class InsertionConstraint:
 
         joint_id = robot.model.frames[self.frame_id].parentJoint
         if joint_id == 0:
-            raise ConstraintDefinitionError(f"body {body!r} is fixed to the world: no joint moves it")
+            raise ConstraintDefinitionError(
+                f"body {body!r} is fixed to the world: no joint moves it"
+            )
         support = [j for j in robot.model.supports[joint_id] if j != 0]
-        before = sorted(int(robot.model.idx_vs[j]) + k for j in support for k in range(robot.model.nvs[j]))
+        before = sorted(
+            int(robot.model.idx_vs[j]) + k for j in support for k in range(robot.model.nvs[j])
+        )
         self.joints_before = np.array(before, dtype=int)  # θ_1a
-        self.joints_after = np.array([i for i in range(robot.nv) if i not in before], dtype=int)  # θ_bn
+        self.joints_after = np.array(
+            [i for i in range(robot.nv) if i not in before], dtype=int
+        )  # θ_bn
         self.m = len(before)
 
         self.opening: np.ndarray | None = None
@@ -187,7 +193,9 @@ class InsertionConstraint:
         data = self.robot.forward(q) if data is None else data
         return data.oMf[self.frame_id] * self.placement
 
-    def body_jacobian(self, q: npt.ArrayLike | None = None, data: pin.Data | None = None) -> np.ndarray:
+    def body_jacobian(
+        self, q: npt.ArrayLike | None = None, data: pin.Data | None = None
+    ) -> np.ndarray:
         """J_0a^B(q): body Jacobian of F_a, 6×nv (columns after the point are zero), eq. 7."""
         data = self.robot.forward(q) if data is None else data
         return pin.getFrameJacobian(self.robot.model, data, self.frame_id, pin.ReferenceFrame.LOCAL)
@@ -247,7 +255,9 @@ class InsertionConstraint:
         """c = H e (r,): for "xy", the lateral offset of o from the link axis in F_r [m]."""
         return self.H @ self.offset(q, data)
 
-    def error_jacobian(self, q: npt.ArrayLike | None = None, data: pin.Data | None = None) -> np.ndarray:
+    def error_jacobian(
+        self, q: npt.ArrayLike | None = None, data: pin.Data | None = None
+    ) -> np.ndarray:
         """Exact ∂c/∂q (r×nv): H [[I, [d]×], [0, J_log3]] Ad_{g_ra} J_0a^B (see module doc)."""
         data = self.robot.forward(q) if data is None else data
         e = self.offset(data=data)
@@ -261,7 +271,9 @@ class InsertionConstraint:
         return float(np.linalg.norm(self.offset(q, data)[:2]))
 
     def __repr__(self) -> str:
-        axes = "".join(self.axes) if self.axes and all(len(a) == 1 for a in self.axes) else self.axes
+        axes = (
+            "".join(self.axes) if self.axes and all(len(a) == 1 for a in self.axes) else self.axes
+        )
         return (
             f"InsertionConstraint(body={self.body!r}, point={self.point.tolist()}, "
             f"axes={axes if axes is not None else 'custom H'}, r={self.r}, m={self.m})"

@@ -34,9 +34,13 @@ def bound_violation(qdot: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> f
 
 
 def active_bounds(
-    qdot: np.ndarray, lower: np.ndarray, upper: np.ndarray, names: tuple[str, ...], tol: float = 1e-9
+    qdot: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    names: tuple[str, ...],
+    tol: float = 1e-9,
 ) -> tuple[str, ...]:
     """Names of the joints whose speed sits on a bound (within tol, relative)."""
     scale = np.maximum(1.0, np.maximum(np.abs(lower), np.abs(upper)))
     at = (qdot >= upper - tol * scale) | (qdot <= lower + tol * scale)
-    return tuple(n for n, a in zip(names, at) if a)
+    return tuple(n for n, a in zip(names, at, strict=True) if a)

@@ -65,7 +65,9 @@ class PreferredPosture(Objective):
 class Manipulability(Objective):
     """Climb log det(J_r J_rᵀ), the manipulability of the constrained Jacobian."""
 
-    def __init__(self, jacobian: Callable[[np.ndarray], np.ndarray], gain: float = 1.0, eps: float = 1e-6) -> None:
+    def __init__(
+        self, jacobian: Callable[[np.ndarray], np.ndarray], gain: float = 1.0, eps: float = 1e-6
+    ) -> None:
         super().__init__(gain)
         self.jacobian = jacobian
         self.eps = eps

@@ -51,7 +51,9 @@ def default_segment(robot: Robot, body: str) -> tuple[np.ndarray, np.ndarray]:
     joint = frame.parentJoint
     children = [j for j in range(1, model.njoints) if model.parents[j] == joint]
     if not children:
-        raise ConstraintDefinitionError(f"body {body!r} has no child link: give segment=(start, end)")
+        raise ConstraintDefinitionError(
+            f"body {body!r} has no child link: give segment=(start, end)"
+        )
     body_in_joint = frame.placement
     end = np.array((body_in_joint.inverse() * model.jointPlacements[children[0]]).translation)
     start = np.zeros(3)
@@ -62,7 +64,9 @@ def default_segment(robot: Robot, body: str) -> tuple[np.ndarray, np.ndarray]:
         if abs(cos) > np.cos(np.radians(1.0)):  # a roll joint: the link lies on its axis
             u = np.sign(cos) * a
             end = float(u @ end) * u
-            parent_in_body = (body_in_joint.inverse() * model.jointPlacements[joint].inverse()).translation
+            parent_in_body = (
+                body_in_joint.inverse() * model.jointPlacements[joint].inverse()
+            ).translation
             start = min(0.0, float(u @ parent_in_body)) * u
     return start, end
 
@@ -109,9 +113,15 @@ class OpeningConstraint(InsertionConstraint):
             raise ConstraintDefinitionError("the link segment has zero length")
         self.direction = span / self.length
         if set(axes) - {"x", "y"}:
-            raise ConstraintDefinitionError("a sliding opening constrains lateral axes only: use 'x', 'y' or 'xy'")
+            raise ConstraintDefinitionError(
+                "a sliding opening constrains lateral axes only: use 'x', 'y' or 'xy'"
+            )
         super().__init__(
-            robot, body, self.segment_start + 0.5 * span, axes, rotation=_axis_rotation(self.direction),
+            robot,
+            body,
+            self.segment_start + 0.5 * span,
+            axes,
+            rotation=_axis_rotation(self.direction),
             opening=centre,
         )
 

@@ -114,7 +114,9 @@ class Robot:
         mj_names = [self.mj_model.joint(i).name for i in range(self.mj_model.njnt)]
         pin_names = list(self.model.names[1:])
         if self.model.nq != self.model.nv or self.mj_model.nq != self.mj_model.nv:
-            raise ModelError("cjik supports 1-DOF joints only (hinge, slide); no free or ball joints")
+            raise ModelError(
+                "cjik supports 1-DOF joints only (hinge, slide); no free or ball joints"
+            )
         if mj_names != pin_names:
             raise ModelError(f"joint order differs: MuJoCo {mj_names} vs Pinocchio {pin_names}")
 
@@ -162,7 +164,7 @@ class Robot:
             if value is None:
                 raise ModelError(
                     f"{self.mjcf_path.name}: no speed limit for joint '{joint}' "
-                    f"(add <numeric name=\"{_VELOCITY_LIMIT_PREFIX}{joint}\" data=\"...\"/>)"
+                    f'(add <numeric name="{_VELOCITY_LIMIT_PREFIX}{joint}" data="..."/>)'
                 )
             limits[i] = float(value[0])
         if not np.all(limits > 0):

@@ -28,7 +28,9 @@ def as_matrix(value: npt.ArrayLike, shape: tuple[int | None, int | None], name: 
         array = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise InvalidInputError(f"{name} must be a numeric matrix: {exc}") from exc
-    if array.ndim != 2 or any(s is not None and s != a for s, a in zip(shape, array.shape)):
+    if array.ndim != 2 or any(
+        s is not None and s != a for s, a in zip(shape, array.shape, strict=True)
+    ):
         want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
         raise InvalidInputError(f"{name} must have shape {want}, got {array.shape}")
     if not np.all(np.isfinite(array)):

@@ -17,7 +17,6 @@ committed file equals what the generator makes.
 
 from __future__ import annotations
 
-import copy
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -48,15 +47,30 @@ def make_10dof(source: Path | None = None) -> str:
     world.remove(chassis)
 
     # lift (slide) -> roll body -> chassis (pitch); the pivot sits at the axle height
-    lift = ET.SubElement(world, "body", name="platform_lift", pos="0 0 0", gravcomp="1", childclass="robot")
+    lift = ET.SubElement(
+        world, "body", name="platform_lift", pos="0 0 0", gravcomp="1", childclass="robot"
+    )
     lift.append(slide)
     ET.SubElement(lift, "inertial", pos="0 0 0", mass="1", diaginertia="0.01 0.01 0.01")
     roll = ET.SubElement(lift, "body", name="platform_roll", pos=f"0 0 {AXLE_HEIGHT}", gravcomp="1")
-    ET.SubElement(roll, "joint", name="chassis_roll", axis="1 0 0", range=f"{-TILT_RANGE} {TILT_RANGE}", armature="1")
+    ET.SubElement(
+        roll,
+        "joint",
+        name="chassis_roll",
+        axis="1 0 0",
+        range=f"{-TILT_RANGE} {TILT_RANGE}",
+        armature="1",
+    )
     ET.SubElement(roll, "inertial", pos="0 0 0", mass="1", diaginertia="0.01 0.01 0.01")
     chassis.set("pos", f"0 0 {-AXLE_HEIGHT}")
     chassis.attrib.pop("childclass", None)
-    pitch = ET.Element("joint", name="chassis_pitch", axis="0 1 0", range=f"{-TILT_RANGE} {TILT_RANGE}", armature="1")
+    pitch = ET.Element(
+        "joint",
+        name="chassis_pitch",
+        axis="0 1 0",
+        range=f"{-TILT_RANGE} {TILT_RANGE}",
+        armature="1",
+    )
     pitch.set("pos", f"0 0 {AXLE_HEIGHT}")
     chassis.insert(0, pitch)
     roll.append(chassis)

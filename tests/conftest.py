@@ -23,7 +23,9 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(20261213)
 
 
-def random_configurations(robot: cjik.Robot, rng: np.random.Generator, n: int, margin: float = 0.05):
+def random_configurations(
+    robot: cjik.Robot, rng: np.random.Generator, n: int, margin: float = 0.05
+):
     """n configurations inside the joint ranges (flipper angle away from 0 and 90 deg)."""
     qs = []
     for _ in range(n):

@@ -5,10 +5,10 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
+from conftest import random_configurations
 
 import cjik
 from cjik.solvers import Status
-from conftest import random_configurations
 
 
 def mujoco_lateral_speed(robot, constraint, q, qdot):
@@ -98,7 +98,9 @@ def test_drift_feedback_decays_exponentially(name, robot):
             # forward Euler of ċ = -k c, to first order in the small offset
             expected = c0 * (1 - k * dt) ** step
             assert np.allclose(c.error(q), expected, atol=1e-2 * np.linalg.norm(c0))
-            assert np.linalg.norm(c.error(q)) == pytest.approx(np.linalg.norm(c0) * np.exp(-k * t), rel=0.01)
+            assert np.linalg.norm(c.error(q)) == pytest.approx(
+                np.linalg.norm(c0) * np.exp(-k * t), rel=0.01
+            )
 
 
 def test_limits_report_scale_clip(robot):
@@ -117,7 +119,9 @@ def test_limits_report_scale_clip(robot):
     c.reset()
     sd = cjik.make_solver("cj", robot, c, on_limit="scale").solve(q, fast, 0.025)
     assert sd.status is Status.LIMITED and sd.bound_violation <= 1e-12
-    assert sd.constraint_residual <= 1e-12 and sd.discrete_residual <= 1e-7  # scaled: Newton is approximate
+    assert (
+        sd.constraint_residual <= 1e-12 and sd.discrete_residual <= 1e-7
+    )  # scaled: Newton is approximate
     c.reset()
     cl = cjik.make_solver("cj", robot, c, on_limit="clip").solve(q, fast, 0.025)
     assert cl.bound_violation <= 1e-12

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import random_configurations
 
 import cjik
 from cjik.constraint import null_space
-from conftest import random_configurations
 
 
 def test_paper_lambda_and_null_basis(robot):
@@ -16,7 +16,14 @@ def test_paper_lambda_and_null_basis(robot):
     c = cjik.InsertionConstraint(robot, "spherical_wrist_1_link", [0, 0, -la], "xy")
     eq14 = np.array([[1, 0, 0, 0, -la, 0], [0, 1, 0, la, 0, 0]])
     eq15 = np.array(
-        [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, -1 / la, 0, 0], [1 / la, 0, 0, 0], [0, 0, 0, 1]]
+        [
+            [1, 0, 0, 0],
+            [0, 1, 0, 0],
+            [0, 0, 1, 0],
+            [0, -1 / la, 0, 0],
+            [1 / la, 0, 0, 0],
+            [0, 0, 0, 1],
+        ]
     )
     assert np.allclose(c.H, [[1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0]])  # eq. 13
     assert np.allclose(c.Lambda, eq14, atol=1e-15)
@@ -40,7 +47,14 @@ def test_lambda_null_basis_in_general(robot, rng):
 
 def test_joint_split_from_tree(robot):
     c = cjik.InsertionConstraint(robot)  # paper default: spherical_wrist_1_link
-    assert c.joint_names_before == ("flipper_height", "joint_1", "joint_2", "joint_3", "joint_4", "joint_5")
+    assert c.joint_names_before == (
+        "flipper_height",
+        "joint_1",
+        "joint_2",
+        "joint_3",
+        "joint_4",
+        "joint_5",
+    )
     assert c.m == 6 and list(c.joints_after) == [6, 7]
     f = cjik.InsertionConstraint(robot, "forearm_link", [0, -0.1, 0])
     assert f.m == 5 and f.joint_names_before[-1] == "joint_4"
@@ -57,11 +71,14 @@ def _fd(fun, q, eps=1e-6):
 
 def test_A_matches_finite_differences_of_the_insertion_point(robot, rng):
     """Rows of A = lateral velocity of F_r in F_r axes = R_rᵀ ∂p_r/∂q (selected by H)."""
-    for body, point in [("spherical_wrist_1_link", [0, 0, -0.05]), ("forearm_link", [0.01, -0.1, 0.02])]:
+    for body, point in [
+        ("spherical_wrist_1_link", [0, 0, -0.05]),
+        ("forearm_link", [0.01, -0.1, 0.02]),
+    ]:
         c = cjik.InsertionConstraint(robot, body, point, "xyz")
         for q in random_configurations(robot, rng, 20):
             R = c.pose(q).rotation
-            fd = R.T @ _fd(lambda x: c.pose(x).translation, q)
+            fd = R.T @ _fd(lambda x, c=c: c.pose(x).translation, q)
             assert np.allclose(c.jacobian(q), fd, atol=1e-8)
 
 
@@ -69,7 +86,7 @@ def test_rotational_rows_match_finite_differences(robot, rng):
     c = cjik.InsertionConstraint(robot, axes=("rx", "ry", "rz"))
     for q in random_configurations(robot, rng, 10):
         R0 = c.pose(q).rotation
-        fd = _fd(lambda x: pin.log3(R0.T @ c.pose(x).rotation), q)
+        fd = _fd(lambda x, R0=R0: pin.log3(R0.T @ c.pose(x).rotation), q)
         assert np.allclose(c.jacobian(q), fd, atol=1e-8)
 
 

@@ -108,7 +108,9 @@ def test_fixed_body_rejected(tmp_path):
 
 def test_missing_speed_limit_is_a_model_error(tmp_path):
     path = tmp_path / "no_limit.xml"
-    path.write_text(TWO_LINK.replace('<custom><numeric name="velocity_limit:hinge" data="1.0"/></custom>', ""))
+    path.write_text(
+        TWO_LINK.replace('<custom><numeric name="velocity_limit:hinge" data="1.0"/></custom>', "")
+    )
     with pytest.raises(cjik.ModelError, match="speed limit for joint 'hinge'"):
         cjik.Robot(path, "end_effector")
 
@@ -135,7 +137,13 @@ def test_flipper_angle_out_of_range(robot):
 
 
 def test_every_error_is_a_cjik_error():
-    for exc in (InvalidInputError, UnknownNameError, SolverNotFound, ConstraintDefinitionError, FlipperRangeError):
+    for exc in (
+        InvalidInputError,
+        UnknownNameError,
+        SolverNotFound,
+        ConstraintDefinitionError,
+        FlipperRangeError,
+    ):
         assert issubclass(exc, CjikError)
 
 

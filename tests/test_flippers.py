@@ -32,7 +32,9 @@ def test_rates_match_finite_difference():
 def test_height_speed_bound_is_45_deg_per_s_at_current_angle():
     f = Flipper(length=0.3)
     h = f.height(math.radians(45))
-    assert f.height_rate_bound(h) == pytest.approx(0.3 * math.sin(math.radians(45)) * math.radians(45))
+    assert f.height_rate_bound(h) == pytest.approx(
+        0.3 * math.sin(math.radians(45)) * math.radians(45)
+    )
     assert f.height_rate_bound(f.height(math.radians(90))) == pytest.approx(0.3 * math.radians(45))
 
 

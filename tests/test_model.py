@@ -8,14 +8,21 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import random_configurations
 
 import cjik
-from conftest import random_configurations
 
 
 def test_joint_order_and_names(robot):
     assert robot.joint_names == (
-        "flipper_height", "joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6", "joint_7",
+        "flipper_height",
+        "joint_1",
+        "joint_2",
+        "joint_3",
+        "joint_4",
+        "joint_5",
+        "joint_6",
+        "joint_7",
     )
     assert robot.nv == robot.nq == 8
     m = robot.mj_model
@@ -106,7 +113,12 @@ def test_10dof_file_is_generated_from_the_8dof_one():
 
 def test_10dof_extends_the_8dof_chain():
     r8, r10 = cjik.load_robot("rosi_gen3"), cjik.load_robot("rosi_gen3_10dof")
-    assert r10.joint_names == (r8.joint_names[0], "chassis_roll", "chassis_pitch", *r8.joint_names[1:])
+    assert r10.joint_names == (
+        r8.joint_names[0],
+        "chassis_roll",
+        "chassis_pitch",
+        *r8.joint_names[1:],
+    )
     q10 = np.insert(r8.q_home, 1, [0.0, 0.0])
     assert np.allclose(r10.q_home, q10)
     assert np.allclose(r10.ee_pose(q10).homogeneous, r8.ee_pose(r8.q_home).homogeneous, atol=1e-12)

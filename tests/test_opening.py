@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import random_configurations
 
 import cjik
 from cjik.opening import OpeningConstraint, default_segment
 from cjik.solvers import Status
-from conftest import random_configurations
 
 
 def _fd(fun, q, eps=1e-6):
@@ -31,7 +31,7 @@ def test_jacobian_is_derivative_of_the_lateral_offset(robot, rng):
         # an opening near the link, at a depth different from F_r's default point
         c.engage(q, opening=oMr.translation + oMr.rotation @ np.array([0.003, -0.002, 0.04]))
         assert c.problem(q) is None
-        assert np.allclose(c.jacobian(q), _fd(lambda x: c.error(x), q), atol=1e-7)
+        assert np.allclose(c.jacobian(q), _fd(c.error, q), atol=1e-7)
 
 
 def test_point_slides_to_the_closest_point(robot):

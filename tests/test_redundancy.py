@@ -100,7 +100,9 @@ def _paper_sine_margin(robot, q0, solver_name, **options):
 def test_redundancy_keeps_joints_away_from_limits(robot, robot10, name):
     """Paper's task from TIGHT_START: 8 DOF use the flipper range to < 10 %; 10 DOF keep >= 10 %."""
     eight = _paper_sine_margin(robot, TIGHT_START, name)
-    ten = _paper_sine_margin(robot10, np.insert(TIGHT_START, 1, [0.0, 0.0]), name, secondary=JointLimitAvoidance(1.0))
+    ten = _paper_sine_margin(
+        robot10, np.insert(TIGHT_START, 1, [0.0, 0.0]), name, secondary=JointLimitAvoidance(1.0)
+    )
     assert eight < 0.10
     assert ten >= 0.10
 
@@ -120,7 +122,9 @@ def test_r4_on_the_wrist_loses_the_lateral_translations(robot10):
 def test_r4_earlier_in_the_chain_with_position_and_pointing(robot10, rng):
     """r = 4 on half_arm_2_link: J_r keeps rank 6; the 5-D task position+pointing is tracked
     exactly and the roll about the tool axis is left free."""
-    c = cjik.InsertionConstraint(robot10, "half_arm_2_link", [0, 0, -0.1], axes=("x", "y", "rx", "ry"))
+    c = cjik.InsertionConstraint(
+        robot10, "half_arm_2_link", [0, 0, -0.1], axes=("x", "y", "rx", "ry")
+    )
     assert task_space(robot10, c, robot10.q_home).rank == 6
     for name in ("cj", "qp"):
         c.reset()

@@ -37,7 +37,9 @@ def available_solvers() -> tuple[str, ...]:
     return tuple(_REGISTRY)
 
 
-def make_solver(name: str, robot: Robot, constraint: InsertionConstraint, **options: object) -> Solver:
+def make_solver(
+    name: str, robot: Robot, constraint: InsertionConstraint, **options: object
+) -> Solver:
     """Build the solver registered as ``name`` with its options."""
     try:
         factory = _REGISTRY[name]

@@ -149,6 +149,8 @@ class Solver(ABC):
             matrix in world axes.
         secondary: secondary objective(s) (:mod:`cjik.objectives`) for the redundancy
             left by the task and the constraint; none by default.
+        fast: use the solver's fast path (:mod:`cjik.solvers.fast`) where it applies; it
+            gives the readable path's numbers and hands every other case back to it.
     """
 
     name = "solver"
@@ -165,6 +167,7 @@ class Solver(ABC):
         discrete_tol: float = 1e-10,
         task: str | npt.ArrayLike = "full",
         secondary: Objective | Sequence[Objective] | None = None,
+        fast: bool = True,
     ) -> None:
         if not isinstance(robot, Robot):
             raise InvalidInputError(f"robot must be a cjik.Robot, got {type(robot).__name__}")
@@ -181,7 +184,9 @@ class Solver(ABC):
         if not isinstance(discrete, bool):
             raise InvalidInputError(f"discrete must be True or False, got {discrete!r}")
         if not isinstance(discrete_iterations, int) or discrete_iterations < 1:
-            raise InvalidInputError(f"discrete_iterations must be an int >= 1, got {discrete_iterations!r}")
+            raise InvalidInputError(
+                f"discrete_iterations must be an int >= 1, got {discrete_iterations!r}"
+            )
         self.discrete = discrete
         self.discrete_iterations = discrete_iterations
         self.discrete_tol = as_positive(discrete_tol, "discrete_tol")
@@ -193,6 +198,10 @@ class Solver(ABC):
         self.secondary = tuple(secondary)
         if not all(isinstance(o, Objective) for o in self.secondary):
             raise InvalidInputError("secondary must be cjik.objectives.Objective instance(s)")
+        if not isinstance(fast, bool):
+            raise InvalidInputError(f"fast must be True or False, got {fast!r}")
+        self.fast = fast
+        self._fast = None  # a solver's fast path object (cjik.solvers.fast), if it has one
         self.data = robot.model.createData()
         self._next_data = robot.model.createData()  # kinematics at the predicted q⁺
 
@@ -224,6 +233,10 @@ class Solver(ABC):
     # -- template --------------------------------------------------------------
     def solve(self, q: npt.ArrayLike, twist: npt.ArrayLike, dt: float) -> Solution:
         """Joint speeds for the end-effector twist ū (6,) at q, for a step of dt [s]."""
+        if self._fast is not None:
+            solution = self._fast.solve(q, twist, dt)
+            if solution is not None:
+                return solution
         t0 = time.perf_counter()
         step = self.prepare(q, twist, dt)
         t1 = time.perf_counter()
@@ -261,8 +274,19 @@ class Solver(ABC):
         if self.secondary:
             qdot0 = sum(o.velocity(robot, q) for o in self.secondary)
         return Step(
-            q, twist, dt, data, J_e, A, target, lower, upper, problem, error,
-            self._selection(data), qdot0,
+            q,
+            twist,
+            dt,
+            data,
+            J_e,
+            A,
+            target,
+            lower,
+            upper,
+            problem,
+            error,
+            self._selection(data),
+            qdot0,
         )
 
     def _correct_discrete(self, step: Step, solution: Solution) -> Solution:

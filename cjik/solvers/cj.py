@@ -42,6 +42,7 @@ from ..exceptions import InvalidInputError
 from ..linalg import damped_least_squares
 from ..robot import Robot
 from .base import Solution, Solver, Status, Step
+from .fast import FastCJ, eligible
 
 VARIANTS = ("nullspace", "paper")
 LIMIT_MODES = ("report", "scale", "clip")
@@ -86,12 +87,16 @@ class ConstrainedJacobianSolver(Solver):
         if variant not in VARIANTS:
             raise InvalidInputError(f"unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")
         if on_limit not in LIMIT_MODES:
-            raise InvalidInputError(f"unknown on_limit {on_limit!r}; valid: {', '.join(LIMIT_MODES)}")
+            raise InvalidInputError(
+                f"unknown on_limit {on_limit!r}; valid: {', '.join(LIMIT_MODES)}"
+            )
         self.variant = variant
         self.on_limit = on_limit
         self.singular_threshold = float(singular_threshold)
         self.max_damping = float(max_damping)
         self.name = "cj" if variant == "nullspace" else "cj-paper"
+        if self.fast and variant == "nullspace" and eligible(self):
+            self._fast = FastCJ(self)
 
     def _split_parameterisation(self, step: Step) -> tuple[np.ndarray, np.ndarray] | str:
         """(particular θ̇_1a with A θ̇ = b, basis of θ̇_1a that keeps A θ̇ = 0), or a reason."""
@@ -160,7 +165,9 @@ class ConstrainedJacobianSolver(Solver):
             if self.on_limit == "scale":
                 s = largest_feasible_scale(base, homogeneous, step.lower, step.upper)
                 if s == 0.0 and not (np.all(base <= step.upper) and np.all(base >= step.lower)):
-                    qdot = qdot * largest_feasible_scale(np.zeros_like(qdot), qdot, step.lower, step.upper)
+                    qdot = qdot * largest_feasible_scale(
+                        np.zeros_like(qdot), qdot, step.lower, step.upper
+                    )
                 else:
                     qdot = base + s * homogeneous
                 status, message = Status.LIMITED, f"speeds scaled by {s:.4g} to meet the bounds"
@@ -175,4 +182,6 @@ class ConstrainedJacobianSolver(Solver):
                     f"joint {self.robot.joint_names[worst]} speed {qdot[worst]:.4g} leaves "
                     f"[{step.lower[worst]:.4g}, {step.upper[worst]:.4g}] (law ignores limits)"
                 )
-        return self._solution(step, qdot, status, rank=ls.rank, sigma_min=ls.sigma_min, message=message)
+        return self._solution(
+            step, qdot, status, rank=ls.rank, sigma_min=ls.sigma_min, message=message
+        )

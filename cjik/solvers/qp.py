@@ -59,6 +59,7 @@ from ..limits import active_bounds
 from ..robot import Robot
 from ..validation import as_positive, as_vector
 from .base import Solution, Solver, Status, Step
+from .fast import FastQP, eligible
 
 SINGULAR_RTOL = 1e-9  #: A is singular when σ_min(A) < SINGULAR_RTOL · max(1, σ_max(A))
 TRACKING_TOL = 1e-6  #: twist tracked when |J_e θ̇ − ū| ≤ TRACKING_TOL · max(1, |ū|)
@@ -130,6 +131,8 @@ class QPSolver(Solver):
         self._sqrt_w = np.sqrt(self.weights)
         self._daqp: daqp.Model | None = None  # the warm-started workspace of the direct path
         self._check_settings()
+        if self.fast and self.direct and eligible(self):
+            self._fast = FastQP(self)
 
     # -- setup -----------------------------------------------------------------------
     def _check_settings(self) -> None:

@@ -1,0 +1,411 @@
+"""Task files: one TOML file describes a closed-loop experiment (format in the README).
+
+:func:`load_task` reads and validates every entry and raises :class:`cjik.TaskFileError`
+with a one-line message ``<file>: <key>: <problem>`` for a missing file, a file that is
+not TOML, an unknown key, a wrong type or a bad value. :meth:`Task.build` turns a task
+into a ready :class:`cjik.sim.ClosedLoop` (robot, constraint, scene, solver, pose law).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+from .constraint import InsertionConstraint
+from .control import PoseLaw
+from .exceptions import CjikError, TaskFileError
+from .opening import OpeningConstraint
+from .robot import Robot, data_dir, load_robot
+from .scene import ConveyorSpec, build_scene
+from .sim import ClosedLoop, SimOptions
+from .solvers import available_solvers, make_solver
+from .trajectories import TRAJECTORIES, Trajectory
+
+_NUMBER = (int, float)
+INSERTION_KINDS = ("point", "opening")
+_VECTOR = "list of numbers"
+
+
+def _typename(value: object) -> str:
+    return {
+        bool: "boolean",
+        int: "integer",
+        float: "number",
+        str: "string",
+        list: "array",
+        dict: "table",
+    }.get(type(value), type(value).__name__)
+
+
+class _Reader:
+    """Checks one table of the file and reports problems as ``file: key: problem``."""
+
+    def __init__(self, path: Path, table: dict[str, Any], prefix: str) -> None:
+        self.path, self.table, self.prefix = path, table, prefix
+        self.seen: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.prefix}.{name}" if self.prefix else name
+
+    def fail(self, name: str, problem: str) -> TaskFileError:
+        return TaskFileError(f"{self.path}: {self.key(name)}: {problem}")
+
+    def get(self, name: str, kind: str, default: Any = dataclasses.MISSING) -> Any:
+        """The value of ``name`` checked against ``kind`` (a key of :data:`_KINDS`), or
+        ``default`` when absent (no default: required). Numbers come back as floats."""
+        self.seen.add(name)
+        if name not in self.table:
+            if default is dataclasses.MISSING:
+                raise self.fail(name, "missing (required)")
+            return default
+        value = self.table[name]
+        accepts, want = _KINDS[kind]
+        if not accepts(value):
+            raise self.fail(name, f"must be {want}, got {_typename(value)} {value!r}")
+        if _is_number(value) and kind != "int":
+            value = float(value)
+        elif isinstance(value, list):
+            value = [float(x) for x in value]
+        numbers = value if isinstance(value, list) else [value] if isinstance(value, float) else []
+        if not all(math.isfinite(x) for x in numbers):
+            raise self.fail(name, f"must be finite, got {value!r}")
+        return value
+
+    def positive(
+        self, name: str, default: Any = dataclasses.MISSING, allow_zero: bool = False
+    ) -> Any:
+        value = self.get(name, "number", default)
+        if name in self.table and (value < 0 or (value == 0 and not allow_zero)):
+            raise self.fail(name, f"must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
+        return value
+
+    def done(self) -> None:
+        unknown = sorted(set(self.table) - self.seen)
+        if unknown:
+            valid = ", ".join(sorted(self.seen))
+            raise self.fail(unknown[0], f"unknown key (valid keys here: {valid})")
+
+    def sub(self, name: str, required: bool = False) -> _Reader:
+        table = self.get(name, "table", dataclasses.MISSING if required else {})
+        return _Reader(self.path, table, self.key(name))
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, _NUMBER) and not isinstance(value, bool)
+
+
+def _is_vector(value: object) -> bool:
+    return isinstance(value, list) and len(value) > 0 and all(_is_number(x) for x in value)
+
+
+#: The value kinds of a task file: (accepts, what the message says is wanted).
+_KINDS = {
+    "number": (_is_number, "a number"),
+    "int": (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
+    "bool": (lambda v: isinstance(v, bool), "true or false"),
+    "string": (lambda v: isinstance(v, str), "a string"),
+    "table": (lambda v: isinstance(v, dict), "a table"),
+    "vector3": (lambda v: _is_vector(v) and len(v) == 3, "a list of 3 numbers"),
+    "number_or_vector": (lambda v: _is_number(v) or _is_vector(v), f"a number or a {_VECTOR}"),
+    "string_or_vector": (lambda v: isinstance(v, str) or _is_vector(v), f"a string or a {_VECTOR}"),
+}
+
+
+@dataclass(frozen=True)
+class Task:
+    """A validated task file.
+
+    Attributes:
+        path: the file; name: its name (default: the file's stem); description: free text.
+        robot: a shipped robot name or an MJCF path; start: keyframe name or joint values.
+        kind: "point" (:class:`cjik.InsertionConstraint`, the paper's material point F_r)
+            or "opening" (:class:`cjik.OpeningConstraint`, the link's point closest to
+            the opening's centre: a sliding F_r).
+        body, point, axes: the inserted link, F_r in its frame at t = 0 (it places the
+            opening), the constrained axes.
+        trajectory: a trajectory record (:mod:`cjik.trajectories`).
+        solver: default solver name; drift_gain: k [1/s] for every solver;
+        solver_options: extra keyword options per solver name.
+        kp, ko: pose-law gains [1/s] (eq. 21-22).
+        rate: control rate [Hz]; duration: run length [s].
+        sim: :class:`cjik.sim.SimOptions`; conveyor: :class:`cjik.scene.ConveyorSpec`.
+    """
+
+    path: Path
+    name: str
+    description: str
+    robot: str
+    start: str | tuple[float, ...]
+    kind: str
+    body: str
+    point: tuple[float, float, float]
+    axes: str
+    trajectory: Trajectory
+    solver: str
+    drift_gain: float
+    solver_options: dict[str, dict[str, Any]]
+    kp: float | tuple[float, ...]
+    ko: float | tuple[float, ...]
+    rate: float
+    duration: float
+    sim: SimOptions
+    conveyor: ConveyorSpec = field(default_factory=ConveyorSpec)
+
+    def options_for(self, solver: str) -> dict[str, Any]:
+        """Keyword options of ``solver``: drift_gain plus its [solver.options.<name>] table."""
+        return {"drift_gain": self.drift_gain, **self.solver_options.get(solver, {})}
+
+    def build(
+        self,
+        solver: str | None = None,
+        *,
+        duration: float | None = None,
+        mode: str | None = None,
+    ) -> ClosedLoop:
+        """The closed loop of this task (``solver``, ``duration``, ``mode`` override the file's).
+
+        Raises:
+            TaskFileError: an entry the loader could not check alone is rejected by the
+                robot, the constraint, the scene or the solver (unknown body, bad option).
+        """
+        name = self.solver if solver is None else solver
+        try:
+            robot = load_robot(self.robot)
+        except CjikError as exc:
+            raise TaskFileError(f"{self.path}: robot.name: {exc}") from exc
+        q0 = self._start(robot)
+        try:
+            # the material point F_r places the opening at t = 0; "opening" then slides
+            constraint = InsertionConstraint(robot, self.body, self.point, self.axes)
+            scene = build_scene(robot, q0, constraint, self.conveyor)
+            if self.kind == "opening":
+                constraint = OpeningConstraint(
+                    robot, self.body, centre=scene.opening_centre, axes=self.axes
+                )
+        except CjikError as exc:
+            raise TaskFileError(f"{self.path}: insertion: {exc}") from exc
+        try:
+            solver_obj = make_solver(name, robot, constraint, **self.options_for(name))
+        except CjikError as exc:
+            raise TaskFileError(f"{self.path}: solver: {exc}") from exc
+        options = self.sim if mode is None else dataclasses.replace(self.sim, mode=mode)
+        return ClosedLoop(
+            robot,
+            scene,
+            solver_obj,
+            self.trajectory,
+            PoseLaw(self.kp, self.ko),
+            rate=self.rate,
+            duration=self.duration if duration is None else duration,
+            options=options,
+            q0=q0,
+            task=self.name,
+        )
+
+    def _start(self, robot: Robot) -> np.ndarray:
+        if isinstance(self.start, str):
+            m = robot.mj_model
+            for i in range(m.nkey):
+                if m.key(i).name == self.start:
+                    return robot.check_q(m.key(i).qpos)
+            keys = [m.key(i).name for i in range(m.nkey)]
+            raise TaskFileError(
+                f"{self.path}: robot.start: no keyframe {self.start!r} in {robot.mjcf_path.name} "
+                f"(keyframes: {', '.join(keys) or 'none'})"
+            )
+        if len(self.start) != robot.nv:
+            raise TaskFileError(
+                f"{self.path}: robot.start: needs {robot.nv} joint values, got {len(self.start)}"
+            )
+        return robot.check_q(self.start)
+
+
+def shipped_tasks() -> list[str]:
+    """Names of the task files shipped in ``tasks/``."""
+    return sorted(p.stem for p in data_dir("tasks").glob("*.toml"))
+
+
+def resolve_task(name_or_path: str | Path) -> Path:
+    """The file of a task given by path, or by the name of a shipped task."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    shipped = data_dir("tasks") / f"{name_or_path}.toml"
+    if not path.suffix and shipped.is_file():
+        return shipped
+    raise TaskFileError(
+        f"{path}: task file not found (shipped tasks: {', '.join(shipped_tasks())})"
+    )
+
+
+def load_task(name_or_path: str | Path) -> Task:
+    """Read and validate a task file (a path, or the name of a shipped task)."""
+    path = resolve_task(name_or_path)
+    try:
+        with path.open("rb") as f:
+            doc = tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise TaskFileError(f"{path}: not a valid TOML file: {exc}") from None
+    except OSError as exc:
+        raise TaskFileError(f"{path}: cannot read: {exc.strerror}") from None
+    top = _Reader(path, doc, "")
+    name = top.get("name", "string", path.stem)
+    description = top.get("description", "string", "")
+
+    r = top.sub("robot")
+    robot = r.get("name", "string", "rosi_gen3")
+    if robot.endswith(".xml"):
+        robot = str((path.parent / robot).resolve())
+    start = r.get("start", "string_or_vector", "home")
+    r.done()
+
+    ins = top.sub("insertion")
+    kind = ins.get("kind", "string", "point")
+    if kind not in INSERTION_KINDS:
+        raise ins.fail("kind", f"must be one of {', '.join(INSERTION_KINDS)}, got {kind!r}")
+    body = ins.get("body", "string", "spherical_wrist_1_link")
+    point = tuple(ins.get("point", "vector3", [0.0, 0.0, -0.05]))
+    axes_value = ins.get("axes", "string", "xy")
+    ins.done()
+
+    trajectory = _trajectory(top.sub("trajectory", required=True))
+
+    s = top.sub("solver")
+    solver = s.get("name", "string", "cj")
+    _check_solver(s, "name", solver)
+    drift_gain = s.positive("drift_gain", 10.0, allow_zero=True)
+    opts = s.sub("options")
+    solver_options: dict[str, dict[str, Any]] = {}
+    for sname in list(opts.table):
+        sub = opts.get(sname, "table")
+        _check_solver(opts, sname, sname)
+        for key, value in sub.items():
+            if isinstance(value, (dict, list)) and not _is_vector(value):
+                problem = f"must be a number, string, boolean or a {_VECTOR}"
+                raise TaskFileError(f"{path}: {opts.key(sname)}.{key}: {problem}")
+        solver_options[sname] = dict(sub)
+    opts.done()
+    s.done()
+
+    g = top.sub("gains")
+    kp = _gain(g, "kp")
+    ko = _gain(g, "ko")
+    g.done()
+
+    c = top.sub("control")
+    rate = c.positive("rate", 40.0)
+    duration = c.positive("duration", 40.0)
+    c.done()
+
+    sim_reader = top.sub("sim")
+    lim = top.sub("limits")
+    noise = sim_reader.get("noise", "number_or_vector", 0.0)
+    sim_kwargs = dict(
+        mode=sim_reader.get("mode", "string", "physics"),
+        noise=tuple(noise) if isinstance(noise, list) else noise,
+        delay=sim_reader.get("delay", "int", 0),
+        lag=sim_reader.positive("lag", 0.0, allow_zero=True),
+        seed=sim_reader.get("seed", "int", 0),
+        saturate=lim.get("saturate", "bool", True),
+    )
+    sim_reader.done()
+    lim.done()
+    sim = _construct(path, "sim", SimOptions, sim_kwargs)
+
+    sc = top.sub("scene")
+    conveyor_kwargs = {}
+    for f in dataclasses.fields(ConveyorSpec):
+        value_kind = "int" if f.type in (int, "int") else "number"
+        if f.name in sc.table:
+            conveyor_kwargs[f.name] = sc.get(f.name, value_kind)
+        else:
+            sc.seen.add(f.name)
+    sc.done()
+    conveyor = _construct(path, "scene", ConveyorSpec, conveyor_kwargs)
+    top.done()
+
+    return Task(
+        path=path,
+        name=name,
+        description=description,
+        robot=robot,
+        start=start if isinstance(start, str) else tuple(start),
+        kind=kind,
+        body=body,
+        point=point,
+        axes=axes_value,
+        trajectory=trajectory,
+        solver=solver,
+        drift_gain=drift_gain,
+        solver_options=solver_options,
+        kp=kp,
+        ko=ko,
+        rate=rate,
+        duration=duration,
+        sim=sim,
+        conveyor=conveyor,
+    )
+
+
+def _check_solver(reader: _Reader, key: str, name: str) -> None:
+    if name not in available_solvers():
+        raise reader.fail(
+            key, f"unknown solver {name!r}; valid names: {', '.join(available_solvers())}"
+        )
+
+
+def _gain(reader: _Reader, name: str) -> float | tuple[float, ...]:
+    value = reader.get(name, "number_or_vector", 2.0)
+    values = value if isinstance(value, list) else [value]
+    if isinstance(value, list) and len(value) != 3:
+        raise reader.fail(name, f"must be a number or a list of 3 numbers, got {value!r}")
+    if any(v < 0 for v in values):
+        raise reader.fail(name, f"must be >= 0, got {value!r}")
+    return tuple(value) if isinstance(value, list) else value
+
+
+def _trajectory(reader: _Reader) -> Trajectory:
+    kind = reader.get("type", "string")
+    if kind not in TRAJECTORIES:
+        raise reader.fail(
+            "type", f"unknown trajectory type {kind!r}; valid: {', '.join(TRAJECTORIES)}"
+        )
+    cls = TRAJECTORIES[kind]
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        annotation = str(f.type)
+        kind_of = (
+            "string" if annotation == "str" else "vector3" if "tuple" in annotation else "number"
+        )
+        if f.name in reader.table or required:
+            value = reader.get(f.name, kind_of)
+            if kind_of == "vector3":
+                value = tuple(value)
+            if f.name == "file":
+                value = str((reader.path.parent / value).resolve())
+            kwargs[f.name] = value
+        else:
+            reader.seen.add(f.name)
+    reader.done()
+    return _construct(reader.path, "trajectory", cls, kwargs)
+
+
+def _construct(path: Path, key: str, cls: type, kwargs: dict[str, Any]) -> Any:
+    try:
+        return cls(**kwargs)
+    except CjikError as exc:
+        raise TaskFileError(f"{path}: {key}: {exc}") from None

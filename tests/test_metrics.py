@@ -1,0 +1,215 @@
+"""Metrics from MuJoCo's state against hand-computed cases (cjik.metrics)."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+import pytest
+
+import cjik
+from cjik import metrics
+from cjik.scene import build_scene
+from cjik.sim import RunLog
+
+
+def Rz(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def Ry(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def test_zyz_euler_round_trip(rng):
+    for _ in range(200):
+        a, g = rng.uniform(-math.pi, math.pi, 2)
+        b = rng.uniform(0.01, math.pi - 0.01)
+        angles = metrics.zyz_euler(Rz(a) @ Ry(b) @ Rz(g))
+        assert np.allclose(angles, [a, b, g], atol=1e-9)
+
+
+def test_zyz_euler_singular_cases():
+    assert np.allclose(metrics.zyz_euler(Rz(0.3)), [0.0, 0.0, 0.3])
+    R = Rz(0.2) @ Ry(math.pi) @ Rz(0.5)
+    alpha, beta, gamma = metrics.zyz_euler(R)
+    assert alpha == 0.0 and beta == pytest.approx(math.pi)
+    assert np.allclose(Rz(alpha) @ Ry(beta) @ Rz(gamma), R, atol=1e-12)
+
+
+def test_zyz_of_the_error_itself_is_singular_at_identity():
+    """Why Fig. 7 is read as ZYZ(R_d) − ZYZ(R): ZYZ(RᵀR_d) of a tiny error is not small."""
+    tiny = pin.exp3(np.array([1e-5, 0.0, 0.0]))  # 0.00057° about x
+    assert abs(metrics.zyz_euler(tiny)[0]) == pytest.approx(math.pi / 2, abs=1e-6)
+    R = Rz(0.4) @ Ry(1.2) @ Rz(-0.7)  # away from β = 0, as at home (β ≈ 87°)
+    diff = metrics.wrap_angle(metrics.zyz_euler(R @ tiny) - metrics.zyz_euler(R))
+    assert np.max(np.abs(diff)) < 3e-5
+
+
+def test_wrap_angle():
+    assert np.allclose(
+        metrics.wrap_angle([0.0, math.pi, -math.pi, 3 * math.pi / 2, 2 * math.pi + 0.1]),
+        [0.0, math.pi, math.pi, -math.pi / 2, 0.1],
+    )
+
+
+@pytest.fixture(scope="module")
+def scene(robot):
+    return build_scene(robot, robot.q_home, cjik.InsertionConstraint(robot))
+
+
+def _log(robot, scene, q, qdot, p_des, R_des, t, qdot_cmd=None, opening=None) -> RunLog:
+    n = len(t)
+    flipper = robot.flipper
+    return RunLog(
+        t=np.asarray(t, float),
+        q=np.tile(q, (n, 1)),
+        qdot=np.tile(qdot, (n, 1)),
+        q_measured=np.tile(q, (n, 1)),
+        qdot_cmd=np.tile(qdot if qdot_cmd is None else qdot_cmd, (n, 1)),
+        qdot_drive=np.tile(qdot, (n, 1)),
+        p_des=np.asarray(p_des),
+        R_des=np.asarray(R_des),
+        twist_des=np.zeros((n, 6)),
+        twist_cmd=np.zeros((n, 6)),
+        solve_time=np.full(n, 1e-4),
+        status=np.array(["ok"] * n),
+        constraint_residual=np.zeros(n),
+        contact_steps=np.zeros(n, dtype=int),
+        scene=scene.xml,
+        joint_names=robot.joint_names,
+        ee_site=robot.ee_site,
+        insertion_body="spherical_wrist_1_link",
+        insertion_point=np.array([0.0, 0.0, -0.05]),
+        insertion_rotation=np.eye(3),
+        opening_centre=scene.opening_centre if opening is None else np.asarray(opening),
+        velocity_limits=np.array(robot.velocity_limits),
+        flipper_index=robot.flipper_index,
+        flipper_length=flipper.length,
+        flipper_speed_limit=flipper.speed_limit,
+        solver="test",
+        task="test",
+        mode="kinematic",
+        rate=40.0,
+        timestep=0.025,
+    )
+
+
+def test_pose_errors_hand_computed(robot, scene):
+    q = robot.q_home
+    X = robot.ee_pose(q)
+    offset = np.array([1e-3, -2e-3, 0.5e-3])  # [m]
+    angle = math.radians(0.02)
+    R_d = X.rotation @ pin.exp3(np.array([0.0, 0.0, angle]))  # about the end effector's z
+    log = _log(
+        robot, scene, q, np.zeros(8), [X.translation + offset] * 3, [R_d] * 3, [0.0, 1.0, 2.0]
+    )
+    s = metrics.series(log)
+    assert np.allclose(s.position_error_mm, 1e3 * offset, atol=1e-9)
+    assert np.allclose(s.orientation_angle_deg, 0.02, atol=1e-9)
+    # small rotation: ZYZ differences are first-order in it, none larger than ~the angle / sin β
+    assert np.all(np.abs(s.orientation_zyz_deg) < 0.03)
+    assert np.allclose(s.lateral_velocity_mm_s, 0.0) and np.allclose(
+        s.axis_distance_mm, 0.0, atol=1e-9
+    )
+    assert np.all(s.contacts == 0) and np.all(s.clearance_mm > 0)
+
+
+def test_insertion_point_velocity_and_axis_distance(robot, scene):
+    """Flipper height speed ḣ moves F_r by ḣ ẑ: V = R_rᵀ ẑ ḣ; joint 7 (after F_r) moves nothing."""
+    q = robot.q_home
+    c = cjik.InsertionConstraint(robot)
+    R_r = c.pose(q).rotation
+    h_dot = 0.01  # [m/s]
+    qdot = np.zeros(8)
+    qdot[robot.flipper_index] = h_dot
+    qdot[robot.joint_index("joint_7")] = 0.5
+    lateral = np.array([0.3e-3, -0.4e-3, 0.02])  # o in F_r: 0.5 mm off the axis, 2 cm along it
+    opening = c.pose(q).translation + R_r @ lateral
+    X = robot.ee_pose(q)
+    log = _log(
+        robot, scene, q, qdot, [X.translation] * 2, [X.rotation] * 2, [0.0, 3.0], opening=opening
+    )
+    s = metrics.series(log)
+    expected = 1e3 * (R_r.T @ np.array([0.0, 0.0, h_dot]))
+    assert np.allclose(s.lateral_velocity_mm_s, expected[:2], atol=1e-9)
+    assert np.allclose(s.axial_velocity_mm_s, expected[2], atol=1e-9)
+    assert np.allclose(s.axis_distance_mm, 0.5, atol=1e-9)
+    # a pure translation of the whole arm: every point of the link has the same velocity
+    assert np.allclose(s.opening_lateral_velocity_mm_s, expected[:2], atol=1e-9)
+
+
+def test_speed_use_and_flipper_command(robot, scene):
+    q = robot.q_home
+    alpha = robot.flipper.alpha(q[robot.flipper_index])
+    bound_h = robot.flipper.length * math.sin(alpha) * robot.flipper.speed_limit
+    cmd = 0.5 * np.array(robot.velocity_limits)
+    cmd[robot.flipper_index] = -1.5 * bound_h  # 150 % of the flipper's bound: α̇ = +67.5 °/s
+    X = robot.ee_pose(q)
+    log = _log(
+        robot,
+        scene,
+        q,
+        np.zeros(8),
+        [X.translation] * 2,
+        [X.rotation] * 2,
+        [0.0, 3.0],
+        qdot_cmd=cmd,
+    )
+    s = metrics.series(log)
+    use = s.speed_use[0]
+    assert use[robot.flipper_index] == pytest.approx(1.5)
+    assert np.allclose(np.delete(use, robot.flipper_index), 0.5)
+    assert s.flipper_command_deg_s[0] == pytest.approx(1.5 * 45.0)
+    summary = metrics.summarise(s, log)
+    assert summary["speed_limits"]["samples_over_limit"] == 2
+    assert summary["speed_limits"]["max_use_joint"] == "flipper_height"
+    margin = summary["range_margin"]
+    j4 = robot.joint_index("joint_4")
+    lo, hi = (x[j4] for x in robot.position_limits)
+    assert margin["min"] <= (min(q[j4] - lo, hi - q[j4]) / (hi - lo)) + 1e-12
+
+
+def test_summary_windows_and_checks(robot, scene):
+    """An error of 1 mm before 2 s and 0.1 mm after: the paper's window sees only the latter."""
+    q = robot.q_home
+    X = robot.ee_pose(q)
+    t = np.arange(0, 4.0, 0.5)
+    p_des = [X.translation + np.array([1e-3 if ti < 2.0 else 1e-4, 0.0, 0.0]) for ti in t]
+    log = _log(robot, scene, q, np.zeros(8), p_des, [X.rotation] * len(t), t)
+    m, _ = metrics.compute(log)
+    assert m["after_2s"]["position_error_mm"]["max_abs"] == pytest.approx(0.1)
+    assert m["whole_run"]["position_error_mm"]["max_abs"] == pytest.approx(1.0)
+    assert m["after_2s"]["samples"] == 4
+    assert m["checks"]["position_error_mm"]["ok"]
+    assert m["checks"]["contacts"]["ok"] and m["checks"]["axis_distance_mm"]["ok"]
+
+
+def test_contacts_counted_when_the_wrist_hits_the_plate(robot, scene):
+    """Lowering the chassis 15 cm pushes the wrist sideways into the plate's edge."""
+    q = np.array(robot.q_home)
+    q[robot.flipper_index] -= 0.15
+    X = robot.ee_pose(q)
+    log = _log(robot, scene, q, np.zeros(8), [X.translation] * 2, [X.rotation] * 2, [0.0, 1.0])
+    s = metrics.series(log)
+    assert np.all(s.contacts > 0) and np.all(s.clearance_mm < 0)
+    assert not metrics.compute(log)[0]["checks"]["contacts"]["ok"]
+
+
+def test_metrics_use_mujoco_not_pinocchio(robot, scene):
+    """The position error comes from the compiled scene's site, which matches Pinocchio to 1e-9."""
+    model = scene.model
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(3)
+    sid = model.site(robot.ee_site).id
+    for _ in range(20):
+        q = robot.random_configuration(rng, margin=0.05)
+        data.qpos[scene.qpos_index] = q
+        mujoco.mj_kinematics(model, data)
+        X = robot.ee_pose(q)
+        assert np.allclose(data.site_xpos[sid], X.translation, atol=1e-9)
+        assert np.allclose(data.site_xmat[sid].reshape(3, 3), X.rotation, atol=1e-9)
