@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .exceptions import CjikError
+from .exceptions import CjikError, InvalidInputError
 from .metrics import Series, compute
 from .plots import plot_comparison, plot_run
 from .sim import MODES, RunLog
@@ -295,10 +295,36 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rates_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rates", default="40,10", help="control rates [Hz], comma-separated")
+    p.add_argument("--solvers", default="cj,qp", help="solvers, comma-separated")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+
+
+def _rates(args: argparse.Namespace) -> int:
+    from .studies import as_records, rate_study, rate_table
+
+    try:
+        rates = tuple(float(r) for r in args.rates.split(","))
+    except ValueError:
+        raise InvalidInputError(
+            f"--rates must be numbers separated by commas, got {args.rates!r}"
+        ) from None
+    results = rate_study(rates=rates, solvers=tuple(args.solvers.split(",")))
+    print(json.dumps(as_records(results), indent=2) if args.json else rate_table(results))
+    return 0
+
+
 COMMANDS: list[Command] = [
     Command("run", "simulate a task file, write metrics/trajectory/figures", _run_arguments, _run),
     Command(
         "compare", "run every built-in solver on a task, side by side", _compare_arguments, _compare
+    ),
+    Command(
+        "rates",
+        "opening error against control rate: velocity-level vs discrete-time constraint",
+        _rates_arguments,
+        _rates,
     ),
 ]
 

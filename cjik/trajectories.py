@@ -73,7 +73,7 @@ class _Line:
     r"""Motion along a fixed direction a with a periodic profile s(φ), orientation held.
 
     .. math::  p_d(t) = p_0 + A\, s(\varphi)\, a,\qquad R_d = R_0,\qquad
-               v_d = A\,\tfrac{2\pi}{P}\, s'(\varphi)\, a,\qquad \varphi = 2\pi t / P
+               \qquad \varphi = 2\pi t / P
 
     Attributes:
         amplitude: A [m]; period: P [s]; axis: a (normalised); frame: "world" or
@@ -189,6 +189,86 @@ class Circle:
 
 
 @dataclass(frozen=True)
+class Figure8:
+    r"""A figure-eight (Lissajous 1:2) through the start position, orientation held.
+
+    .. math::  p_d(t) = p_0 + A \sin\varphi\, a_1 + \tfrac{A}{2} \sin 2\varphi\, a_2,
+               \qquad \varphi = 2\pi t / P
+
+    Attributes:
+        amplitude: A [m]; period: P [s]; axis, second_axis: a_1, a_2 (normalised);
+        frame: "world" or "insertion" (the axes in F_r's axes at t = 0).
+    """
+
+    amplitude: float
+    period: float
+    axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    second_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    frame: str = "insertion"
+
+    def __post_init__(self) -> None:
+        as_vector([self.amplitude], 1, "amplitude")
+        as_positive(self.period, "period")
+        _unit(self.axis, "axis")
+        _unit(self.second_axis, "second_axis")
+        _frame(self.frame)
+
+    def bind(self, start: pin.SE3, insertion_rotation: np.ndarray) -> Reference:
+        a1 = _direction(_unit(self.axis, "axis"), self.frame, insertion_rotation)
+        a2 = _direction(_unit(self.second_axis, "second_axis"), self.frame, insertion_rotation)
+        p0, R0, w, A = (
+            start.translation.copy(),
+            start.rotation.copy(),
+            2 * math.pi / self.period,
+            self.amplitude,
+        )
+
+        def reference(t: float) -> tuple[pin.SE3, np.ndarray]:
+            phi = w * t
+            p = p0 + A * math.sin(phi) * a1 + 0.5 * A * math.sin(2 * phi) * a2
+            v = A * w * (math.cos(phi) * a1 + math.cos(2 * phi) * a2)
+            return pin.SE3(R0, p), np.concatenate([v, np.zeros(3)])
+
+        return reference
+
+
+@dataclass(frozen=True)
+class Wobble:
+    r"""An orientation wobble about a fixed axis b, position held.
+
+    .. math::  R_d(t) = \exp(\theta_{max} \sin\varphi\,[b]_\times) R_0,\qquad
+               \omega_d = \theta_{max}\,\tfrac{2\pi}{P} \cos\varphi\; b
+
+    Attributes:
+        amplitude: θ_max [deg]; period: P [s]; axis: b; frame: "world" or "insertion".
+    """
+
+    amplitude: float
+    period: float
+    axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    frame: str = "insertion"
+
+    def __post_init__(self) -> None:
+        as_vector([self.amplitude], 1, "amplitude")
+        as_positive(self.period, "period")
+        _unit(self.axis, "axis")
+        _frame(self.frame)
+
+    def bind(self, start: pin.SE3, insertion_rotation: np.ndarray) -> Reference:
+        b = _direction(_unit(self.axis, "axis"), self.frame, insertion_rotation)
+        p0, R0, w = start.translation.copy(), start.rotation.copy(), 2 * math.pi / self.period
+        theta_max = math.radians(self.amplitude)
+
+        def reference(t: float) -> tuple[pin.SE3, np.ndarray]:
+            phi = w * t
+            R = pin.exp3(theta_max * math.sin(phi) * b) @ R0
+            omega = theta_max * w * math.cos(phi) * b
+            return pin.SE3(R, p0), np.concatenate([np.zeros(3), omega])
+
+        return reference
+
+
+@dataclass(frozen=True)
 class TwistStream:
     r"""A recorded twist stream (an operator's spacemouse), integrated to a desired pose.
 
@@ -267,5 +347,7 @@ TRAJECTORIES: dict[str, type] = {
     "sine": Sine,
     "bump": Bump,
     "circle": Circle,
+    "figure8": Figure8,
+    "wobble": Wobble,
     "twist_stream": TwistStream,
 }
