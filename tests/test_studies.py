@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from cjik.studies import FORMS, MOVES, axis_distance_run, rate_table, rate_study
+from cjik.studies import FORMS, MOVES, axis_distance_run, rate_study, rate_table
 
 
 @pytest.mark.parametrize("solver", ["cj", "qp"])
