@@ -315,10 +315,32 @@ def _rates(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--steps", type=int, default=1000, help="control steps per entry (default 1000)")
+    p.add_argument("--batch", type=int, default=10_000, help="configurations for the batch row")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from .bench import format_report, run_bench
+
+    if args.steps < 2 or args.batch < 0:
+        raise InvalidInputError("--steps must be >= 2 and --batch >= 0")
+    report = run_bench(args.steps, args.batch)
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
+    return 0
+
+
 COMMANDS: list[Command] = [
     Command("run", "simulate a task file, write metrics/trajectory/figures", _run_arguments, _run),
     Command(
         "compare", "run every built-in solver on a task, side by side", _compare_arguments, _compare
+    ),
+    Command(
+        "bench",
+        "per-step time of every solver and backend against a mink baseline, interleaved",
+        _bench_arguments,
+        _bench,
     ),
     Command(
         "rates",

@@ -61,10 +61,10 @@ def test_only_lateral_axes(robot):
         OpeningConstraint(robot, axes="xyz")
 
 
-def _deeper_and_pivot(robot, constraint, name, dt=1 / 40, duration=20.0):
+def _deeper_and_pivot(robot, constraint, name, dt=1 / 40, duration=20.0, **options):
     """EE 5 cm deeper along the link and back, while swinging 2 cm sideways: max axis distance."""
     q = robot.q_home.copy()
-    solver = cjik.make_solver(name, robot, constraint)
+    solver = cjik.make_solver(name, robot, constraint, **options)
     law = cjik.PoseLaw(2.0, 2.0)
     T0 = robot.ee_pose(q)
     frame = cjik.InsertionConstraint(robot).pose(q).rotation
@@ -79,15 +79,21 @@ def _deeper_and_pivot(robot, constraint, name, dt=1 / 40, duration=20.0):
         sol = solver.solve(q, law(robot.ee_pose(q), target, -axis * ddepth + side * dlat), dt)
         assert sol.status in (Status.OK, Status.SINGULAR), sol.message
         q = q + sol.qdot * dt
-        worst = max(worst, constraint.axis_distance(q))
+        worst = max(worst, OpeningConstraint(robot, centre=constraint.opening).axis_distance(q))
     return worst
 
 
-@pytest.mark.parametrize("name", ["cj"])
+@pytest.mark.parametrize("name", ["cj", "qp"])
 def test_sliding_point_holds_the_opening_where_the_material_point_drifts(robot, name):
+    """At the velocity level the sliding point's exact rows hold the opening; the material
+    point's rows (the velocity of F_r, 5 cm from the opening once deeper) let it drift."""
     o = cjik.InsertionConstraint(robot).pose(robot.q_home).translation
-    sliding = _deeper_and_pivot(robot, OpeningConstraint(robot, centre=o), name)
-    material_c = cjik.InsertionConstraint(robot, opening=o)
-    material = _deeper_and_pivot(robot, material_c, name)
+    velocity = {"discrete": False}
+    sliding = _deeper_and_pivot(robot, OpeningConstraint(robot, centre=o), name, **velocity)
+    material = _deeper_and_pivot(
+        robot, cjik.InsertionConstraint(robot, opening=o), name, **velocity
+    )
     assert sliding < 0.01e-3
-    assert material > 10 * sliding
+    assert material > 100 * sliding
+    # the default discrete-time form holds it with either
+    assert _deeper_and_pivot(robot, OpeningConstraint(robot, centre=o), name) < 0.01e-3

@@ -92,7 +92,7 @@ def _paper_sine_margin(robot, q0, solver_name, **options):
         q = q + sol.qdot * dt
         margin = np.minimum(q - lo, hi - q)[ranged] / (hi - lo)[ranged]
         worst = min(worst, float(margin.min()))
-        assert c.axis_distance(q) < 1e-8
+        assert c.axis_distance(q) < 1e-6  # discrete form: 50 nm per-step tolerance
     return worst
 
 

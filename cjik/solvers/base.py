@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -99,6 +99,23 @@ class Solution:
         return self.status is Status.OK
 
 
+class LazySolution(Solution):
+    """A Solution whose ``sigma_min`` is computed on first read (the fast paths: the
+    exact σ_min(J_r) costs an eigen-solve a control loop rarely reads). Give
+    ``sigma_min`` as a zero-argument callable; reading it calls it once."""
+
+    @property  # type: ignore[override]
+    def sigma_min(self) -> float:
+        value = self.__dict__["_sigma_min"]
+        if callable(value):
+            value = self.__dict__["_sigma_min"] = float(value())
+        return value
+
+    @sigma_min.setter
+    def sigma_min(self, value: float | Callable[[], float]) -> None:
+        self.__dict__["_sigma_min"] = value
+
+
 @dataclass
 class Step:
     """Everything one solve needs at q (computed once per step)."""
@@ -143,7 +160,9 @@ class Solver(ABC):
             relative to max(1, |ū|) [m/s].
         discrete: use the discrete-time form (module docstring) when drift_gain > 0.
         discrete_iterations: most Newton corrections per solve.
-        discrete_tol: predicted position-level residual that ends them [m, rad].
+        discrete_tol: predicted position-level residual that ends them [m, rad]
+            (5e-8: 50 nm, 200 times under the 0.01 mm the opening is held to; one
+            Newton step gets there from the tens of µm of a 40 Hz step).
         task: which twist components to track: one of :data:`TASKS` ("full" default;
             "position+pointing" leaves the tool's roll free), or a (k, 6) selection
             matrix in world axes.
@@ -164,7 +183,7 @@ class Solver(ABC):
         constraint_tol: float = 1e-9,
         discrete: bool = True,
         discrete_iterations: int = 3,
-        discrete_tol: float = 1e-10,
+        discrete_tol: float = 5e-8,
         task: str | npt.ArrayLike = "full",
         secondary: Objective | Sequence[Objective] | None = None,
         fast: bool = True,

@@ -30,13 +30,14 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 import pinocchio as pin
 from scipy.linalg import lapack
 
 from ..constraint import InsertionConstraint
-from .base import Solution, Status, Step
+from .base import LazySolution, Solution, Status, Step
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _LOCAL = pin.ReferenceFrame.LOCAL
@@ -62,6 +63,11 @@ def regular(S: np.ndarray) -> bool:
     times the readable path's test); False (NaN included) leaves the step to it."""
     low, high = spd_extremes(S)
     return low > 1e-16 * max(1.0, high)
+
+
+def _sigma_min(K: np.ndarray) -> float:
+    """σ_min(J_r) = 1 / σ_max(K), K = M⁻¹[:, :6] (module docstring)."""
+    return 1.0 / math.sqrt(max(float(lapack.dsyevd(K.T @ K, compute_v=0)[0][-1]), 1e-300))
 
 
 def eligible(solver) -> bool:  # type: ignore[no-untyped-def]
@@ -95,6 +101,8 @@ class Kernel:
         self.H_lin = np.array(c.H[:, :3])
         self.H_rot = np.array(c.H[:, 3:]) if np.any(c.H[:, 3:]) else None
         self.HR = self.H_lin @ c.rotation.T  # R_rᵀ(p_r − o) = R_arᵀ(p − R_aᵀ(o − p_a))
+        # the paper's case (H = eq. 13 or "x", no rotation): c is a slice of that vector
+        self.lateral = self.H_rot is None and np.array_equal(self.HR, np.eye(3)[: self.r])
         self.Ad = np.array(c.Ad_ra)
         self.placement = c.placement
         self.point = np.array(c.point)
@@ -112,17 +120,19 @@ class Kernel:
         self.M = np.empty((n, n), order="F")
         self.rhs = np.empty(n)
         self.J_e = self.M[:6]
+        self.A = self.M[6:]  # written in place by load
         self.target = self.rhs[6:]
+        self.E = np.hstack([self.H_lin, np.zeros((self.r, 3))])  # error Jacobian's H E factor
         self.newton_M = np.empty((n, n), order="F")  # [J_e; J_c(q⁺)]
         self.newton_rhs = np.zeros(n)
-        self.q = self.twist = self.A = self.error = self.lower = self.upper = None
-        self.dt = self.twist_norm = 0.0
+        self.q = self.twist = self.error = self.lower = self.upper = None
+        self.dt = 0.0
 
     def load(self, q: object, twist: object, dt: object) -> bool:
         """Compute the step; False hands it to the readable path (which validates).
 
-        Non-finite q or ū are not checked here: they make the residual NaN, and every
-        fast path accepts a result only if its residual compares ≤ its tolerance.
+        A non-finite ū is not checked here: it makes the residual NaN, and every fast path
+        accepts a result only if its residual compares ≤ its tolerance.
         """
         try:
             q = np.asarray(q, dtype=float)
@@ -132,14 +142,15 @@ class Kernel:
             return False
         if q.shape != (self.nv,) or twist.shape != (6,) or not (0.0 < dt < math.inf):
             return False
+        if not math.isfinite(float(q @ q)):
+            return False  # (ū's finiteness shows in the residual)
         c = self.constraint
         if not c.engaged:
             return False  # the first solve engages the constraint on validated input
         model, data, M, rhs = self.model, self.data, self.M, self.rhs
         pin.computeJointJacobians(model, data, q)
         M[:6] = pin.getFrameJacobian(model, data, self.ee, _LWA)
-        self.A = A = self.Lambda @ pin.getFrameJacobian(model, data, self.fa, _LOCAL)
-        M[6:] = A
+        np.matmul(self.Lambda, pin.getFrameJacobian(model, data, self.fa, _LOCAL), out=self.A)
         self.error = error = self._error(pin.updateFramePlacement(model, data, self.fa))
         rhs[:6] = twist
         np.multiply(error, -self.solver.drift_gain, out=self.target)
@@ -153,13 +164,22 @@ class Kernel:
             np.maximum((self.q_range - q) * (1.0 / dt), clip_lo), clip_hi
         )
         self.q, self.twist, self.dt = q, twist, dt
-        self.twist_norm = math.sqrt(float(twist @ twist))
         return True
+
+    @property
+    def twist_norm(self) -> float:
+        """|ū| (the residual tolerances scale with max(1, |ū|))."""
+        return math.sqrt(float(self.twist @ self.twist))
+
+    def tolerance(self, residual: float, tol: float) -> bool:
+        """residual ≤ tol · max(1, |ū|), False for NaN (|ū| computed only when needed)."""
+        return residual <= tol or residual <= tol * self.twist_norm
 
     def _error(self, oMa: pin.SE3) -> np.ndarray:
         """c = H [R_rᵀ (p_r − o); log(R_refᵀ R_r)] (InsertionConstraint.offset)."""
         c = self.constraint
-        error = self.HR @ (self.point - oMa.actInv(c.opening))
+        d = self.point - oMa.actInv(c.opening)
+        error = d[: self.r] if self.lateral else self.HR @ d
         if self.H_rot is not None:
             R = oMa.rotation @ self.placement.rotation
             error = error + self.H_rot @ pin.log3(c.reference_rotation.T @ R)
@@ -177,19 +197,22 @@ class Kernel:
     def newton_step(self, qdot: np.ndarray, goal: np.ndarray) -> tuple[float, np.ndarray | None]:
         """(predicted residual, Newton δ with J_e δ = 0 and J_c(q⁺) δ dt = −r, or None)."""
         model, data = self.model, self.next_data
-        pin.computeJointJacobians(model, data, self.q + qdot * self.dt)
+        q_next = self.q + qdot * self.dt
+        pin.forwardKinematics(model, data, q_next)
         oMa = pin.updateFramePlacement(model, data, self.fa)
         residual = self._error(oMa) - goal
         worst = max(map(abs, residual.tolist()))
         if worst <= self.solver.discrete_tol:
             return worst, None
+        pin.computeJointJacobians(model, data, q_next)
         # the exact Jacobian of c at q⁺: H [[I, [d]×], [0, J_log3]] Ad_ra J_a (error_jacobian)
         oMr = oMa * self.placement
         d = oMr.rotation.T @ (oMr.translation - self.constraint.opening)
-        E = self.H_lin @ np.hstack([np.eye(3), pin.skew(d)])
+        E = self.E  # [H_lin, H_lin [d]× + H_rot J_log3]
+        E[:, 3:] = self.H_lin @ pin.skew(d)
         if self.H_rot is not None:
             log = pin.log3(self.constraint.reference_rotation.T @ oMr.rotation)
-            E = E + self.H_rot @ np.hstack([np.zeros((3, 3)), pin.Jlog3(pin.exp3(log))])
+            E[:, 3:] += self.H_rot @ pin.Jlog3(pin.exp3(log))
         M, rhs = self.newton_M, self.newton_rhs
         M[:6] = self.J_e
         M[6:] = (E @ self.Ad) @ pin.getFrameJacobian(model, data, self.fa, _LOCAL)
@@ -216,8 +239,9 @@ class Kernel:
             if qdot is None:
                 return None
         data = self.next_data
-        pin.framesForwardKinematics(self.model, data, self.q + qdot * self.dt)
-        return qdot, max(map(abs, (self._error(data.oMf[self.fa]) - goal).tolist()))
+        pin.forwardKinematics(self.model, data, self.q + qdot * self.dt)
+        oMa = pin.updateFramePlacement(self.model, data, self.fa)
+        return qdot, max(map(abs, (self._error(oMa) - goal).tolist()))
 
     def solution(
         self, qdot: np.ndarray, times: tuple[float, float, float], **fields: object
@@ -226,12 +250,12 @@ class Kernel:
         its constraint residual is not ≤ the solver's tolerance (NaN included)."""
         residual = self.M @ qdot - self.rhs  # [J_e θ̇ − ū; A θ̇ − b]
         worst = max(map(abs, residual[6:].tolist()))
-        if not worst <= self.solver.constraint_tol * max(1.0, self.twist_norm):
+        if not self.tolerance(worst, self.solver.constraint_tol):
             return None
         t0, t1, t2 = times
         t3 = time.perf_counter()
         target = self.target.copy()
-        return Solution(
+        return LazySolution(
             qdot=qdot,
             status=Status.OK,
             constraint_velocity=residual[6:] + target,
@@ -250,26 +274,31 @@ class FastCJ:
     def __init__(self, solver) -> None:  # type: ignore[no-untyped-def]
         self.solver = solver
         self.k = Kernel(solver)
-        self.B = np.asfortranarray(np.eye(solver.robot.nv)[:, :7])  # column 0: [ū; b]
-        self.B[:, 1:] = np.eye(solver.robot.nv)[:, :6]
+        n = solver.robot.nv
+        self.B = np.asfortranarray(np.hstack([np.zeros((n, 1)), np.eye(n)]))  # [[ū; b], I]
 
     def solve(self, q: object, twist: object, dt: object) -> Solution | None:
         t0 = time.perf_counter()
         k, s = self.k, self.solver
-        if not k.load(q, twist, dt) or not regular(k.A @ k.A.T):
+        if not k.load(q, twist, dt):
             return None
         t1 = time.perf_counter()
-        B = self.B  # [[ū; b], I[:, :6]]: θ̇ and M⁻¹[:, :6] from one factorisation
+        B = self.B  # [[ū; b], I]: θ̇ and M⁻¹ from one factorisation
         B[:, 0] = k.rhs
         X, info = lapack.dgesv(k.M, B)[2:]
         if info != 0:
             return None
-        qdot, K = X[:, 0], X[:, 1:]
-        # σ_min(J_r) = 1 / ‖M⁻¹[:, :6]‖₂ (module docstring)
-        sigma_min = 1.0 / math.sqrt(max(float(lapack.dsyevd(K.T @ K, compute_v=0)[0][-1]), 1e-300))
+        qdot, inverse = X[:, 0], X[:, 1:]
+        # 1/‖M⁻¹‖_F bounds both σ_min(J_r) = 1/‖M⁻¹[:, :6]‖₂ and σ_min(A) ≥ 1/‖M⁻¹[:, 6:]‖₂
+        # from below: no damping is due and A has full rank (the readable path's test,
+        # σ_min(A) ≥ 1e-9 max(1, σ_max(A)), holds for any σ_max(A) < 2e5, i.e. any robot
+        # smaller than a few km); the exact σ_min(J_r) is computed if the Solution's is read
+        flat = inverse.ravel(order="K")
         t2 = time.perf_counter()
-        if not sigma_min >= 2.0 * s.singular_threshold or not k.inside(qdot):
-            return None  # damping near or on, or a bound left: the readable path words it
+        if not 1.0 / math.sqrt(float(flat @ flat)) >= 2.0 * s.singular_threshold:
+            return None  # damping near or on, or A near singular: the readable path decides
+        if not k.inside(qdot):
+            return None  # a bound left: the readable path words it
         discrete_residual = math.nan
         if s.discrete and s.drift_gain > 0.0:
             corrected = k.discrete(qdot, self._resolve)
@@ -277,7 +306,11 @@ class FastCJ:
                 return None
             qdot, discrete_residual = corrected
         return k.solution(
-            qdot, (t0, t1, t2), rank=6, sigma_min=sigma_min, discrete_residual=discrete_residual
+            qdot,
+            (t0, t1, t2),
+            rank=6,
+            sigma_min=partial(_sigma_min, inverse[:, :6].copy()),
+            discrete_residual=discrete_residual,
         )
 
     def _resolve(self, qdot: np.ndarray, delta: np.ndarray) -> np.ndarray | None:
