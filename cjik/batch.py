@@ -57,14 +57,31 @@ def jacobians(
     """(J_e (N, 6, nv) world-aligned, A (N, r, nv)) for the configurations qs (N, nv)."""
     model, data = robot.model, robot.model.createData()
     ee, fa = robot.ee_frame_id, constraint.frame_id
-    n = qs.shape[0]
-    J_e = np.empty((n, 6, robot.nv))
-    J_a = np.empty((n, 6, robot.nv))
-    for i in range(n):  # the one Python loop: Pinocchio per configuration
-        pin.computeJointJacobians(model, data, qs[i])
-        J_e[i] = pin.getFrameJacobian(model, data, ee, _LWA)
-        J_a[i] = pin.getFrameJacobian(model, data, fa, _LOCAL)
-    return J_e, constraint.Lambda @ J_a
+    update, frame_jacobian = pin.computeJointJacobians, pin.getFrameJacobian
+    out: list[np.ndarray] = []
+    keep = out.append
+    for q in qs:  # the one Python loop: Pinocchio per configuration
+        update(model, data, q)
+        keep(frame_jacobian(model, data, ee, _LWA))
+        keep(frame_jacobian(model, data, fa, _LOCAL))
+    both = np.array(out).reshape(qs.shape[0], 2, 6, robot.nv)
+    return both[:, 0], constraint.Lambda @ both[:, 1]
+
+
+def _small_spd(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(eigenvalues ascending (N, r), inverse (N, r, r)) of stacked SPD S; closed form for r ≤ 2."""
+    r = S.shape[1]
+    if r == 1:
+        return S[:, 0], 1.0 / S
+    if r == 2:
+        a, b, d = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
+        half_trace, det = 0.5 * (a + d), a * d - b * b
+        root = np.sqrt(np.maximum(half_trace * half_trace - det, 0.0))
+        eig = np.stack([half_trace - root, half_trace + root], axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inverse = np.stack([np.stack([d, -b], 1), np.stack([-b, a], 1)], 1) / det[:, None, None]
+        return eig, inverse
+    return np.linalg.eigvalsh(S), None  # type: ignore[return-value]
 
 
 def evaluate(
@@ -85,12 +102,16 @@ def evaluate(
     J_e, A = jacobians(robot, constraint, qs)
     At = A.transpose(0, 2, 1)
     S = A @ At  # (N, r, r)
-    s_A = np.linalg.eigvalsh(S)
+    s_A, S_inv = _small_spd(S)
     constraint_rank = np.sum(s_A > 1e-18 * np.maximum(1.0, s_A[:, -1:]), axis=1)
     regular = constraint_rank == constraint.r
-    S[~regular] = np.eye(constraint.r)  # keep the stacked inverse finite; masked below
+    if S_inv is None:
+        S[~regular] = np.eye(constraint.r)  # keep the stacked inverse finite; masked below
+        S_inv = np.linalg.inv(S)
+    else:
+        S_inv[~regular] = 0.0
     X = J_e @ At  # (N, 6, r)
-    G = J_e @ J_e.transpose(0, 2, 1) - X @ np.linalg.solve(S, X.transpose(0, 2, 1))
+    G = J_e @ J_e.transpose(0, 2, 1) - X @ S_inv @ X.transpose(0, 2, 1)
     sigma = np.sqrt(np.clip(np.linalg.eigvalsh(G), 0.0, None))[:, ::-1]
     sigma[~regular] = 0.0
     rank = np.sum(sigma > 1e-9 * np.maximum(sigma[:, :1], 1e-300), axis=1)
