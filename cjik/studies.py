@@ -56,13 +56,18 @@ def axis_distance_run(
     duration: float,
     rate: float,
     options: dict[str, object],
-    robot_name: str = "rosi_gen3",
+    kind: str = "point",
 ) -> tuple[float, tuple[str, ...]]:
-    """Kinematic closed loop from the robot's home: (max axis distance [m], statuses seen)."""
-    robot = load_robot(robot_name)
-    q0 = robot.q_home
-    constraint = InsertionConstraint(robot)
-    scene = build_scene(robot, q0, constraint, structure=False)
+    """Kinematic closed loop from the robot's home with the material insertion point
+    ("point") or the sliding one ("opening"): (the largest distance of the opening's
+    centre from the link axis at any depth [m], the statuses seen)."""
+    from .opening import OpeningConstraint
+
+    robot = load_robot("rosi_gen3")
+    material = InsertionConstraint(robot)
+    scene = build_scene(robot, robot.q_home, material, structure=False)
+    axis = OpeningConstraint(robot, centre=scene.opening_centre)  # the link's line
+    constraint = axis if kind == "opening" else material
     solver = make_solver(solver_name, robot, constraint, **options)
     loop = ClosedLoop(
         robot,
@@ -75,7 +80,7 @@ def axis_distance_run(
         options=SimOptions(mode="kinematic", saturate=False),
     )
     log = loop.run()
-    distance = max(constraint.axis_distance(q) for q in log.q)
+    distance = max(axis.axis_distance(q) for q in log.q)
     return distance, tuple(sorted(set(log.status.tolist())))
 
 
@@ -178,32 +183,8 @@ def sliding_run(
     options: dict[str, object],
     rate: float = 40.0,
 ) -> float:
-    """Kinematic loop with the material point ("point") or the sliding one ("opening"):
-    the largest distance of the opening's centre from the link axis [m]."""
-    from .opening import OpeningConstraint
-
-    robot = load_robot("rosi_gen3")
-    q0 = robot.q_home
-    material = InsertionConstraint(robot)
-    scene = build_scene(robot, q0, material, structure=False)
-    if kind == "opening":
-        constraint: InsertionConstraint = OpeningConstraint(robot, centre=scene.opening_centre)
-    else:
-        constraint = material
-    solver = make_solver(solver_name, robot, constraint, **options)
-    loop = ClosedLoop(
-        robot,
-        scene,
-        solver,
-        move,
-        PoseLaw(5.0, 5.0),
-        rate=rate,
-        duration=move.period,
-        options=SimOptions(mode="kinematic", saturate=False),
-    )
-    log = loop.run()
-    axis = OpeningConstraint(robot, centre=scene.opening_centre)  # the link's line, any depth
-    return max(axis.axis_distance(q) for q in log.q)
+    """:func:`axis_distance_run` of one sliding move: the largest axis distance [m]."""
+    return axis_distance_run(solver_name, move, move.period, rate, options, kind)[0]
 
 
 def sliding_table(solvers: tuple[str, ...] = ("cj", "qp")) -> str:
