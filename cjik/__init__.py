@@ -22,6 +22,7 @@ from .exceptions import (
     TaskFileError,
     UnknownNameError,
 )
+from .faults import Faults, Stall
 from .flippers import Flipper
 from .opening import OpeningConstraint
 from .robot import Robot, load_robot
@@ -37,6 +38,7 @@ from .solvers import (
     make_solver,
     register_solver,
 )
+from .supervisor import Supervisor, SupervisorOptions
 from .taskfile import Task, load_task
 
 __version__ = "0.1.0"
@@ -49,6 +51,7 @@ __all__ = [
     "ConstraintDefinitionError",
     "ConveyorSpec",
     "Disturbance",
+    "Faults",
     "Flipper",
     "FlipperRangeError",
     "FlipperSingularityError",
@@ -66,7 +69,10 @@ __all__ = [
     "Solver",
     "SolverError",
     "SolverNotFound",
+    "Stall",
     "Status",
+    "Supervisor",
+    "SupervisorOptions",
     "Task",
     "TaskFileError",
     "UnknownNameError",

@@ -331,6 +331,93 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stress_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("task", help="task file, or the name of a shipped task (e.g. paper_sine_x)")
+    p.add_argument(
+        "--grid", default="faults", help="stress grid file, or a shipped grid's name (faults)"
+    )
+    p.add_argument(
+        "--solvers",
+        help="solvers, comma-separated, each NAME[:key=value;...] (default: the grid's, or cj,qp)",
+    )
+    p.add_argument("--sample", type=int, help="run only N cases drawn at random from the grid")
+    p.add_argument("--seed", type=int, default=0, help="seed of --sample (default 0)")
+    p.add_argument("--duration", type=float, help="override the task's duration [s]")
+    p.add_argument("--mode", choices=MODES, help="override the simulation mode")
+    p.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    p.add_argument("--no-supervisor", action="store_true", help="run without the supervisor")
+    p.add_argument("--out", type=Path, help="output folder (default: runs/<task>/stress/)")
+    p.add_argument("--json", action="store_true", help="print the rows as JSON")
+    p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
+
+
+def _stress(args: argparse.Namespace) -> int:
+    from .stress import (
+        DEFAULT_SOLVERS,
+        load_grid,
+        markdown,
+        parse_solver,
+        run_stress,
+        sample_cases,
+        write_results,
+    )
+
+    task = load_task(args.task)
+    cases, grid_solvers = load_grid(args.grid)
+    if args.sample is not None:
+        if args.sample < 1:
+            raise InvalidInputError(f"--sample must be >= 1, got {args.sample}")
+        cases = sample_cases(cases, args.sample, args.seed)
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise InvalidInputError(f"--duration must be > 0, got {args.duration}")
+    if args.workers < 1:
+        raise InvalidInputError(f"--workers must be >= 1, got {args.workers}")
+    names = (
+        [s.strip().replace(";", ",") for s in args.solvers.split(",") if s.strip()]
+        if args.solvers
+        else list(grid_solvers or DEFAULT_SOLVERS)
+    )
+    solvers = [parse_solver(n) for n in names]
+    if not solvers:
+        raise InvalidInputError("--solvers names no solver")
+
+    def progress(done: int, total: int, r: dict[str, Any]) -> None:
+        if not args.no_progress:
+            print(
+                f"[{done}/{total}] {r['case']} × {r['solver']}: axis {r['axis_distance_mm']:.3g} mm, "
+                f"{r['verdict']}",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    rows = run_stress(
+        task.path,
+        cases,
+        solvers,
+        duration=args.duration,
+        mode=args.mode,
+        workers=args.workers,
+        supervisor=not args.no_supervisor,
+        on_result=progress,
+    )
+    out = args.out or Path("runs") / task.name / "stress"
+    meta = {
+        "task": task.name,
+        "grid": str(args.grid),
+        "mode": rows[0]["mode"],
+        "duration_s": rows[0]["duration_s"],
+        "supervisor": not args.no_supervisor,
+        "solvers": [s.label for s in solvers],
+    }
+    md, js = write_results(rows, out, meta)
+    if args.json:
+        print(dumps({**meta, "rows": rows}))
+    else:
+        print(markdown(rows), end="")
+        print(f"table: {md}; rows: {js}")
+    return 0
+
+
 COMMANDS: list[Command] = [
     Command("run", "simulate a task file, write metrics/trajectory/figures", _run_arguments, _run),
     Command(
@@ -347,6 +434,12 @@ COMMANDS: list[Command] = [
         "opening error against control rate: velocity-level vs discrete-time constraint",
         _rates_arguments,
         _rates,
+    ),
+    Command(
+        "stress",
+        "a task under a grid of faults × solvers, in parallel: table of safety metrics",
+        _stress_arguments,
+        _stress,
     ),
 ]
 

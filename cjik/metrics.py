@@ -28,7 +28,11 @@ Per sample (the control instants):
 - solve time [ms].
 
 Summaries: ``after_2s`` (t ≥ 2 s, once the loop has converged, as the paper reports)
-and ``whole_run``; ``checks`` compares them with the paper's figures and our own bar.
+and ``whole_run``; ``checks`` compares them with the paper's figures and our own bar;
+``supervisor`` says whether the supervisor (:mod:`cjik.supervisor`) stopped the arm,
+which rule fired and when, and when the first contact came (if any); ``faults`` names
+the injected faults. Samples where the controller did not solve (a non-finite reading
+the supervisor kept from the solver) have NaN desired poses; summaries skip them.
 """
 
 from __future__ import annotations
@@ -128,8 +132,11 @@ def series(log: RunLog, model: mujoco.MjModel | None = None) -> Series:
         R = data.site_xmat[site].reshape(3, 3)
         R_d = log.R_des[k]
         pos_err[k] = log.p_des[k] - p
-        zyz[k] = wrap_angle(zyz_euler(R_d) - zyz_euler(R))
-        angle[k] = rotation_angle(R, R_d)
+        if np.all(np.isfinite(R_d)):
+            zyz[k] = wrap_angle(zyz_euler(R_d) - zyz_euler(R))
+            angle[k] = rotation_angle(R, R_d)
+        else:  # no solve at this sample: no desired pose
+            zyz[k], angle[k] = np.nan, np.nan
         R_body = data.xmat[body].reshape(3, 3)
         R_r = R_body @ log.insertion_rotation
         p_r = data.xpos[body] + R_body @ log.insertion_point
@@ -232,7 +239,7 @@ def summarise(s: Series, log: RunLog, start: float = 0.0) -> dict[str, object]:
             "max_abs": _max(pos),
             "max_abs_xyz": [_max(pos[:, i]) for i in range(3)],
             "max_norm": _max(np.linalg.norm(s.position_error_mm[m], axis=1)),
-            "rms_norm": float(np.sqrt(np.mean(np.sum(s.position_error_mm[m] ** 2, axis=1)))),
+            "rms_norm": float(np.sqrt(np.nanmean(np.sum(s.position_error_mm[m] ** 2, axis=1)))),
         },
         "orientation_error_deg": {
             "max_abs_zyz": _max(np.abs(s.orientation_zyz_deg[m])),
@@ -346,5 +353,37 @@ def compute(log: RunLog, model: mujoco.MjModel | None = None) -> tuple[dict[str,
         "whole_run": whole,
         "checks": checks(after, whole),
         "paper": dict(PAPER),
+        "faults": log.faults,
+        "supervisor": supervisor_summary(log, s),
     }
     return metrics, s
+
+
+def first_contact(s: Series, log: RunLog) -> float:
+    """Time [s] of the first robot–structure contact: the first sample in contact, or
+    the start of the first control period with a physics step in contact (NaN: none)."""
+    hit = (np.asarray(s.contacts) > 0) | (np.asarray(log.contact_steps) > 0)
+    return float(s.t[np.argmax(hit)]) if np.any(hit) else float("nan")
+
+
+def supervisor_summary(log: RunLog, s: Series) -> dict[str, object]:
+    """Whether the supervisor ran and stopped the arm, which rule fired, when, and how that
+    compares with the first contact (``stop_before_contact``: None without a stop)."""
+    enabled = bool(np.size(log.supervisor)) and bool(np.any(np.asarray(log.supervisor) != ""))
+    contact = first_contact(s, log)
+    stopped = bool(log.stop_rule)
+    before = None
+    if stopped:
+        before = bool(math.isnan(contact) or log.stop_time < contact)
+    believed = np.asarray(log.believed_axis_distance)
+    return {
+        "enabled": enabled,
+        "stopped": stopped,
+        "stop_rule": log.stop_rule,
+        "stop_time_s": float(log.stop_time),
+        "warnings": sum(" warn " in e for e in log.events),
+        "events": list(log.events),
+        "first_contact_s": contact,
+        "stop_before_contact": before,
+        "believed_axis_distance_mm_max": 1e3 * _max(believed) if believed.size else float("nan"),
+    }

@@ -28,8 +28,20 @@ Disturbances plug in at three hook points (:class:`Disturbance`): ``measure`` (w
 the controller reads), ``command`` (what leaves the controller for the drives, once per
 control period) and ``actuate`` (what the drives execute, every physics step). The
 built-in ones come from :class:`SimOptions` (sensor noise, command delay, drive
-saturation, tracking lag); pass more to :class:`ClosedLoop` (dropped cycles, stalled
-joints, flipper slip...). Model error is a controller ``robot`` built from another file.
+saturation, tracking lag); pass more to :class:`ClosedLoop` (:mod:`cjik.faults`:
+dropped cycles, stalled joints, flipper slip, an opening off its believed position...).
+A fourth hook, ``opening``, gives the opening's centre the controller engages with at
+t = 0 (the scene's by default). Model error is a controller ``robot`` built from another
+file (:func:`cjik.faults.perturbed_robot`); a control rate lower than planned is
+``rate`` below ``planned_rate`` (the solver is told dt = 1/planned_rate).
+
+Safe behaviour: an optional :class:`cjik.supervisor.Supervisor` sits between the solver
+and the disturbances (solver → supervisor → delay/drops/saturation → drives). It sees
+what the controller sees (the measured q, the controller's model, the solver's
+Solution) and may replace the command with a controlled stop; its events go to the
+log (``events``, ``supervisor``, ``stop_rule``, ``stop_time``). With a supervisor, a
+non-finite measurement is not given to the solver (it would raise): the supervisor
+stops the arm instead.
 """
 
 from __future__ import annotations
@@ -38,8 +50,9 @@ import math
 import sys
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import MISSING, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
@@ -55,7 +68,11 @@ from .solvers import Solver
 from .trajectories import Reference, Trajectory
 from .validation import as_positive
 
+if TYPE_CHECKING:  # the supervisor imports this module
+    from .supervisor import Supervisor
+
 MODES = ("physics", "kinematic")
+MAX_DELAY = 10_000  #: [control periods] beyond this a command is not late but lost
 
 
 @dataclass(frozen=True)
@@ -68,7 +85,8 @@ class SimOptions:
             [rad, m for the flipper height]: a scalar or one value per joint.
         delay: whole control periods between a solve and its command reaching the drives.
         lag: time constant τ [s] of a first-order lag between the command and the speed
-            the drives execute (joint tracking lag); 0 = none.
+            the drives execute (joint tracking lag): a scalar or one value per joint;
+            0 = none (for that joint).
         saturate: the drives clip each speed command at its limit (the flipper's 45 °/s
             mapped to a height speed at the current angle), as real drives do; False:
             they follow any command (a law's excess then shows only in the commands).
@@ -78,7 +96,7 @@ class SimOptions:
     mode: str = "physics"
     noise: float | tuple[float, ...] = 0.0
     delay: int = 0
-    lag: float = 0.0
+    lag: float | tuple[float, ...] = 0.0
     saturate: bool = True
     seed: int = 0
 
@@ -90,40 +108,67 @@ class SimOptions:
             raise InvalidInputError(
                 f"noise must be finite and >= 0 (scalar or per joint), got {self.noise!r}"
             )
-        if not isinstance(self.delay, int) or isinstance(self.delay, bool) or self.delay < 0:
+        if (
+            not isinstance(self.delay, int)
+            or isinstance(self.delay, bool)
+            or not 0 <= self.delay <= MAX_DELAY
+        ):
             raise InvalidInputError(
-                f"delay must be an int >= 0 (control periods), got {self.delay!r}"
+                f"delay must be an int in [0, {MAX_DELAY}] (control periods), got {self.delay!r}"
             )
-        as_positive(self.lag, "lag", allow_zero=True)
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise InvalidInputError(f"seed must be an int >= 0, got {self.seed!r}")
+        lag = np.atleast_1d(np.asarray(self.lag, dtype=float))
+        if lag.ndim != 1 or not np.all(np.isfinite(lag)) or np.any(lag < 0):
+            raise InvalidInputError(
+                f"lag must be finite and >= 0 (scalar or per joint), got {self.lag!r}"
+            )
         if not isinstance(self.saturate, bool):
             raise InvalidInputError(f"saturate must be true or false, got {self.saturate!r}")
 
     def disturbances(self, robot: Robot) -> list[Disturbance]:
         """The built-in disturbances these options ask for, in signal order."""
         out: list[Disturbance] = []
-        noise = np.broadcast_to(np.asarray(self.noise, dtype=float), (robot.nv,))
+        noise = _per_joint(self.noise, robot, "noise")
+        lag = _per_joint(self.lag, robot, "lag")
         if np.any(noise > 0):
             out.append(SensorNoise(noise, self.seed))
         if self.delay:
             out.append(CommandDelay(self.delay))
         if self.saturate:
             out.append(Saturation(robot))
-        if self.lag > 0:
-            out.append(TrackingLag(self.lag))
+        if np.any(lag > 0):
+            out.append(TrackingLag(lag if lag.size > 1 and np.ptp(lag) > 0 else float(lag[0])))
         return out
+
+
+def _per_joint(value: float | tuple[float, ...], robot: Robot, name: str) -> np.ndarray:
+    """A scalar or per-joint setting as an (nv,) array (InvalidInputError on a wrong length)."""
+    array = np.atleast_1d(np.asarray(value, dtype=float))
+    if array.size not in (1, robot.nv):
+        raise InvalidInputError(
+            f"{name} needs 1 or {robot.nv} values (one per joint), got {array.size}"
+        )
+    return np.broadcast_to(array, (robot.nv,)).copy()
 
 
 class Disturbance:
     """A fault or imperfection of the loop; override the hooks it acts on.
 
     The loop calls, in the order the disturbances are given: ``reset`` once before the
-    run, ``measure`` on the controller's reading, ``command`` on the controller's output
+    run, ``measure`` on the controller's reading, ``opening`` once at t = 0 (the centre
+    the controller engages the constraint with), ``command`` on the controller's output
     once per control period, ``actuate`` on the drives' speed every physics step.
-    Hooks receive and return (nv,) arrays and must not modify their input.
+    Hooks receive and return arrays and must not modify their input.
     """
 
     def reset(self, loop: ClosedLoop) -> None:
         """Prepare for a run (seed generators, clear buffers)."""
+
+    def opening(self, centre: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """The opening's centre (3,) the controller believes in, given the true one and
+        its first measurement q (t = 0)."""
+        return centre
 
     def measure(self, k: int, q: np.ndarray) -> np.ndarray:
         """What the controller reads at control step k, given the true positions."""
@@ -184,18 +229,31 @@ class TrackingLag(Disturbance):
 
     .. math::  \dot\theta_{exec} \leftarrow \dot\theta_{exec}
                + (1 - e^{-\delta t/\tau})(\dot\theta_{cmd} - \dot\theta_{exec})
+
+    τ is a scalar, or one value per joint (nv,) with τ_i = 0 for a joint without lag.
     """
 
-    def __init__(self, tau: float) -> None:
-        self.tau = as_positive(tau, "lag")
+    def __init__(self, tau: float | npt.ArrayLike) -> None:
+        if np.ndim(tau) == 0:
+            self.tau: float | np.ndarray = as_positive(tau, "lag")
+        else:
+            self.tau = np.array(tau, dtype=float)
+            if not np.all(np.isfinite(self.tau)) or np.any(self.tau < 0):
+                raise InvalidInputError(f"lag must be finite and >= 0 per joint, got {tau!r}")
         self.state: np.ndarray | None = None
 
     def reset(self, loop: ClosedLoop) -> None:
         self.state = np.zeros(loop.robot.nv)
 
+    def _gain(self, dt: float) -> float | np.ndarray:
+        if isinstance(self.tau, float):
+            return 1.0 - math.exp(-dt / self.tau)
+        with np.errstate(divide="ignore"):  # τ_i = 0: gain 1, no lag on that joint
+            return np.where(self.tau > 0, -np.expm1(-dt / self.tau), 1.0)
+
     def actuate(self, dt: float, qdot: np.ndarray) -> np.ndarray:
         assert self.state is not None
-        self.state = self.state + (1.0 - math.exp(-dt / self.tau)) * (qdot - self.state)
+        self.state = self.state + self._gain(dt) * (qdot - self.state)
         return self.state
 
 
@@ -206,17 +264,29 @@ class RunLog:
 
     Arrays (joint order = ``joint_names``; world axes unless said):
         t (N,) [s]; q, qdot (N, nv): the true (MuJoCo) positions and speeds;
-        q_measured (N, nv): what the controller read; qdot_cmd (N, nv): the solver's
-        output; qdot_drive (N, nv): what reached the drives (after delay/saturation);
-        p_des (N, 3), R_des (N, 3, 3), twist_des (N, 6): the desired pose and twist;
-        twist_cmd (N, 6): the pose law's ū; solve_time (N,) [s]; status (N,) str;
+        q_measured (N, nv): what the controller read; qdot_cmd (N, nv): what the
+        controller sent (the solver's output, or the supervisor's stop ramp);
+        qdot_drive (N, nv): what reached the drives (after delay/drops/saturation);
+        p_des (N, 3), R_des (N, 3, 3), twist_des (N, 6): the desired pose and twist
+        (NaN where no solve ran); twist_cmd (N, 6): the pose law's ū; solve_time (N,)
+        [s]; status (N,) str (a :class:`cjik.Status` value, "skipped" where no solve ran);
         constraint_residual (N,): the solver's |A θ̇ − target|; contact_steps (N,):
-        physics steps with a robot–structure contact in the period after sample k.
+        physics steps with a robot–structure contact in the period after sample k;
+        qdot_solver (N, nv): the solver's own output (qdot_cmd is what the controller
+        sent: the same, unless the supervisor replaced it; NaN where no solve ran);
+        believed_axis_distance (N,) [m]: the opening's distance from the link axis as
+        the controller sees it (its measured q, its model, its believed opening);
+        supervisor (N,) str: "ok", "warn" or "stop" per sample ("" without one).
+    Supervisor: events (str per event, "t=… s (k=…) stop axis_distance: …"),
+        stop_rule ("" when it never stopped), stop_time [s] (NaN when it never stopped).
     Metadata: scene (the simulated MJCF text), ee_site, insertion_body,
         insertion_point (body frame) and insertion_rotation of F_r at t = 0 (the
         material point the paper's Fig. 8 follows), opening_centre (world),
         velocity_limits, flipper_length/flipper_speed_limit/flipper_index, solver,
-        task, mode, rate [Hz], timestep [s].
+        task, mode, rate [Hz], timestep [s]; faults (a description of the injected
+        faults, "" for none).
+
+    Fields with defaults may be missing from logs written before they existed.
     """
 
     t: np.ndarray
@@ -249,17 +319,41 @@ class RunLog:
     mode: str
     rate: float
     timestep: float
+    qdot_solver: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    believed_axis_distance: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    supervisor: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
+    events: tuple[str, ...] = ()
+    stop_rule: str = ""
+    stop_time: float = float("nan")
+    faults: str = ""
 
-    _STRINGS = ("scene", "ee_site", "insertion_body", "solver", "task", "mode")
-    _SCALARS = ("flipper_index", "flipper_length", "flipper_speed_limit", "rate", "timestep")
+    _STRINGS = (
+        "scene",
+        "ee_site",
+        "insertion_body",
+        "solver",
+        "task",
+        "mode",
+        "stop_rule",
+        "faults",
+    )
+    _SCALARS = (
+        "flipper_index",
+        "flipper_length",
+        "flipper_speed_limit",
+        "rate",
+        "timestep",
+        "stop_time",
+    )
+    _TUPLES = ("joint_names", "events")
 
     def save(self, path: str | Path) -> Path:
         """Write a compressed ``.npz`` (no pickles: strings are unicode arrays)."""
         arrays: dict[str, np.ndarray] = {}
         for name, value in vars(self).items():
-            if name == "joint_names":
+            if name in self._TUPLES:
                 arrays[name] = np.array(value, dtype=str)
-            elif name in self._STRINGS or name == "status":
+            elif name in self._STRINGS or name in ("status", "supervisor"):
                 arrays[name] = np.asarray(value, dtype=str)
             else:
                 arrays[name] = np.asarray(value)
@@ -275,15 +369,21 @@ class RunLog:
                 values = {k: npz[k] for k in npz.files}
         except (OSError, ValueError) as exc:
             raise InvalidInputError(f"cannot read run log {path}: {exc}") from exc
-        missing = [name for name in cls.__dataclass_fields__ if name not in values]
+        fields = cls.__dataclass_fields__
+        required = [
+            n for n, f in fields.items() if f.default is MISSING and f.default_factory is MISSING
+        ]
+        missing = [name for name in required if name not in values]
         if missing:
             raise InvalidInputError(f"{path} is not a cjik run log (missing {', '.join(missing)})")
         kwargs: dict[str, object] = {}
-        for name in cls.__dataclass_fields__:
+        for name in fields:
+            if name not in values:  # an older log: the field's default
+                continue
             value = values[name]
             if name in cls._STRINGS:
                 kwargs[name] = str(value)
-            elif name == "joint_names":
+            elif name in cls._TUPLES:
                 kwargs[name] = tuple(str(v) for v in value)
             elif name == "flipper_index":
                 kwargs[name] = int(value)
@@ -310,6 +410,12 @@ class ClosedLoop:
         disturbances: more disturbances, applied after the built-in ones.
         q0: start configuration (default: the robot's ``home`` keyframe).
         task: a name recorded in the log.
+        supervisor: a :class:`cjik.supervisor.Supervisor` between the solver and the
+            drives (None: the solver's output goes to the drives as is).
+        planned_rate: the rate [Hz] the controller was designed for; the solver is given
+            dt = 1/planned_rate while the loop runs at ``rate`` (a control rate lower
+            than planned; default: ``rate``).
+        faults: a description of the injected faults, recorded in the log.
     """
 
     def __init__(
@@ -326,6 +432,9 @@ class ClosedLoop:
         disturbances: Sequence[Disturbance] = (),
         q0: npt.ArrayLike | None = None,
         task: str = "",
+        supervisor: Supervisor | None = None,
+        planned_rate: float | None = None,
+        faults: str = "",
     ) -> None:
         self.robot = robot
         self.scene = scene
@@ -350,6 +459,12 @@ class ClosedLoop:
         self.period = self.substeps * self.timestep
         self.samples = int(math.floor(self.duration / self.period + 1e-9)) + 1
         self.disturbances = [*self.options.disturbances(robot), *disturbances]
+        self.supervisor = supervisor
+        self.planned_rate = (
+            1.0 / self.period if planned_rate is None else as_positive(planned_rate, "planned_rate")
+        )
+        self.solver_dt = 1.0 / self.planned_rate  # what the controller believes T is
+        self.faults = str(faults)
         self._pos_act, self._vel_act = self._servos(model)
 
     def _servos(self, model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
@@ -379,51 +494,73 @@ class ClosedLoop:
             d.reset(self)
         c = self.constraint
         c.reset()
+        supervisor = self.supervisor
+        if supervisor is not None:
+            supervisor.reset(self)
 
         n, nv = self.samples, robot.nv
         log = {
             name: np.zeros((n, nv))
-            for name in ("q", "qdot", "q_measured", "qdot_cmd", "qdot_drive")
+            for name in ("q", "qdot", "q_measured", "qdot_cmd", "qdot_drive", "qdot_solver")
         }
         log.update(
-            p_des=np.zeros((n, 3)), R_des=np.zeros((n, 3, 3)), twist_des=np.zeros((n, 6)),
-            twist_cmd=np.zeros((n, 6)), solve_time=np.zeros(n), constraint_residual=np.zeros(n),
-            contact_steps=np.zeros(n, dtype=int),
+            p_des=np.full((n, 3), np.nan), R_des=np.full((n, 3, 3), np.nan),
+            twist_des=np.full((n, 6), np.nan), twist_cmd=np.full((n, 6), np.nan),
+            solve_time=np.zeros(n), constraint_residual=np.full(n, np.nan),
+            contact_steps=np.zeros(n, dtype=int), believed_axis_distance=np.full(n, np.nan),
         )  # fmt: skip
         status = np.empty(n, dtype=object)
+        state = np.full(n, "", dtype=object)
         reference: Reference | None = None
         point0, rotation0 = c.point.copy(), c.rotation.copy()
 
         with _progress(n, progress, f"{self.task or 'run'} [{self.solver.name}]") as bar:
             for k in range(n):
+                t = k * self.period
                 q_true = data.qpos[idx].copy()
                 q_meas = q_true
                 for d in self.disturbances:
                     q_meas = d.measure(k, q_meas)
-                if reference is None:  # t = 0: bind the trajectory to the measured start pose
-                    c.engage(q_meas, opening=scene.opening_centre)
+                # with a supervisor a non-finite reading goes to it, not to the solver
+                usable = supervisor is None or bool(np.all(np.isfinite(q_meas)))
+                sol = None
+                if usable and reference is None:  # t = 0: bind to the measured start pose
+                    reference = self._engage(q_meas)
                     point0, rotation0 = c.point.copy(), c.rotation.copy()  # F_r at t = 0
-                    reference = self.trajectory.bind(robot.ee_pose(q_meas), c.pose(q_meas).rotation)
-                target, twist_des = reference(k * self.period)
-                u = self.law(robot.ee_pose(q_meas), target, twist_des[:3], twist_des[3:])
-                sol = self.solver.solve(q_meas, u, self.period)
-                drive = sol.qdot
+                if usable and reference is not None:
+                    target, twist_des = reference(t)
+                    u = self.law(robot.ee_pose(q_meas), target, twist_des[:3], twist_des[3:])
+                    sol = self.solver.solve(q_meas, u, self.solver_dt)
+                    log["believed_axis_distance"][k] = c.axis_distance(q_meas)
+                    values = dict(
+                        p_des=target.translation, R_des=target.rotation, twist_des=twist_des,
+                        twist_cmd=u, solve_time=sol.solve_time, qdot_solver=sol.qdot,
+                        constraint_residual=sol.constraint_residual,
+                    )  # fmt: skip
+                    for name, value in values.items():
+                        log[name][k] = value
+                else:
+                    log["qdot_solver"][k] = np.nan
+                status[k] = "skipped" if sol is None else sol.status.value
+                if supervisor is None:
+                    assert sol is not None
+                    cmd = sol.qdot
+                else:
+                    cmd, state[k] = supervisor.step(
+                        k, t, q_meas, log["believed_axis_distance"][k], sol
+                    )
+                drive = cmd
                 for d in self.disturbances:
                     drive = d.command(k, drive, q_true)
-                values = dict(
-                    q=q_true, qdot=data.qvel[idx], q_measured=q_meas, qdot_cmd=sol.qdot,
-                    qdot_drive=drive, p_des=target.translation, R_des=target.rotation,
-                    twist_des=twist_des, twist_cmd=u, solve_time=sol.solve_time,
-                    constraint_residual=sol.constraint_residual,
-                )  # fmt: skip
-                for name, value in values.items():
-                    log[name][k] = value
-                status[k] = sol.status.value
+                log["q"][k], log["qdot"][k], log["q_measured"][k] = q_true, data.qvel[idx], q_meas
+                log["qdot_cmd"][k], log["qdot_drive"][k] = cmd, drive
                 if k < n - 1:  # the last sample is logged, its command not executed
                     log["contact_steps"][k] = self._advance(data, idx, drive, q_ref)
                 bar.update(1)
 
         flipper = robot.flipper
+        events = () if supervisor is None else tuple(str(e) for e in supervisor.events)
+        stop = None if supervisor is None else supervisor.stop_event
         return RunLog(
             t=np.arange(n) * self.period,
             status=status.astype(str),
@@ -443,8 +580,25 @@ class ClosedLoop:
             mode=self.options.mode,
             rate=1.0 / self.period,
             timestep=self.timestep if self.options.mode == "physics" else self.period,
+            supervisor=state.astype(str),
+            events=events,
+            stop_rule="" if stop is None else stop.rule,
+            stop_time=float("nan") if stop is None else stop.t,
+            faults=self.faults,
             **log,
         )
+
+    def _engage(self, q: np.ndarray) -> Reference:
+        """Engage the constraint at the first measurement q and bind the trajectory to it.
+
+        The opening's centre is the scene's, as the ``opening`` hooks make the controller
+        believe it (an opening error, a registration on a perturbed model).
+        """
+        opening = np.array(self.scene.opening_centre)
+        for d in self.disturbances:
+            opening = d.opening(opening, q)
+        self.constraint.engage(q, opening=opening)
+        return self.trajectory.bind(self.robot.ee_pose(q), self.constraint.pose(q).rotation)
 
     def _advance(
         self, data: mujoco.MjData, idx: np.ndarray, drive: np.ndarray, q_ref: np.ndarray

@@ -3,7 +3,8 @@
 :func:`load_task` reads and validates every entry and raises :class:`cjik.TaskFileError`
 with a one-line message ``<file>: <key>: <problem>`` for a missing file, a file that is
 not TOML, an unknown key, a wrong type or a bad value. :meth:`Task.build` turns a task
-into a ready :class:`cjik.sim.ClosedLoop` (robot, constraint, scene, solver, pose law).
+into a ready :class:`cjik.sim.ClosedLoop` (robot, constraint, scene, solver, pose law,
+and the faults and supervisor of the ``[faults]`` and ``[supervisor]`` tables).
 """
 
 from __future__ import annotations
@@ -25,11 +26,13 @@ else:  # pragma: no cover - Python 3.10
 from .constraint import InsertionConstraint
 from .control import PoseLaw
 from .exceptions import CjikError, TaskFileError
+from .faults import Faults, Stall, describe_sim
 from .opening import OpeningConstraint
 from .robot import Robot, data_dir, load_robot
 from .scene import ConveyorSpec, build_scene
 from .sim import ClosedLoop, SimOptions
 from .solvers import available_solvers, make_solver
+from .supervisor import Supervisor, SupervisorOptions
 from .trajectories import TRAJECTORIES, Trajectory
 
 _NUMBER = (int, float)
@@ -73,12 +76,15 @@ class _Reader:
         accepts, want = _KINDS[kind]
         if not accepts(value):
             raise self.fail(name, f"must be {want}, got {_typename(value)} {value!r}")
-        if _is_number(value) and kind != "int":
-            value = float(value)
-        elif isinstance(value, list):
-            value = [float(x) for x in value]
+        try:
+            if _is_number(value) and kind != "int":
+                value = float(value)
+            elif isinstance(value, list) and kind != "string_list":
+                value = [float(x) for x in value]
+        except OverflowError:  # an integer beyond any float
+            raise self.fail(name, f"must be finite, got {value!r}") from None
         numbers = value if isinstance(value, list) else [value] if isinstance(value, float) else []
-        if not all(math.isfinite(x) for x in numbers):
+        if kind != "string_list" and not all(math.isfinite(x) for x in numbers):
             raise self.fail(name, f"must be finite, got {value!r}")
         return value
 
@@ -119,6 +125,10 @@ _KINDS = {
     "vector3": (lambda v: _is_vector(v) and len(v) == 3, "a list of 3 numbers"),
     "number_or_vector": (lambda v: _is_number(v) or _is_vector(v), f"a number or a {_VECTOR}"),
     "string_or_vector": (lambda v: isinstance(v, str) or _is_vector(v), f"a string or a {_VECTOR}"),
+    "string_list": (
+        lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
+        "a list of strings",
+    ),
 }
 
 
@@ -140,6 +150,9 @@ class Task:
         kp, ko: pose-law gains [1/s] (eq. 21-22).
         rate: control rate [Hz]; duration: run length [s].
         sim: :class:`cjik.sim.SimOptions`; conveyor: :class:`cjik.scene.ConveyorSpec`.
+        faults: :class:`cjik.faults.Faults` (``[faults]``: none by default).
+        supervisor: :class:`cjik.supervisor.SupervisorOptions` (``[supervisor]``), or
+            None: no supervisor.
     """
 
     path: Path
@@ -161,6 +174,8 @@ class Task:
     duration: float
     sim: SimOptions
     conveyor: ConveyorSpec = field(default_factory=ConveyorSpec)
+    faults: Faults = field(default_factory=Faults)
+    supervisor: SupervisorOptions | None = None
 
     def options_for(self, solver: str) -> dict[str, Any]:
         """Keyword options of ``solver``: drift_gain plus its [solver.options.<name>] table."""
@@ -172,46 +187,96 @@ class Task:
         *,
         duration: float | None = None,
         mode: str | None = None,
+        sim: SimOptions | None = None,
+        faults: Faults | None = None,
+        supervisor: SupervisorOptions | bool | None = None,
+        solver_options: dict[str, Any] | None = None,
     ) -> ClosedLoop:
-        """The closed loop of this task (``solver``, ``duration``, ``mode`` override the file's).
+        """The closed loop of this task; the arguments override the file's settings.
+
+        Args:
+            solver: solver name; duration [s]; mode: "physics" or "kinematic".
+            sim: :class:`SimOptions` instead of the file's (``mode`` still applies).
+            faults: :class:`Faults` instead of the file's.
+            supervisor: options, True (the file's, or the defaults), False (none) or
+                None (as the file says).
+            solver_options: extra keyword options of the solver (over the file's).
+
+        With model error the scene keeps the true robot and the controller (constraint,
+        solver, loop) gets the perturbed one (:meth:`Faults.controller_robot`).
 
         Raises:
             TaskFileError: an entry the loader could not check alone is rejected by the
-                robot, the constraint, the scene or the solver (unknown body, bad option).
+                robot, the constraint, the scene, the solver or the loop (unknown body,
+                bad option, a stalled joint that does not exist...).
         """
         name = self.solver if solver is None else solver
+        faults = self.faults if faults is None else faults
         try:
             robot = load_robot(self.robot)
         except CjikError as exc:
-            raise TaskFileError(f"{self.path}: robot.name: {exc}") from exc
+            raise TaskFileError(f"{self.path}: robot.name: {_one_line(exc)}") from exc
         q0 = self._start(robot)
+        try:
+            controller = faults.controller_robot(robot)
+        except CjikError as exc:
+            raise TaskFileError(f"{self.path}: faults: {_one_line(exc)}") from exc
         try:
             # the material point F_r places the opening at t = 0; "opening" then slides
             constraint = InsertionConstraint(robot, self.body, self.point, self.axes)
             scene = build_scene(robot, q0, constraint, self.conveyor)
             if self.kind == "opening":
                 constraint = OpeningConstraint(
-                    robot, self.body, centre=scene.opening_centre, axes=self.axes
+                    controller, self.body, centre=scene.opening_centre, axes=self.axes
                 )
+            elif controller is not robot:
+                constraint = InsertionConstraint(controller, self.body, self.point, self.axes)
         except CjikError as exc:
-            raise TaskFileError(f"{self.path}: insertion: {exc}") from exc
+            raise TaskFileError(f"{self.path}: insertion: {_one_line(exc)}") from exc
+        options = {**self.options_for(name), **(solver_options or {})}
         try:
-            solver_obj = make_solver(name, robot, constraint, **self.options_for(name))
+            solver_obj = make_solver(name, controller, constraint, **options)
         except CjikError as exc:
-            raise TaskFileError(f"{self.path}: solver: {exc}") from exc
-        options = self.sim if mode is None else dataclasses.replace(self.sim, mode=mode)
-        return ClosedLoop(
-            robot,
-            scene,
-            solver_obj,
-            self.trajectory,
-            PoseLaw(self.kp, self.ko),
-            rate=self.rate,
-            duration=self.duration if duration is None else duration,
-            options=options,
-            q0=q0,
-            task=self.name,
+            raise TaskFileError(f"{self.path}: solver: {_one_line(exc)}") from exc
+        sim = self.sim if sim is None else sim
+        options_sim = sim if mode is None else dataclasses.replace(sim, mode=mode)
+        chosen = self._supervisor_options(supervisor)
+        try:
+            disturbances = faults.disturbances(controller, scene.plate_axes)
+        except CjikError as exc:
+            raise TaskFileError(f"{self.path}: faults: {_one_line(exc)}") from exc
+        described = ", ".join(
+            x for x in (describe_sim(sim.noise, sim.delay, sim.lag), faults.describe()) if x
         )
+        try:
+            return ClosedLoop(
+                controller,
+                scene,
+                solver_obj,
+                self.trajectory,
+                PoseLaw(self.kp, self.ko),
+                rate=self.rate if faults.rate is None else faults.rate,
+                planned_rate=self.rate,
+                duration=self.duration if duration is None else duration,
+                options=options_sim,
+                disturbances=disturbances,
+                q0=q0,
+                task=self.name,
+                supervisor=None if chosen is None else Supervisor(chosen),
+                faults=described,
+            )
+        except CjikError as exc:
+            raise TaskFileError(f"{self.path}: {_one_line(exc)}") from exc
+
+    def _supervisor_options(
+        self, supervisor: SupervisorOptions | bool | None
+    ) -> SupervisorOptions | None:
+        """The supervisor's options for :meth:`build`'s ``supervisor`` argument."""
+        if supervisor is None:
+            return self.supervisor
+        if supervisor is True:
+            return self.supervisor or SupervisorOptions()
+        return supervisor or None
 
     def _start(self, robot: Robot) -> np.ndarray:
         if isinstance(self.start, str):
@@ -257,6 +322,10 @@ def load_task(name_or_path: str | Path) -> Task:
             doc = tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
         raise TaskFileError(f"{path}: not a valid TOML file: {exc}") from None
+    except UnicodeDecodeError as exc:  # tomllib decodes the bytes itself
+        raise TaskFileError(
+            f"{path}: not a valid TOML file: not UTF-8 text ({exc.reason})"
+        ) from None
     except OSError as exc:
         raise TaskFileError(f"{path}: cannot read: {exc.strerror}") from None
     top = _Reader(path, doc, "")
@@ -310,18 +379,21 @@ def load_task(name_or_path: str | Path) -> Task:
 
     sim_reader = top.sub("sim")
     lim = top.sub("limits")
-    noise = sim_reader.get("noise", "number_or_vector", 0.0)
     sim_kwargs = dict(
         mode=sim_reader.get("mode", "string", "physics"),
-        noise=tuple(noise) if isinstance(noise, list) else noise,
-        delay=sim_reader.get("delay", "int", 0),
-        lag=sim_reader.positive("lag", 0.0, allow_zero=True),
-        seed=sim_reader.get("seed", "int", 0),
+        **read_sim_faults(sim_reader),
+        seed=_seed(sim_reader),
         saturate=lim.get("saturate", "bool", True),
     )
     sim_reader.done()
     lim.done()
     sim = _construct(path, "sim", SimOptions, sim_kwargs)
+    faults = read_faults(top.sub("faults"), seed=sim.seed)
+    supervisor = None
+    if "supervisor" in doc:
+        supervisor = _supervisor(top)
+    else:
+        top.seen.add("supervisor")
 
     sc = top.sub("scene")
     conveyor_kwargs = {}
@@ -329,6 +401,9 @@ def load_task(name_or_path: str | Path) -> Task:
         value_kind = "int" if f.type in (int, "int") else "number"
         if f.name in sc.table:
             conveyor_kwargs[f.name] = sc.get(f.name, value_kind)
+            largest = _CONVEYOR_MAX.get(f.name)
+            if largest is not None and conveyor_kwargs[f.name] > largest:
+                raise sc.fail(f.name, f"must be <= {largest}, got {conveyor_kwargs[f.name]!r}")
         else:
             sc.seen.add(f.name)
     sc.done()
@@ -355,7 +430,20 @@ def load_task(name_or_path: str | Path) -> Task:
         duration=duration,
         sim=sim,
         conveyor=conveyor,
+        faults=faults,
+        supervisor=supervisor,
     )
+
+
+def _seed(reader: _Reader) -> int:
+    seed = reader.get("seed", "int", 0)
+    if not 0 <= seed < 2**63:
+        raise reader.fail("seed", f"must be an integer in [0, 2^63), got {seed!r}")
+    return seed
+
+
+#: Upper bounds of the structure's counts: beyond them MuJoCo would build millions of geoms.
+_CONVEYOR_MAX = {"hole_sides": 360, "rollers": 100}
 
 
 def _check_solver(reader: _Reader, key: str, name: str) -> None:
@@ -404,8 +492,97 @@ def _trajectory(reader: _Reader) -> Trajectory:
     return _construct(reader.path, "trajectory", cls, kwargs)
 
 
+def _one_line(exc: Exception) -> str:
+    """The message of ``exc`` on one line (MuJoCo's compiler errors span several)."""
+    return "; ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+
+
 def _construct(path: Path, key: str, cls: type, kwargs: dict[str, Any]) -> Any:
     try:
         return cls(**kwargs)
     except CjikError as exc:
-        raise TaskFileError(f"{path}: {key}: {exc}") from None
+        raise TaskFileError(f"{path}: {key}: {_one_line(exc)}") from None
+
+
+# -- faults and the supervisor ------------------------------------------------------------
+def read_sim_faults(reader: _Reader) -> dict[str, Any]:
+    """The fault keys of ``[sim]`` (noise, delay, lag) as SimOptions keyword arguments.
+
+    noise: σ [rad, m] (number or per joint), delay: whole control periods (int),
+    lag: τ [s] (number or per joint). Absent keys are absent from the result.
+    """
+    out: dict[str, Any] = {}
+    for name in ("noise", "lag"):
+        if name in reader.table:
+            value = reader.get(name, "number_or_vector")
+            values = value if isinstance(value, list) else [value]
+            if any(v < 0 for v in values):
+                raise reader.fail(name, f"must be >= 0, got {value!r}")
+            out[name] = tuple(value) if isinstance(value, list) else value
+        else:
+            reader.seen.add(name)
+    if "delay" in reader.table:
+        delay = reader.get("delay", "int")
+        if delay < 0:
+            raise reader.fail("delay", f"must be >= 0 (control periods), got {delay!r}")
+        out["delay"] = delay
+    else:
+        reader.seen.add("delay")
+    return out
+
+
+#: Keys of ``[faults]``: (value kind, default); ``stall`` is a sub-table.
+_FAULT_KEYS: dict[str, tuple[str, Any]] = {
+    "drop": ("number", 0.0),
+    "slip": ("number", 0.0),
+    "slip_observed": ("bool", False),
+    "link_scale": ("number", 1.0),
+    "flipper_scale": ("number", 1.0),
+    "opening_error": ("vector3", [0.0, 0.0, 0.0]),
+    "opening_frame": ("string", "world"),
+    "rate": ("number", None),
+}
+
+
+def read_faults(reader: _Reader, seed: int = 0, done: bool = True) -> Faults:
+    """A ``[faults]`` table (keys: :data:`_FAULT_KEYS` and ``[faults.stall]``) as Faults.
+
+    ``done=False`` leaves unknown keys to the caller (a table that also holds others).
+    """
+    kwargs: dict[str, Any] = {"seed": seed}
+    for name, (kind, default) in _FAULT_KEYS.items():
+        value = reader.get(name, kind, default)
+        if kind == "number" and value is not None and value < 0:
+            raise reader.fail(name, f"must be >= 0, got {value!r}")
+        kwargs[name] = tuple(value) if isinstance(value, list) else value
+    if "stall" in reader.table:
+        st = reader.sub("stall")
+        stall_kwargs = dict(
+            joint=st.get("joint", "string"),
+            time=st.positive("time", 0.0, allow_zero=True),
+            fraction=st.positive("fraction", 0.0, allow_zero=True),
+        )
+        st.done()
+        kwargs["stall"] = _construct(reader.path, st.prefix, Stall, stall_kwargs)
+    else:
+        reader.seen.add("stall")
+    if done:
+        reader.done()
+    return _construct(reader.path, reader.prefix, Faults, kwargs)
+
+
+def _supervisor(top: _Reader) -> SupervisorOptions | None:
+    """``[supervisor]``: enabled (default true), stop_distance, warn_distance [m],
+    stop_time [s], stop_on (statuses); None when enabled = false."""
+    r = top.sub("supervisor")
+    enabled = r.get("enabled", "bool", True)
+    defaults = SupervisorOptions()
+    kwargs: dict[str, Any] = dict(
+        stop_distance=r.positive("stop_distance", defaults.stop_distance),
+        warn_distance=r.positive("warn_distance", defaults.warn_distance),
+        stop_time=r.positive("stop_time", defaults.stop_time, allow_zero=True),
+        stop_on=tuple(r.get("stop_on", "string_list", list(defaults.stop_on))),
+    )
+    r.done()
+    options = _construct(r.path, "supervisor", SupervisorOptions, kwargs)
+    return options if enabled else None

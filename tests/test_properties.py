@@ -1,0 +1,339 @@
+"""Property tests (hypothesis): the solvers' promises and the task-file loader's errors.
+
+Random configurations (joint range ends included), commands, insertion points, axis
+subsets, opening offsets, drift gains and step lengths (hence position and flipper
+speed bounds) → every solver returns finite speeds and a clear status; the QP always
+meets its bounds, and meets the constraint whenever it can be met (decided
+independently with an LP) and says INFEASIBLE when it cannot. Randomly corrupted task
+files → only cjik's one-line errors.
+
+CI profile: derandomised (a fixed seed per test), bounded examples, no deadline and
+no example database, so the run is repeatable and takes seconds.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, example, given, settings
+from hypothesis import strategies as st
+from scipy.optimize import linprog
+
+import cjik
+from cjik.limits import step_bounds
+from cjik.solvers import Status
+from cjik.taskfile import load_task
+
+CI = settings(
+    max_examples=300,
+    derandomize=True,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+)
+
+ROBOT = cjik.load_robot("rosi_gen3")
+BODIES = (
+    "shoulder_link",
+    "half_arm_1_link",
+    "half_arm_2_link",
+    "forearm_link",
+    "spherical_wrist_1_link",
+    "spherical_wrist_2_link",
+    "bracelet_link",
+)
+AXES = ("x", "y", "z", "rx", "ry", "rz")
+SOLVERS = (
+    ("cj", {}),
+    ("cj", {"on_limit": "scale"}),
+    ("cj", {"on_limit": "clip"}),
+    ("cj-paper", {}),
+    ("qp", {}),
+)
+SANE_STATUSES = set(Status)
+#: A solver issue pinned by test_qp_does_not_call_a_feasible_problem_infeasible: set to
+#: False once it is fixed (the property below then checks those cases too).
+KNOWN_DAQP_FALSE_INFEASIBLE = True
+
+
+def _finite(lo: float, hi: float) -> tuple[float, float]:
+    return (lo if math.isfinite(lo) else -math.pi, hi if math.isfinite(hi) else math.pi)
+
+
+@st.composite
+def configurations(draw: st.DrawFn) -> np.ndarray:
+    """q inside the joint ranges, with the range ends themselves drawn often."""
+    lower, upper = ROBOT.position_limits
+    q = []
+    for low, high in zip(lower, upper, strict=True):
+        lo, hi = _finite(float(low), float(high))
+        q.append(draw(st.one_of(st.sampled_from([lo, hi]), st.floats(lo, hi, allow_nan=False))))
+    return np.array(q)
+
+
+vectors6 = st.lists(st.floats(-0.3, 0.3, allow_nan=False), min_size=6, max_size=6).map(np.array)
+offsets = st.lists(st.floats(-0.01, 0.01, allow_nan=False), min_size=3, max_size=3).map(np.array)
+points = st.lists(st.floats(-0.15, 0.15, allow_nan=False), min_size=3, max_size=3)
+axes_subsets = st.lists(st.sampled_from(AXES), min_size=1, max_size=6, unique=True).map(tuple)
+
+
+@st.composite
+def problems(draw: st.DrawFn) -> dict:
+    """One solve: q, ū, dt, the insertion constraint (engaged off-centre) and a gain."""
+    return {
+        "q": draw(configurations()),
+        "twist": draw(vectors6),
+        "dt": draw(st.floats(1e-3, 0.1)),
+        "body": draw(st.sampled_from(BODIES)),
+        "point": draw(points),
+        "axes": draw(axes_subsets),
+        "offset": draw(offsets),
+        "gain": draw(st.one_of(st.just(0.0), st.floats(0.0, 50.0))),
+    }
+
+
+def _constraint(p: dict) -> cjik.InsertionConstraint:
+    c = cjik.InsertionConstraint(ROBOT, p["body"], p["point"], p["axes"])
+    c.engage(p["q"], opening=c.pose(p["q"]).translation + p["offset"])
+    return c
+
+
+def _tol(bound: np.ndarray) -> np.ndarray:
+    return 1e-9 * np.maximum(1.0, np.abs(bound))
+
+
+def _feasible(A: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray, margin: float):
+    """Whether A x = b has a solution with lower + margin <= x <= upper - margin (an LP)."""
+    lo, hi = lower + margin, upper - margin
+    if np.any(lo > hi):
+        return False
+    result = linprog(
+        np.zeros(A.shape[1]), A_eq=A, b_eq=b, bounds=list(zip(lo, hi, strict=True)), method="highs"
+    )
+    return result.status == 0
+
+
+@CI
+@given(p=problems(), which=st.sampled_from(range(len(SOLVERS))))
+def test_every_solver_returns_finite_speeds_and_a_clear_status(p, which):
+    name, options = SOLVERS[which]
+    c = _constraint(p)
+    solver = cjik.make_solver(name, ROBOT, c, drift_gain=p["gain"], **options)
+    sol = solver.solve(p["q"], p["twist"], p["dt"])
+    assert sol.qdot.shape == (ROBOT.nv,) and np.all(np.isfinite(sol.qdot))
+    assert sol.status in SANE_STATUSES
+    assert np.isfinite(sol.constraint_residual)
+    if sol.status is not Status.OK:
+        assert sol.message, f"{name} {options}: status {sol.status} without a message"
+    lower, upper = step_bounds(ROBOT, p["q"], p["dt"])
+    inside = np.all(sol.qdot <= upper + _tol(upper)) and np.all(sol.qdot >= lower - _tol(lower))
+    # the reported residual is the true one, and OK means everything was kept
+    A = c.jacobian(p["q"])
+    assert np.max(np.abs(A @ sol.qdot - sol.constraint_target), initial=0.0) == pytest.approx(
+        sol.constraint_residual, abs=1e-12
+    )
+    tol = solver.constraint_tol * max(1.0, float(np.linalg.norm(p["twist"])))
+    if sol.status in (Status.OK, Status.LIMITED):
+        assert sol.constraint_residual <= tol
+    if sol.status is Status.OK:
+        assert inside
+    if sol.status in (Status.INFEASIBLE, Status.FAILED):
+        assert not np.any(sol.qdot)  # the safe output
+
+
+@CI
+@given(p=problems())
+def test_qp_meets_its_bounds_and_the_constraint_whenever_it_can(p):
+    c = _constraint(p)
+    solver = cjik.make_solver("qp", ROBOT, c, drift_gain=p["gain"], discrete=False)
+    sol = solver.solve(p["q"], p["twist"], p["dt"])
+    lower, upper = step_bounds(ROBOT, p["q"], p["dt"])
+    assert np.all(sol.qdot <= upper + _tol(upper)) and np.all(sol.qdot >= lower - _tol(lower))
+
+    A = c.jacobian(p["q"])
+    b = -p["gain"] * c.error(p["q"])
+    s = np.linalg.svd(A, compute_uv=False)
+    regular = s[-1] > 1e-6 * max(1.0, s[0])
+    tol = solver.constraint_tol * max(1.0, float(np.linalg.norm(p["twist"])))
+    margin = 1e-7
+    if regular and _feasible(A, b, lower, upper, margin):  # feasible with room to spare
+        if KNOWN_DAQP_FALSE_INFEASIBLE and sol.status is Status.INFEASIBLE:
+            # pinned below (test_qp_does_not_call_a_feasible_problem_infeasible): DAQP's
+            # exit flag -1 on degenerate problems with a joint at a range end
+            assert np.any(lower == 0.0) or np.any(upper == 0.0), sol.message
+            assert not np.any(sol.qdot)  # still the safe output
+            return
+        assert sol.status in (Status.OK, Status.LIMITED, Status.SINGULAR), sol.message
+        assert sol.constraint_residual <= tol
+    elif not _feasible(A, b, lower, upper, -margin):  # infeasible even with the bounds widened
+        # FAILED: DAQP cannot set up an infeasible problem with a zero-width bound (exit
+        # flag -6); the known case is pinned below (test_qp_calls_infeasible_...)
+        assert sol.status in (Status.INFEASIBLE, Status.SINGULAR, Status.FAILED), sol.message
+        assert not np.any(sol.qdot)
+    else:
+        assume(False)  # on the edge: either answer is right
+
+
+@CI
+@given(p=problems())
+def test_cj_scaling_keeps_the_constraint(p):
+    """on_limit="scale" shrinks only the part with A θ̇ = 0, so LIMITED keeps the constraint."""
+    c = _constraint(p)
+    scaled = cjik.make_solver(
+        "cj", ROBOT, c, drift_gain=p["gain"], on_limit="scale", discrete=False
+    )
+    sol = scaled.solve(p["q"], p["twist"], p["dt"])
+    assume(sol.status is Status.LIMITED)
+    tol = scaled.constraint_tol * max(1.0, float(np.linalg.norm(p["twist"])))
+    assert sol.constraint_residual <= tol
+
+
+# -- known solver issues, pinned (found by the properties above; cjik/solvers is not ours) -----
+#: joint_2 at its lower range end, an opening 7.8 mm off a point on half_arm_1_link
+PINNED_SCALE = {
+    "q": np.array([0.0, -np.pi, -2.2497, -np.pi, -2.5796, -np.pi, -2.0996, -np.pi]),
+    "twist": np.zeros(6), "dt": 0.0625, "body": "half_arm_1_link", "point": [0.125, 0.0, 0.0],
+    "axes": ("x", "y", "z"), "offset": np.array([0.0, 0.0078125, 0.0]), "gain": 1.0,
+}  # fmt: skip
+#: flipper at α = 0 (a zero-width height-speed bound) and a point on joint_2's axis
+PINNED_QP = {
+    "q": np.array([0.3, -np.pi, -2.2497, -np.pi, -2.5796, -np.pi, -2.0996, -np.pi]),
+    "twist": np.zeros(6), "dt": 0.0625, "body": "half_arm_1_link", "point": [0.0, 0.0, 0.0],
+    "axes": ("x", "y"), "offset": np.array([0.0, 0.0, 0.0078125]), "gain": 1.0,
+}  # fmt: skip
+
+
+#: flipper at h = 0, joint_2 and joint_4 at their lower ends (one-sided zero bounds), b = 0
+PINNED_DAQP = {
+    "q": np.array([0.0, -np.pi, -2.2497, -1.0, -2.5796, -np.pi, -2.0996, -np.pi]),
+    "twist": np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.25]), "dt": 0.0625, "body": "half_arm_1_link",
+    "point": [0.0, -0.125, 0.0], "axes": ("x",), "offset": np.zeros(3), "gain": 0.0,
+}  # fmt: skip
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="qp (DAQP direct): exit flag -1 on a feasible problem (θ̇ = 0 meets A θ̇ = 0 and "
+    "every bound) is reported INFEASIBLE without the _feasible() check; ProxQP, OSQP and "
+    "quadprog solve it (LIMITED)",
+)
+def test_qp_does_not_call_a_feasible_problem_infeasible():
+    p = PINNED_DAQP
+    c = _constraint(p)
+    lower, upper = step_bounds(ROBOT, p["q"], p["dt"])
+    assert np.all(lower <= 0.0) and np.all(upper >= 0.0)  # θ̇ = 0 is feasible (b = 0)
+    for backend in ("proxqp", "quadprog"):
+        other = cjik.make_solver("qp", ROBOT, c, drift_gain=0.0, discrete=False, backend=backend)
+        assert other.solve(p["q"], p["twist"], p["dt"]).status is Status.LIMITED
+    solver = cjik.make_solver("qp", ROBOT, c, drift_gain=0.0, discrete=False)
+    sol = solver.solve(p["q"], p["twist"], p["dt"])
+    assert sol.status in (Status.OK, Status.LIMITED, Status.SINGULAR), sol.message
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="cj on_limit='scale': largest_feasible_scale misses a particular part outside "
+    "the bounds when the homogeneous part points back inside, so LIMITED leaves a bound",
+)
+def test_cj_scale_limited_meets_the_bounds():
+    c = _constraint(PINNED_SCALE)
+    solver = cjik.make_solver("cj", ROBOT, c, drift_gain=1.0, on_limit="scale", discrete=False)
+    sol = solver.solve(PINNED_SCALE["q"], PINNED_SCALE["twist"], PINNED_SCALE["dt"])
+    lower, upper = step_bounds(ROBOT, PINNED_SCALE["q"], PINNED_SCALE["dt"])
+    inside = np.all(sol.qdot <= upper + _tol(upper)) and np.all(sol.qdot >= lower - _tol(lower))
+    assert sol.status is not Status.LIMITED or inside
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="qp: DAQP cannot set up an infeasible problem with a zero-width bound (exit "
+    "flag -6) and _feasible() takes that for feasible, so the status is FAILED",
+)
+def test_qp_calls_an_infeasible_problem_infeasible():
+    c = _constraint(PINNED_QP)
+    A, b = c.jacobian(PINNED_QP["q"]), -1.0 * c.error(PINNED_QP["q"])
+    lower, upper = step_bounds(ROBOT, PINNED_QP["q"], PINNED_QP["dt"])
+    assert not _feasible(A, b, lower, upper, -1e-7)  # the LP agrees: no θ̇ can do it
+    solver = cjik.make_solver("qp", ROBOT, c, drift_gain=1.0, discrete=False)
+    sol = solver.solve(PINNED_QP["q"], PINNED_QP["twist"], PINNED_QP["dt"])
+    assert not np.any(sol.qdot)  # safe already ...
+    assert sol.status is Status.INFEASIBLE, sol.message  # ... but not clear
+
+
+# -- corrupted task files ----------------------------------------------------------------------
+SHIPPED = ("paper_sine_x", "speed_limit", "circle_yz", "along_axis", "faulty_sine_x")
+TEXTS = {name: load_task(name).path.read_bytes() for name in SHIPPED}
+BAD_VALUES = (
+    '"x"', "''", "-1", "0", "1", "-0.0", "1e400", "-1e400", "nan", "inf", "-inf", "true",
+    "[]", "[1, 2]", "[nan, 0, 0]", "{}", "{ a = 1 }", "99999999999999999999999",
+    "-99999999999999999999999", "1e-300", "1e300", "2000000", "[\"a\", 1]", "1979-05-27",
+    '"spherical_wrist_2_link"', '"joint_9"', '"opening"', '"nowhere.xml"',
+)  # fmt: skip
+
+
+@st.composite
+def corrupted(draw: st.DrawFn) -> bytes:
+    """A shipped task file with 1-3 random edits (values, lines, keys, bytes)."""
+    data = bytearray(TEXTS[draw(st.sampled_from(SHIPPED))])
+    for _ in range(draw(st.integers(1, 3))):
+        lines = data.split(b"\n")
+        i = draw(st.integers(0, len(lines) - 1))
+        op = draw(
+            st.sampled_from(
+                ("value", "value", "value", "drop", "dup", "key", "text", "cut", "byte")
+            )
+        )
+        if op == "value" and b"=" in lines[i]:
+            key = lines[i].split(b"=", 1)[0]
+            lines[i] = key + b"= " + draw(st.sampled_from(BAD_VALUES)).encode()
+        elif op == "drop":
+            del lines[i]
+        elif op == "dup":
+            lines.insert(i, lines[i])
+        elif op == "key" and b"=" in lines[i]:
+            lines[i] = b"x" + lines[i].lstrip()
+        elif op == "text":
+            lines.insert(i, draw(st.text(max_size=30)).encode("utf-8", "surrogatepass"))
+        data = bytearray(b"\n".join(lines))
+        if op == "cut":
+            data = data[: draw(st.integers(0, len(data)))]
+        elif op == "byte" and data:
+            data[draw(st.integers(0, len(data) - 1))] = draw(st.integers(0, 255))
+    return bytes(data)
+
+
+FOLDER = Path(tempfile.mkdtemp(prefix="cjik_properties_"))
+
+
+def _edit(name: str, old: str, new: str) -> bytes:
+    text = TEXTS[name].decode()
+    assert old in text
+    return text.replace(old, new, 1).encode()
+
+
+@settings(CI, max_examples=200)
+@given(text=corrupted())
+# found by this test (or by hand around it) and fixed in the loader; kept as regressions
+@example(text=_edit("faulty_sine_x", "seed = 0", "seed = -1"))  # numpy's ValueError
+@example(text=_edit("paper_sine_x", "amplitude = 0.05", "amplitude = " + "9" * 400))  # float()
+@example(text=_edit("paper_sine_x", 'mode = "physics"', 'mode = "physics"\ndelay = ' + "9" * 20))
+@example(text=TEXTS["paper_sine_x"] + b"\n[scene]\nhole_sides = 2000000\n")  # hangs MuJoCo
+@example(text=TEXTS["paper_sine_x"] + b"\n[scene]\nrollers = 2000000\n")
+@example(text=TEXTS["paper_sine_x"] + b"\n[scene]\nrail_half_length = 1e300\n")  # 2 lines
+@example(text=b"name = '\xff'\n")  # not UTF-8: tomllib's UnicodeDecodeError
+def test_corrupted_task_files_give_one_line_cjik_errors(text):
+    path = FOLDER / "task.toml"
+    path.write_bytes(text)
+    try:
+        task = load_task(path)
+        loop = task.build(mode="kinematic", duration=0.05)  # a few steps, not a full run
+        loop.run()
+    except cjik.TaskFileError as exc:
+        message = str(exc)
+        assert "\n" not in message and message.startswith(f"{path}: ")
+    except cjik.CjikError as exc:  # raised by a run, after the file was accepted
+        assert "\n" not in str(exc)
