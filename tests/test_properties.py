@@ -55,9 +55,6 @@ SOLVERS = (
     ("qp", {}),
 )
 SANE_STATUSES = set(Status)
-#: A solver issue pinned by test_qp_does_not_call_a_feasible_problem_infeasible: set to
-#: False once it is fixed (the property below then checks those cases too).
-KNOWN_DAQP_FALSE_INFEASIBLE = True
 
 
 def _finite(lo: float, hi: float) -> tuple[float, float]:
@@ -161,18 +158,10 @@ def test_qp_meets_its_bounds_and_the_constraint_whenever_it_can(p):
     tol = solver.constraint_tol * max(1.0, float(np.linalg.norm(p["twist"])))
     margin = 1e-7
     if regular and _feasible(A, b, lower, upper, margin):  # feasible with room to spare
-        if KNOWN_DAQP_FALSE_INFEASIBLE and sol.status is Status.INFEASIBLE:
-            # pinned below (test_qp_does_not_call_a_feasible_problem_infeasible): DAQP's
-            # exit flag -1 on degenerate problems with a joint at a range end
-            assert np.any(lower == 0.0) or np.any(upper == 0.0), sol.message
-            assert not np.any(sol.qdot)  # still the safe output
-            return
         assert sol.status in (Status.OK, Status.LIMITED, Status.SINGULAR), sol.message
         assert sol.constraint_residual <= tol
     elif not _feasible(A, b, lower, upper, -margin):  # infeasible even with the bounds widened
-        # FAILED: DAQP cannot set up an infeasible problem with a zero-width bound (exit
-        # flag -6); the known case is pinned below (test_qp_calls_infeasible_...)
-        assert sol.status in (Status.INFEASIBLE, Status.SINGULAR, Status.FAILED), sol.message
+        assert sol.status in (Status.INFEASIBLE, Status.SINGULAR), sol.message
         assert not np.any(sol.qdot)
     else:
         assume(False)  # on the edge: either answer is right
@@ -215,12 +204,6 @@ PINNED_DAQP = {
 }  # fmt: skip
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="qp (DAQP direct): exit flag -1 on a feasible problem (θ̇ = 0 meets A θ̇ = 0 and "
-    "every bound) is reported INFEASIBLE without the _feasible() check; ProxQP, OSQP and "
-    "quadprog solve it (LIMITED)",
-)
 def test_qp_does_not_call_a_feasible_problem_infeasible():
     p = PINNED_DAQP
     c = _constraint(p)
@@ -234,11 +217,6 @@ def test_qp_does_not_call_a_feasible_problem_infeasible():
     assert sol.status in (Status.OK, Status.LIMITED, Status.SINGULAR), sol.message
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="cj on_limit='scale': largest_feasible_scale misses a particular part outside "
-    "the bounds when the homogeneous part points back inside, so LIMITED leaves a bound",
-)
 def test_cj_scale_limited_meets_the_bounds():
     c = _constraint(PINNED_SCALE)
     solver = cjik.make_solver("cj", ROBOT, c, drift_gain=1.0, on_limit="scale", discrete=False)
@@ -248,11 +226,6 @@ def test_cj_scale_limited_meets_the_bounds():
     assert sol.status is not Status.LIMITED or inside
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="qp: DAQP cannot set up an infeasible problem with a zero-width bound (exit "
-    "flag -6) and _feasible() takes that for feasible, so the status is FAILED",
-)
 def test_qp_calls_an_infeasible_problem_infeasible():
     c = _constraint(PINNED_QP)
     A, b = c.jacobian(PINNED_QP["q"]), -1.0 * c.error(PINNED_QP["q"])

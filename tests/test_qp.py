@@ -280,10 +280,19 @@ def test_singular_A_gives_safe_zero(direct, robot):
     "backend, settings",
     [("daqp", {"iter_limit": 1}), ("osqp", {"max_iter": 1}), ("proxqp", {"max_iter": 1})],
 )
-def test_backend_failure_gives_zero(backend, settings, robot):
+def test_backend_failure_gives_zero(backend, settings, robot, monkeypatch):
+    """A failed backend: an LP says the problem is feasible, the other exact backends
+    solve it; if they cannot either, the status is FAILED with a safe zero output."""
     c = cjik.InsertionConstraint(robot)
     solver = cjik.make_solver("qp", robot, c, backend=backend, settings=settings)
-    sol = solver.solve(robot.q_home, [0.5, -0.2, 0.1, 0.0, 0.3, 0.0], DT)
+    twist = [0.5, -0.2, 0.1, 0.0, 0.3, 0.0]
+    rescued = solver.solve(robot.q_home, twist, DT)
+    assert rescued.status in (Status.OK, Status.LIMITED), rescued.message
+    assert "solved by" in rescued.message
+    assert_within_bounds(robot, robot.q_home, rescued.qdot)
+    monkeypatch.setattr(QPSolver, "_fallback", lambda self, *a: (None, "no rescue"))
+    c.reset()
+    sol = solver.solve(robot.q_home, twist, DT)
     assert sol.status is Status.FAILED and np.all(sol.qdot == 0.0), sol.message
     assert backend in sol.message
 

@@ -52,8 +52,10 @@ def largest_feasible_scale(
     base: np.ndarray, direction: np.ndarray, lower: np.ndarray, upper: np.ndarray
 ) -> float:
     """Largest s in [0, 1] with lower <= base + s * direction <= upper (0 if base is outside)."""
+    if np.any(base > upper) or np.any(base < lower):
+        return 0.0
     s = 1.0
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # tiny directions
         up = np.where(direction > 0, (upper - base) / direction, np.inf)
         down = np.where(direction < 0, (lower - base) / direction, np.inf)
     s = min(s, float(np.min(up)), float(np.min(down)))
@@ -164,13 +166,18 @@ class ConstrainedJacobianSolver(Solver):
         if not inside:
             if self.on_limit == "scale":
                 s = largest_feasible_scale(base, homogeneous, step.lower, step.upper)
-                if s == 0.0 and not (np.all(base <= step.upper) and np.all(base >= step.lower)):
-                    qdot = qdot * largest_feasible_scale(
-                        np.zeros_like(qdot), qdot, step.lower, step.upper
+                if np.any(base > step.upper) or np.any(base < step.lower):
+                    # the drift correction alone leaves a bound: scale all of θ̇
+                    # (A θ̇ = s b then: the drift is corrected more slowly)
+                    s = largest_feasible_scale(np.zeros_like(qdot), qdot, step.lower, step.upper)
+                    qdot = s * qdot
+                    message = (
+                        f"speeds scaled by {s:.4g} (drift correction included) to meet the bounds"
                     )
                 else:
                     qdot = base + s * homogeneous
-                status, message = Status.LIMITED, f"speeds scaled by {s:.4g} to meet the bounds"
+                    message = f"speeds scaled by {s:.4g} to meet the bounds"
+                status = Status.LIMITED
             elif self.on_limit == "clip":
                 qdot = np.clip(qdot, step.lower, step.upper)
                 status, message = Status.LIMITED, "speeds clipped joint by joint"

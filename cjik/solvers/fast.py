@@ -293,9 +293,9 @@ class FastCJ:
         # from below: no damping is due and A has full rank (the readable path's test,
         # σ_min(A) ≥ 1e-9 max(1, σ_max(A)), holds for any σ_max(A) < 2e5, i.e. any robot
         # smaller than a few km); the exact σ_min(J_r) is computed if the Solution's is read
-        flat = inverse.ravel(order="K")
+        frobenius = lapack.dlange("F", inverse)  # scaled in LAPACK: no overflow near singular
         t2 = time.perf_counter()
-        if not 1.0 / math.sqrt(float(flat @ flat)) >= 2.0 * s.singular_threshold:
+        if not frobenius * 2.0 * s.singular_threshold <= 1.0:
             return None  # damping near or on, or A near singular: the readable path decides
         if not k.inside(qdot):
             return None  # a bound left: the readable path words it

@@ -51,8 +51,15 @@ import daqp
 import numpy as np
 import numpy.typing as npt
 import qpsolvers
+from scipy.optimize import linprog
 
-from ..backends import DEFAULT_BACKEND, backend_settings, check_backend
+from ..backends import (
+    DEFAULT_BACKEND,
+    available_backends,
+    backend_settings,
+    check_backend,
+    is_exact,
+)
 from ..constraint import InsertionConstraint
 from ..exceptions import InvalidInputError
 from ..limits import active_bounds
@@ -180,8 +187,14 @@ class QPSolver(Solver):
             x, why = self._enforce(step, x, self.constraint_tol * max(1.0, twist_norm))
             infeasible = None if x is None else False
         if x is None:
-            if infeasible is None:  # the backend cannot tell: ask DAQP (exact, well posed)
-                infeasible = not self._feasible(step)
+            # the backend's word is not enough (DAQP calls some degenerate feasible problems
+            # infeasible, and cannot set up some infeasible ones): an LP decides, and a
+            # feasible problem gets a second try with other exact backends
+            infeasible = not self._feasible(step)
+            if not infeasible:
+                x, note = self._fallback(step, P, f, self.constraint_tol * max(1.0, twist_norm))
+                why = f"{why}; {note}" if x is not None else f"{why}; {note}"
+        if x is None:
             if infeasible:
                 why = "the insertion constraint cannot hold within the speed/position bounds"
             fields["timings"] = {
@@ -323,23 +336,54 @@ class QPSolver(Solver):
         return x, note
 
     def _feasible(self, step: Step) -> bool:
-        """Whether A θ̇ = b and the bounds can hold together (DAQP on min ½‖θ̇‖², exact)."""
-        nv = self.robot.nv
-        sense = np.zeros(nv + self.constraint.r, dtype=np.intc)
-        sense[nv:] = _DAQP_EQUALITY
-        try:
-            flag = daqp.solve(
-                np.eye(nv),
-                np.zeros(nv),
-                np.ascontiguousarray(step.A),
-                np.concatenate([step.upper, step.target]),
-                np.concatenate([step.lower, step.target]),
-                sense,
-                primal_tol=1e-12,
-            )[2]
-        except Exception:  # cannot tell: treat as a backend failure, not infeasibility
-            return True
-        return flag != _DAQP_INFEASIBLE
+        """Whether A θ̇ = b and the bounds can hold together: an LP (HiGHS, tolerance
+        1e-10), independent of the QP backend. Undecided counts as feasible (FAILED)."""
+        result = linprog(
+            np.zeros(self.robot.nv),
+            A_eq=step.A,
+            b_eq=step.target,
+            bounds=np.column_stack([step.lower, step.upper]),
+            method="highs",
+            options={"primal_feasibility_tolerance": 1e-10},
+        )
+        return result.status != 2  # 2: infeasible
+
+    def _fallback(
+        self, step: Step, P: np.ndarray, f: np.ndarray, tol: float
+    ) -> tuple[np.ndarray | None, str]:
+        """A feasible problem the backend did not solve: joints with a zero-width bound
+        (the flipper at α = 0) substituted out, then the other exact backends in turn."""
+        fixed = step.upper - step.lower <= 1e-15 * np.maximum(1.0, np.abs(step.upper))
+        free = ~fixed
+        x_fixed = step.lower[fixed]
+        reduced = qpsolvers.Problem(
+            P[np.ix_(free, free)],
+            f[free] + P[np.ix_(free, fixed)] @ x_fixed,
+            None,
+            None,
+            step.A[:, free],
+            step.target - step.A[:, fixed] @ x_fixed,
+            step.lower[free],
+            step.upper[free],
+        )
+        exact = [b for b in available_backends() if is_exact(b)]
+        for backend in [b for b in exact if b != self.backend] + [self.backend]:
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    result = qpsolvers.solve_problem(
+                        reduced, solver=backend, **backend_settings(backend)
+                    )
+            except Exception:  # every backend has its own error types
+                continue
+            if not result.found or result.x is None:
+                continue
+            x = np.empty(self.robot.nv)
+            x[fixed], x[free] = x_fixed, result.x
+            x, note = self._enforce(step, x, tol)
+            if x is not None:
+                return x, f"solved by {backend} with {int(fixed.sum())} fixed joint(s) substituted"
+        return None, "no exact backend solved the (feasible) problem"
 
     def __repr__(self) -> str:
         return (
