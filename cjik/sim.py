@@ -494,6 +494,7 @@ class ClosedLoop:
             d.reset(self)
         c = self.constraint
         c.reset()
+        self.solver.reset()
         supervisor = self.supervisor
         if supervisor is not None:
             supervisor.reset(self)

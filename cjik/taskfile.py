@@ -23,10 +23,12 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
+from .analysis import constrained_jacobian
 from .constraint import InsertionConstraint
 from .control import PoseLaw
 from .exceptions import CjikError, TaskFileError
 from .faults import Faults, Stall, describe_sim
+from .objectives import JointLimitAvoidance, Manipulability, Objective, PreferredPosture
 from .opening import OpeningConstraint
 from .robot import Robot, data_dir, load_robot
 from .scene import ConveyorSpec, build_scene
@@ -34,6 +36,9 @@ from .sim import ClosedLoop, SimOptions
 from .solvers import available_solvers, make_solver
 from .supervisor import Supervisor, SupervisorOptions
 from .trajectories import TRAJECTORIES, Trajectory
+
+#: keys of [solver.secondary] (each a gain >= 0 [1/s]; 0 or absent: off)
+SECONDARY_OBJECTIVES = ("joint_limits", "posture", "manipulability")
 
 _NUMBER = (int, float)
 INSERTION_KINDS = ("point", "opening")
@@ -147,6 +152,8 @@ class Task:
         trajectory: a trajectory record (:mod:`cjik.trajectories`).
         solver: default solver name; drift_gain: k [1/s] for every solver;
         solver_options: extra keyword options per solver name.
+        secondary: secondary objectives for the redundancy, (name, gain) pairs:
+            "joint_limits", "posture" (towards the start posture), "manipulability".
         kp, ko: pose-law gains [1/s] (eq. 21-22).
         rate: control rate [Hz]; duration: run length [s].
         sim: :class:`cjik.sim.SimOptions`; conveyor: :class:`cjik.scene.ConveyorSpec`.
@@ -176,6 +183,24 @@ class Task:
     conveyor: ConveyorSpec = field(default_factory=ConveyorSpec)
     faults: Faults = field(default_factory=Faults)
     supervisor: SupervisorOptions | None = None
+
+    secondary: tuple[tuple[str, float], ...] = ()  # [solver.secondary]: (objective, gain)
+
+    def _objectives(
+        self, robot: Robot, constraint: InsertionConstraint, q0: np.ndarray
+    ) -> list[Objective]:
+        """The [solver.secondary] objectives (cjik.objectives) for this robot and constraint."""
+        made: list[Objective] = []
+        for name, gain in self.secondary:
+            if name == "joint_limits":
+                made.append(JointLimitAvoidance(gain))
+            elif name == "posture":
+                made.append(PreferredPosture(q0, gain))
+            else:  # manipulability of J_r
+                made.append(
+                    Manipulability(lambda q: constrained_jacobian(robot, constraint, q), gain)
+                )
+        return made
 
     def options_for(self, solver: str) -> dict[str, Any]:
         """Keyword options of ``solver``: drift_gain plus its [solver.options.<name>] table."""
@@ -234,6 +259,8 @@ class Task:
         except CjikError as exc:
             raise TaskFileError(f"{self.path}: insertion: {_one_line(exc)}") from exc
         options = {**self.options_for(name), **(solver_options or {})}
+        if self.secondary and "secondary" not in options:
+            options["secondary"] = self._objectives(controller, constraint, q0)
         try:
             solver_obj = make_solver(name, controller, constraint, **options)
         except CjikError as exc:
@@ -365,6 +392,13 @@ def load_task(name_or_path: str | Path) -> Task:
                 raise TaskFileError(f"{path}: {opts.key(sname)}.{key}: {problem}")
         solver_options[sname] = dict(sub)
     opts.done()
+    sec = s.sub("secondary")
+    secondary = tuple(
+        (name, sec.positive(name, 0.0, allow_zero=True))
+        for name in SECONDARY_OBJECTIVES
+        if name in sec.table
+    )
+    sec.done()
     s.done()
 
     g = top.sub("gains")
@@ -424,6 +458,7 @@ def load_task(name_or_path: str | Path) -> Task:
         solver=solver,
         drift_gain=drift_gain,
         solver_options=solver_options,
+        secondary=tuple((n, g) for n, g in secondary if g > 0.0),
         kp=kp,
         ko=ko,
         rate=rate,

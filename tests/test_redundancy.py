@@ -146,3 +146,21 @@ def test_bad_task_and_secondary(robot, constraint):
         cjik.make_solver("cj", robot, constraint, task=np.zeros((2, 6)))
     with pytest.raises(cjik.InvalidInputError, match="secondary"):
         cjik.make_solver("cj", robot, constraint, secondary="joint limits")
+
+
+def test_10dof_task_file_keeps_joints_from_their_limits():
+    """The shipped 10-DOF task (kinematic, 40 s): secondary objective from the task file."""
+    from cjik.metrics import compute
+    from cjik.taskfile import load_task
+
+    task = load_task("paper_sine_x_10dof")
+    assert task.secondary == (("joint_limits", 1.0),)
+    loop = task.build("cj", mode="kinematic")
+    assert loop.solver.secondary and loop.robot.nv == 10
+    log = loop.run()
+    lo, hi = loop.robot.position_limits
+    ranged = np.isfinite(lo)
+    margin = np.minimum(log.q - lo, hi - log.q)[:, ranged] / (hi - lo)[ranged]
+    assert margin.min() >= 0.10
+    metrics, _ = compute(log)
+    assert metrics["whole_run"]["axis_distance_mm"]["max"] < 0.01

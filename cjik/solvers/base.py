@@ -168,6 +168,8 @@ class Solver(ABC):
             matrix in world axes.
         secondary: secondary objective(s) (:mod:`cjik.objectives`) for the redundancy
             left by the task and the constraint; none by default.
+        secondary_ramp: time [s] over which the secondary objective fades in after the
+            first solve or :meth:`reset` (0: at once).
         fast: use the solver's fast path (:mod:`cjik.solvers.fast`) where it applies; it
             gives the readable path's numbers and hands every other case back to it.
     """
@@ -186,6 +188,7 @@ class Solver(ABC):
         discrete_tol: float = 5e-8,
         task: str | npt.ArrayLike = "full",
         secondary: Objective | Sequence[Objective] | None = None,
+        secondary_ramp: float = 1.0,
         fast: bool = True,
     ) -> None:
         if not isinstance(robot, Robot):
@@ -217,6 +220,8 @@ class Solver(ABC):
         self.secondary = tuple(secondary)
         if not all(isinstance(o, Objective) for o in self.secondary):
             raise InvalidInputError("secondary must be cjik.objectives.Objective instance(s)")
+        self.secondary_ramp = as_positive(secondary_ramp, "secondary_ramp", allow_zero=True)
+        self._secondary_time = 0.0
         if not isinstance(fast, bool):
             raise InvalidInputError(f"fast must be True or False, got {fast!r}")
         self.fast = fast
@@ -248,6 +253,10 @@ class Solver(ABC):
         if "pointing" in self.task:
             rows.append(np.hstack([np.zeros((2, 3)), R[:, :2].T]))
         return np.vstack(rows)
+
+    def reset(self) -> None:
+        """Forget the state kept between solves (the secondary objective's fade-in)."""
+        self._secondary_time = 0.0
 
     # -- template --------------------------------------------------------------
     def solve(self, q: npt.ArrayLike, twist: npt.ArrayLike, dt: float) -> Solution:
@@ -291,7 +300,13 @@ class Solver(ABC):
         lower, upper = step_bounds(robot, q, dt)
         qdot0 = None
         if self.secondary:
-            qdot0 = sum(o.velocity(robot, q) for o in self.secondary)
+            # faded in over secondary_ramp: a self-motion that starts at full speed is a
+            # step in the joint commands the drives cannot follow without a transient
+            self._secondary_time += dt
+            fade = (
+                min(1.0, self._secondary_time / self.secondary_ramp) if self.secondary_ramp else 1.0
+            )
+            qdot0 = fade * sum(o.velocity(robot, q) for o in self.secondary)
         return Step(
             q,
             twist,

@@ -142,6 +142,11 @@ class QPSolver(Solver):
             self._fast = FastQP(self)
 
     # -- setup -----------------------------------------------------------------------
+    def reset(self) -> None:
+        """Also drop DAQP's warm-start workspace."""
+        super().reset()
+        self._daqp = None
+
     def _check_settings(self) -> None:
         """Raise InvalidInputError if the backend rejects the settings (one-variable solve)."""
         if self.direct:
