@@ -494,7 +494,9 @@ class ClosedLoop:
             d.reset(self)
         c = self.constraint
         c.reset()
-        self.solver.reset()
+        reset = getattr(self.solver, "reset", None)  # cjik solvers keep a little state
+        if callable(reset):
+            reset()
         supervisor = self.supervisor
         if supervisor is not None:
             supervisor.reset(self)
