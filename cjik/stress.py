@@ -67,12 +67,20 @@ from .faults import Faults
 from .metrics import compute
 from .robot import data_dir, load_robot
 from .solvers import available_solvers
-from .taskfile import _Reader, _seed, _typename, load_task, read_faults, read_sim_faults
+from .taskfile import (
+    _Reader,
+    _seed,
+    _typename,
+    load_task,
+    read_faults,
+    read_sim_faults,
+    read_toml,
+)
 
 if sys.version_info >= (3, 11):
-    import tomllib
+    pass
 else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+    pass
 
 BAR_MM = 0.5  #: the opening's distance from the axis a run must stay within [mm]
 DEFAULT_GRID = "faults"  #: the shipped grid (tasks/stress/faults.toml)
@@ -184,15 +192,7 @@ def load_grid(name_or_path: str | Path) -> tuple[list[Case], tuple[str, ...]]:
         TaskFileError: a missing or malformed grid (one line, ``file: key: problem``).
     """
     path = resolve_grid(name_or_path)
-    try:
-        with path.open("rb") as f:
-            doc = tomllib.load(f)
-    except tomllib.TOMLDecodeError as exc:
-        raise TaskFileError(f"{path}: not a valid TOML file: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise TaskFileError(f"{path}: not a valid TOML file: not UTF-8 ({exc.reason})") from None
-    except OSError as exc:
-        raise TaskFileError(f"{path}: cannot read: {exc.strerror}") from None
+    doc = read_toml(path)
     top = _Reader(path, doc, "")
     top.get("description", "string", "")
     solvers = tuple(top.get("solvers", "string_list", []))

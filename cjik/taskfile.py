@@ -341,12 +341,11 @@ def resolve_task(name_or_path: str | Path) -> Path:
     )
 
 
-def load_task(name_or_path: str | Path) -> Task:
-    """Read and validate a task file (a path, or the name of a shipped task)."""
-    path = resolve_task(name_or_path)
+def read_toml(path: Path) -> dict[str, Any]:
+    """A TOML file's table, or a one-line TaskFileError (not TOML, not UTF-8, unreadable)."""
     try:
         with path.open("rb") as f:
-            doc = tomllib.load(f)
+            return tomllib.load(f)
     except tomllib.TOMLDecodeError as exc:
         raise TaskFileError(f"{path}: not a valid TOML file: {exc}") from None
     except UnicodeDecodeError as exc:  # tomllib decodes the bytes itself
@@ -355,6 +354,12 @@ def load_task(name_or_path: str | Path) -> Task:
         ) from None
     except OSError as exc:
         raise TaskFileError(f"{path}: cannot read: {exc.strerror}") from None
+
+
+def load_task(name_or_path: str | Path) -> Task:
+    """Read and validate a task file (a path, or the name of a shipped task)."""
+    path = resolve_task(name_or_path)
+    doc = read_toml(path)
     top = _Reader(path, doc, "")
     name = top.get("name", "string", path.stem)
     description = top.get("description", "string", "")
