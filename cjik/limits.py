@@ -19,8 +19,8 @@ from .robot import Robot
 
 
 def step_bounds(robot: Robot, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """(lower, upper) joint speed bounds for a step of length dt from q."""
-    lo, hi = robot.velocity_bounds(q)
+    """(lower, upper) joint speed bounds for a step of length dt from q (a finite (nv,) array)."""
+    lo, hi = robot.bounds_at(q)
     qmin, qmax = robot.position_limits
     with np.errstate(invalid="ignore"):
         lo_pos = np.minimum(0.0, (qmin - q) / dt)

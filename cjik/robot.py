@@ -203,8 +203,10 @@ class Robot:
 
     def forward(self, q: npt.ArrayLike, data: pin.Data | None = None) -> pin.Data:
         """Joint placements, joint Jacobians and frame placements at q, in ``data``."""
-        data = self.data if data is None else data
-        q = self.check_q(q)
+        return self.update(self.check_q(q), self.data if data is None else data)
+
+    def update(self, q: np.ndarray, data: pin.Data) -> pin.Data:
+        """:meth:`forward` for a q already checked (the solvers' per-step path)."""
         pin.computeJointJacobians(self.model, data, q)
         pin.updateFramePlacements(self.model, data)
         return data
@@ -235,7 +237,10 @@ class Robot:
         Every joint gets ±velocity_limits, except the flipper height, whose bound is
         l_f sin(alpha) alpha_dot_max at the current alpha = arccos(h / l_f) (eq. 5).
         """
-        q = self.check_q(q)
+        return self.bounds_at(self.check_q(q))
+
+    def bounds_at(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`velocity_bounds` for a q already checked."""
         upper = np.array(self.velocity_limits)
         if self.flipper is not None and self.flipper_index is not None:
             lo, hi = self.flipper.height_range

@@ -289,7 +289,7 @@ class Solver(ABC):
         c = self.constraint
         if not c.engaged:
             c.engage(q)
-        data = robot.forward(q, self.data)
+        data = robot.update(q, self.data)  # q checked above
         problem = c.problem(data=data)
         J_e = pin.getFrameJacobian(
             robot.model, data, robot.ee_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
