@@ -58,14 +58,17 @@ def jacobians(
     model, data = robot.model, robot.model.createData()
     ee, fa = robot.ee_frame_id, constraint.frame_id
     update, frame_jacobian = pin.computeJointJacobians, pin.getFrameJacobian
-    out: list[np.ndarray] = []
-    keep = out.append
+    ees: list[np.ndarray] = []
+    fas: list[np.ndarray] = []
+    keep_ee, keep_fa = ees.append, fas.append
     for q in qs:  # the one Python loop: Pinocchio per configuration
         update(model, data, q)
-        keep(frame_jacobian(model, data, ee, _LWA))
-        keep(frame_jacobian(model, data, fa, _LOCAL))
-    both = np.array(out).reshape(qs.shape[0], 2, 6, robot.nv)
-    return both[:, 0], constraint.Lambda @ both[:, 1]
+        keep_ee(frame_jacobian(model, data, ee, _LWA))
+        keep_fa(frame_jacobian(model, data, fa, _LOCAL))
+    n, shape = qs.shape[0], (qs.shape[0], 6, robot.nv)
+    J_e = np.concatenate(ees).reshape(shape) if n else np.zeros(shape)
+    J_a = np.concatenate(fas).reshape(shape) if n else np.zeros(shape)
+    return J_e, constraint.Lambda @ J_a
 
 
 def _small_spd(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -128,7 +131,9 @@ def evaluate(
         M = np.concatenate([J_e, A], axis=1)  # (N, 6 + r, nv)
         rhs = np.concatenate([u, np.zeros((u.shape[0], constraint.r))], axis=1)[..., None]
         qdot = np.zeros((qs.shape[0], robot.nv))
-        if M.shape[1] == M.shape[2]:
+        if M.shape[1] == M.shape[2] and ok.all():  # no masked copies in the common case
+            qdot = np.linalg.solve(M, rhs)[..., 0]
+        elif M.shape[1] == M.shape[2]:
             qdot[ok] = np.linalg.solve(M[ok], rhs[ok])[..., 0]
         else:  # minimum norm: Mᵀ (M Mᵀ)⁻¹ rhs
             Mt = M[ok].transpose(0, 2, 1)
