@@ -116,6 +116,7 @@ class InsertionConstraint:
             if self.H.shape[0] == 0:
                 raise ConstraintDefinitionError("H is empty: the constraint needs r >= 1 rows")
         self.r = self.H.shape[0]
+        self._has_rotation_rows = bool(np.any(self.H[:, 3:] != 0.0))  # read every engaged check
         if self.r > 6 or np.linalg.matrix_rank(self.H, tol=1e-9) < self.r:
             raise ConstraintDefinitionError(
                 f"H ({self.r}×6) must have full row rank r ≤ 6, "
@@ -215,10 +216,6 @@ class InsertionConstraint:
         return self.opening is not None and (
             self.reference_rotation is not None or not self._has_rotation_rows
         )
-
-    @property
-    def _has_rotation_rows(self) -> bool:
-        return bool(np.any(self.H[:, 3:] != 0.0))
 
     def engage(self, q: npt.ArrayLike, opening: npt.ArrayLike | None = None) -> None:
         """Fix the opening's centre (given, or F_r's position at q) and F_r's reference rotation."""

@@ -217,8 +217,8 @@ class Robot:
         return data
 
     def ee_pose(self, q: npt.ArrayLike) -> pin.SE3:
-        """End-effector pose in the world (base) frame F_0."""
-        return pin.SE3(self.forward(q).oMf[self.ee_frame_id])
+        """End-effector pose in the world (base) frame F_0 (placements only, no Jacobians)."""
+        return pin.SE3(self.placements(self.check_q(q), self.data).oMf[self.ee_frame_id])
 
     def ee_jacobian(self, q: npt.ArrayLike) -> np.ndarray:
         """World-aligned 6 x nv Jacobian of the end effector: [v; omega] (eq. 9).

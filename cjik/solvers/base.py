@@ -333,7 +333,7 @@ class Solver(ABC):
         c = self.constraint
         goal = (1.0 - min(self.drift_gain * step.dt, 1.0)) * step.error
         for _ in range(self.discrete_iterations):
-            data = self.robot.forward(step.q + solution.qdot * step.dt, self._next_data)
+            data = self.robot.update(step.q + solution.qdot * step.dt, self._next_data)
             residual = c.error(data=data) - goal
             solution.discrete_residual = float(np.max(np.abs(residual)))
             if solution.discrete_residual <= self.discrete_tol:
