@@ -2,8 +2,9 @@ r"""``cjik bench``: per-step cost of every solver and QP backend against a mink 
 
 Workload: the paper's task (5 cm sine, 40 Hz) run once in a kinematic closed loop; every
 entry then solves the same sequence of (q_k, ū_k), interleaved step by step in one
-process, so machine noise hits all of them alike. A step is everything a control loop
-pays: kinematics update, build, solve (and checks).
+process, in a fresh random order each step, so machine noise and what the other entries
+leave in the caches hit all of them alike. A step is everything a control loop pays:
+kinematics update, build, solve (and checks).
 
 Entries: each registered cjik solver at its defaults (discrete-time form on), the
 velocity-level variant of "cj" and "qp" (``discrete=False``: the same problem mink
@@ -47,7 +48,7 @@ from .trajectories import Sine
 DT = 1.0 / 40.0
 DRIFT_GAIN = 10.0
 
-StepFunction = Callable[[int], tuple[np.ndarray, dict[str, float], float]]
+StepFunction = Callable[[int], tuple[np.ndarray, dict[str, float], float | None]]
 
 
 @dataclass
@@ -55,15 +56,23 @@ class Row:
     """Timings [s] and accuracy of one entry over the run."""
 
     name: str
-    times: list[float] = field(default_factory=list)
+    times: list[float] = field(default_factory=list)  # the warm pass
+    cold_times: list[float] = field(default_factory=list)  # the cold pass
     splits: dict[str, list[float]] = field(default_factory=dict)
     residual: float = 0.0
     violation: float = 0.0
     failures: int = 0
 
-    def summary(self, baseline: float, floor: float) -> dict[str, object]:
+    def median(self, cold: bool = False) -> float:
+        """Median step time [µs] of the warm (or cold) pass (NaN if it has none)."""
+        t = self.cold_times if cold else self.times
+        return float(np.median(t)) * 1e6 if t else float("nan")
+
+    def summary(
+        self, baseline: float, floor: float, cold_baseline: float, cold_floor: float
+    ) -> dict[str, object]:
         t = np.array(self.times) * 1e6
-        median = float(np.median(t))
+        median, cold = self.median(), self.median(cold=True)
         return {
             "name": self.name,
             "median_us": median,
@@ -71,6 +80,12 @@ class Row:
             "max_us": float(t.max()),
             "x_mink": baseline / median if baseline else float("nan"),
             "x_floor": median / floor if floor else float("nan"),
+            "cold_median_us": cold,
+            "cold_p99_us": float(np.percentile(np.array(self.cold_times) * 1e6, 99))
+            if self.cold_times
+            else float("nan"),
+            "cold_x_mink": cold_baseline / cold if cold_baseline else float("nan"),
+            "cold_x_floor": cold / cold_floor if cold_floor else float("nan"),
             "split_us": {k: float(np.median(v)) * 1e6 for k, v in self.splits.items()},
             "constraint_residual": self.residual,
             "bound_violation": self.violation,
@@ -175,40 +190,67 @@ class Bench:
                 qdot = mink.solve_ik(configuration, [frame], DT, backend, damping=1e-10, limits=limits,
                                      constraints=[insertion], **extra)  # fmt: skip
             t2 = time.perf_counter()
-            A = c.jacobian(q)
-            residual = float(np.max(np.abs(A @ qdot + DRIFT_GAIN * c.error(q))))
-            return qdot, {"kinematics": t1 - t0, "solve": t2 - t1}, residual
+            return qdot, {"kinematics": t1 - t0, "solve": t2 - t1}, None
 
-        self._add(f"mink solve_ik [{backend}]", step)
+        def residual(k: int, qdot: np.ndarray) -> float:  # outside the timed step
+            q = self.qs[k]
+            return float(np.max(np.abs(c.jacobian(q) @ qdot + DRIFT_GAIN * c.error(q))))
 
-    def _add(self, label: str, step: StepFunction, check: bool = True) -> None:
+        self._add(f"mink solve_ik [{backend}]", step, residual=residual)
+
+    def _add(
+        self,
+        label: str,
+        step: StepFunction,
+        check: bool = True,
+        residual: Callable[[int, np.ndarray], float] | None = None,
+    ) -> None:
+        """Time ``step``; ``residual(k, θ̇)``, if given, computes the constraint residual
+        after the clock stops (for entries that do not report one)."""
         row = Row(label)
         self.rows.append(row)
 
-        def timed(k: int) -> None:
+        def timed(k: int, cold: bool) -> None:
             t0 = time.perf_counter()
             try:
-                qdot, splits, residual = step(k)
+                qdot, splits, reported = step(k)
             except Exception:  # a backend that fails on a step counts, the run goes on
                 row.failures += 1
                 return
-            row.times.append(time.perf_counter() - t0)
-            for name, value in splits.items():
-                row.splits.setdefault(name, []).append(value)
+            (row.cold_times if cold else row.times).append(time.perf_counter() - t0)
+            if not cold:
+                for name, value in splits.items():
+                    row.splits.setdefault(name, []).append(value)
             if check:
                 lower, upper = self.bounds[k]
-                row.residual = max(row.residual, residual)
+                if residual is not None:
+                    reported = residual(k, qdot)
+                row.residual = max(row.residual, reported)
                 row.violation = max(row.violation, bound_violation(qdot, lower, upper))
 
         self.entries.append((row, timed))
 
     # -- the run -------------------------------------------------------------------
-    def run(self) -> None:
-        """Every entry on step k before any on step k + 1 (rotating the order)."""
+    def run(self, block: int = 20, seed: int = 0) -> None:
+        """The warm pass, then the cold pass, over the same steps.
+
+        Warm: in each round every entry runs ``block`` consecutive steps, entries in a
+        fresh random order per round — a solver called step after step, as in a control
+        loop or a sweep. Cold: every entry on step k before any on step k + 1, in a fresh
+        random order per step — each step starts from what up to a dozen other solvers
+        left in the caches, the bench's own worst case. A fixed or rotating order would put
+        the same entry after the same one every time (two identical entries then measured
+        77 and 121 µs); the random order averages that out.
+        """
+        rng = np.random.default_rng(seed)
         n = len(self.entries)
+        for start in range(0, self.steps, block):
+            for j in rng.permutation(n).tolist():
+                for k in range(start, min(start + block, self.steps)):
+                    self.entries[j][1](k, False)
         for k in range(self.steps):
-            for j in range(n):
-                self.entries[(j + k) % n][1](k)
+            for j in rng.permutation(n).tolist():
+                self.entries[j][1](k, True)
 
     def batch_row(self, configurations: int = 10_000) -> dict[str, object]:
         """Per-configuration cost of batch evaluation vs the floor loop, same run."""
@@ -240,7 +282,7 @@ class Bench:
         }
 
 
-def run_bench(steps: int = 1000, batch: int = 10_000) -> dict[str, object]:
+def run_bench(steps: int = 1000, batch: int = 10_000, block: int = 20) -> dict[str, object]:
     """Build every entry, run them interleaved, and summarise (see the module docstring)."""
     bench = Bench(steps)
     bench.add_floor()
@@ -254,18 +296,24 @@ def run_bench(steps: int = 1000, batch: int = 10_000) -> dict[str, object]:
             bench.add_solver(f"qp [{backend}]", "qp", backend=backend)
     for backend in available_backends():
         bench.add_mink(backend)
-    bench.run()
+    bench.run(block)
     floor_row = bench.rows[0]
-    floor = float(np.median(floor_row.times)) * 1e6
     mink_rows = [r for r in bench.rows if r.name.startswith("mink") and r.times]
-    baseline_row = min(mink_rows, key=lambda r: np.median(r.times)) if mink_rows else None
-    baseline = float(np.median(baseline_row.times)) * 1e6 if baseline_row else 0.0
+    baseline_row = min(mink_rows, key=lambda r: r.median()) if mink_rows else None
+    cold_row = min(mink_rows, key=lambda r: r.median(cold=True)) if mink_rows else None
+    baseline = baseline_row.median() if baseline_row else 0.0
+    cold_baseline = cold_row.median(cold=True) if cold_row else 0.0
+    floor, cold_floor = floor_row.median(), floor_row.median(cold=True)
     return {
         "steps": steps,
+        "block": block,
         "floor_us": floor,
+        "cold_floor_us": cold_floor,
         "baseline": baseline_row.name if baseline_row else None,
         "baseline_us": baseline,
-        "rows": [r.summary(baseline, floor) for r in bench.rows],
+        "cold_baseline": cold_row.name if cold_row else None,
+        "cold_baseline_us": cold_baseline,
+        "rows": [r.summary(baseline, floor, cold_baseline, cold_floor) for r in bench.rows],
         "batch": bench.batch_row(batch) if batch else None,
     }
 
@@ -273,11 +321,14 @@ def run_bench(steps: int = 1000, batch: int = 10_000) -> dict[str, object]:
 def format_report(report: dict[str, object]) -> str:
     """The bench as a Markdown table."""
     lines = [
-        f"{report['steps']} steps of the paper's task, interleaved; baseline: {report['baseline']} "
-        f"({report['baseline_us']:.1f} µs); floor: {report['floor_us']:.2f} µs",
+        f"{report['steps']} steps of the paper's task, interleaved in one process. "
+        f"Warm pass (blocks of {report['block']} steps): baseline {report['baseline']} "
+        f"{report['baseline_us']:.1f} µs, floor {report['floor_us']:.2f} µs. Cold pass (every "
+        f"entry on each step): baseline {report['cold_baseline']} "
+        f"{report['cold_baseline_us']:.1f} µs, floor {report['cold_floor_us']:.2f} µs.",
         "",
-        "| entry | median µs | p99 µs | max µs | × faster than mink | × floor | kinematics / build / solve µs | constraint residual | bound violation |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| entry | median µs | p99 µs | max µs | × faster than mink | × floor | cold median µs | cold p99 µs | cold × faster than mink | kinematics / build / solve µs | constraint residual | bound violation |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in report["rows"]:  # type: ignore[union-attr]
         split = r["split_us"]
@@ -287,8 +338,9 @@ def format_report(report: dict[str, object]) -> str:
         failed = f" ({r['failed_steps']} failed)" if r["failed_steps"] else ""
         lines.append(
             f"| {r['name']}{failed} | {r['median_us']:.1f} | {r['p99_us']:.1f} | {r['max_us']:.1f} | "
-            f"{r['x_mink']:.2f} | {r['x_floor']:.1f} | {parts} | {r['constraint_residual']:.1e} | "
-            f"{r['bound_violation']:.1e} |"
+            f"{r['x_mink']:.2f} | {r['x_floor']:.1f} | {r['cold_median_us']:.1f} | "
+            f"{r['cold_p99_us']:.1f} | {r['cold_x_mink']:.2f} | {parts} | "
+            f"{r['constraint_residual']:.1e} | {r['bound_violation']:.1e} |"
         )
     b = report.get("batch")
     if b:

@@ -144,6 +144,7 @@ class InsertionTask(mink.Task):
         self.constraint = constraint
         self._map = _JointMap(constraint.robot)
         self._data = constraint.robot.model.createData()
+        self._at: bytes | None = None  # the q the kinematics in _data were computed at
 
     @classmethod
     def from_drift_gain(
@@ -154,15 +155,21 @@ class InsertionTask(mink.Task):
         return cls(constraint, gain=k * as_positive(dt, "dt"), **kwargs)
 
     def _kinematics(self, configuration: mink.Configuration) -> pin.Data:
+        """The kinematics at the configuration's q (computed once for the error and the
+        Jacobian, which mink asks for one after the other at the same q)."""
         q = self._map.q(configuration)
         c = self.constraint
         if not c.engaged:
             c.engage(q)
-        data = c.robot.forward(q, self._data)
-        problem = c.problem(data=data)
+        key = q.tobytes()
+        if key != self._at:
+            self._at = None
+            c.robot.forward(q, self._data)
+            self._at = key
+        problem = c.problem(data=self._data)
         if problem is not None:
             raise SolverError(f"InsertionTask: {problem}")
-        return data
+        return self._data
 
     def compute_error(self, configuration: mink.Configuration) -> np.ndarray:
         """c(q) (r,): for "xy", the lateral offset of the opening from the link axis [m]."""
@@ -258,13 +265,19 @@ class FlipperSpeedLimit(mink.Limit):
         self.robot = robot
         self.index: int = robot.flipper_index
         self._map = _JointMap(robot)
+        self._G: np.ndarray | None = None
+        self._lo, self._hi = robot.flipper.height_range
 
     def compute_qp_inequalities(
         self, configuration: mink.Configuration, dt: float
     ) -> mink.Constraint:
-        _, upper = self.robot.velocity_bounds(self._map.q(configuration))
-        row = self._map.embed(np.eye(self.robot.nv)[[self.index]], configuration.model.nv)
-        return mink.Constraint(G=np.vstack([row, -row]), h=np.full(2, upper[self.index] * dt))
+        h = float(self._map.q(configuration)[self.index])
+        if self._G is None or self._G.shape[1] != configuration.model.nv:
+            row = self._map.embed(np.eye(self.robot.nv)[[self.index]], configuration.model.nv)
+            self._G = np.vstack([row, -row])
+        # Robot.bounds_at: beyond the range's ends the bound is the end's
+        bound = self.robot.flipper.height_rate_bound(min(max(h, self._lo), self._hi))  # type: ignore[union-attr]
+        return mink.Constraint(G=self._G, h=np.full(2, bound * dt))
 
 
 __all__ = ["FlipperSpeedLimit", "InsertionTask", "StepBoundsLimit", "TwistTask"]

@@ -46,6 +46,81 @@ def test_fast_path_equals_readable_path(name, discrete, sequence, rng):
     assert used > len(qs) // 2  # the fast path did the work
 
 
+CASES = {  # constraint settings the fast paths cover (n = 6 + r), each a code path
+    "xy": {},
+    "yx": {"axes": ("y", "x")},  # position rows out of order
+    "xz, forearm": {"body": "forearm_link", "axes": "xz"},  # not a prefix of F_r's axes
+    "x+rz": {"axes": ("x", "rz")},  # a rotation row: log3 and J_log3 in the Newton step
+    "y+rx, upper arm": {"body": "half_arm_2_link", "point": [0.0, 0.0, -0.1], "axes": ("y", "rx")},
+    "custom H": {"H": [[1.0, 0.2, 0.0, 0.0, 0.05, 0.0], [0.0, 1.0, 0.1, -0.05, 0.0, 0.0]]},
+    "rotated F_r, forearm": {
+        "body": "forearm_link",
+        "point": [0.0, -0.1, -0.1],
+        "rotation": [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]],
+    },
+    "10-DOF, r = 4": {
+        "robot": "rosi_gen3_10dof",
+        "body": "half_arm_2_link",
+        "point": [0.0, 0.0, -0.1],
+        "axes": ("x", "y", "rx", "ry"),
+    },
+}
+
+
+def _loop(robot, name, options, solver_options, rng, steps=40):
+    """A kinematic loop driven by the readable solver, with random twists (some large)."""
+    q = robot.q_home + rng.normal(size=robot.nv) * 0.1
+    opening_c = cjik.InsertionConstraint(robot, **options)
+    opening = opening_c.pose(q).translation + rng.normal(size=3) * 1e-3  # a small offset
+    made = [
+        cjik.make_solver(
+            name,
+            robot,
+            cjik.InsertionConstraint(robot, **options, opening=opening),
+            fast=fast,
+            **solver_options,
+        )
+        for fast in (True, False)
+    ]
+    for k in range(steps):
+        twist = rng.normal(size=6) * (0.3 if k % 7 == 0 else 0.03)
+        yield q, twist, made
+        q = q + made[1].solve(q, twist, DT).qdot * DT
+
+
+@pytest.mark.parametrize("case", list(CASES))
+@pytest.mark.parametrize(
+    "name, solver_options",
+    [
+        ("cj", {}),
+        ("cj", {"discrete": False}),
+        ("qp", {}),
+        ("qp", {"weights": [1.0, 2.0, 0.5, 0.3, 0.3, 1.0], "damping": 3e-10}),
+        ("qp", {"damping": 0.0, "discrete": False}),
+    ],
+)
+def test_fast_path_equals_readable_path_beyond_the_paper(case, name, solver_options, rng):
+    """Other constraints, configurations, weights and damping: the same numbers."""
+    options = dict(CASES[case])
+    robot = cjik.load_robot(options.pop("robot", "rosi_gen3"))
+    used = 0
+    for trial in range(3):
+        for q, twist, (fast, slow) in _loop(robot, name, options, solver_options, rng):
+            a, b = fast.solve(q, twist, DT), slow.solve(q, twist, DT)
+            used += isinstance(a, LazySolution)
+            assert a.status is b.status, (case, trial, a.message, b.message)
+            assert np.allclose(a.qdot, b.qdot, rtol=1e-8, atol=1e-11)
+            assert np.allclose(a.twist_error, b.twist_error, atol=1e-9)
+            assert np.allclose(a.constraint_velocity, b.constraint_velocity, atol=1e-11)
+            assert a.sigma_min == pytest.approx(b.sigma_min, rel=1e-7)
+            assert a.rank == b.rank
+            assert a.discrete_residual == pytest.approx(b.discrete_residual, abs=1e-9, nan_ok=True)
+            assert a.bound_violation == pytest.approx(b.bound_violation)
+            if isinstance(a, LazySolution):
+                assert b.bound_violation == 0.0 and a.ok
+    assert used >= 20  # the fast path covered a good part of the 120 steps
+
+
 def test_fast_path_hands_bad_input_to_the_readable_path(robot):
     solver = cjik.make_solver("cj", robot, cjik.InsertionConstraint(robot))
     solver.solve(robot.q_home, np.zeros(6), DT)  # engage

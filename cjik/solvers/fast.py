@@ -1,35 +1,49 @@
 r"""Fast per-step paths: the readable solvers' numbers with far fewer calls (issue 5).
 
 Most of a readable step is Python and NumPy call overhead, not arithmetic (an 8×8
-``numpy.linalg.solve`` costs 6 µs, the same solve through LAPACK's ``dgesv`` 1.7 µs).
-A :class:`Kernel` computes what one step needs with one Pinocchio update into
-preallocated buffers and calls LAPACK directly. It covers the common case — a
-material insertion point (:class:`~cjik.InsertionConstraint`), the full 6-D task, no
-secondary objective, n = 6 + r joints — and returns ``None`` whenever anything falls
-outside it (bad or non-finite input, the first solve, a singular or nearly singular
-configuration, a bound the law leaves, a backend result that needs care), so the
-readable path computes, reports or raises exactly as it always does. Tests check
-that both paths give the same θ̇, status and residuals.
+``numpy.linalg.solve`` costs 6 µs, the same solve through LAPACK's ``dgesv`` 1.7 µs; an
+8-element bound check is faster on a Python list than as four NumPy calls). A
+:class:`Kernel` computes what one step needs with one Pinocchio update into preallocated
+buffers and one LAPACK factorisation. It covers the common case — a material insertion
+point (:class:`~cjik.InsertionConstraint`), the full 6-D task, no secondary objective,
+n = 6 + r joints — and returns ``None`` whenever anything falls outside it (bad or
+non-finite input, the first solve, a singular or nearly singular configuration, a bound
+that is reached), so the readable path computes, reports or raises exactly as it always
+does. Tests check that both paths give the same θ̇, status and residuals.
 
-CJ: with n = 6 + r the law is the square system
+**CJ.** With n = 6 + r the law is the square system
 
 .. math::  M \dot\theta = \begin{bmatrix} J_e \\ A \end{bmatrix} \dot\theta
            = \begin{bmatrix} \bar u \\ b \end{bmatrix}
 
-(J_r regular ⇔ M regular, and then its solution is eq. 18-20's). M's LU factors also
-give σ_min(J_r) exactly: M⁻¹[u; 0] is the x ∈ null(A) with J_e x = u, so with
-J_r = J_e Z (Z an orthonormal basis of null(A)), σ_min(J_r) = 1/‖M⁻¹[:, :6]‖₂.
+(J_r regular ⇔ M regular, and then its solution is eq. 18-20's). One ``dgesv`` with the
+right-hand sides [[ū; b], [0; I_r], [I_6; 0]] gives θ̇, N = M⁻¹[0; I_r] (J_e N = 0,
+A N = I: a basis of null(J_e)) and K = M⁻¹[I_6; 0]. K also gives σ_min(J_r) exactly:
+K u is the x ∈ null(A) with J_e x = u, so with J_r = J_e Z (Z an orthonormal basis of
+null(A)), σ_min(J_r) = 1/‖K‖₂.
 
-The discrete-time correction (:mod:`cjik.solvers.base`) takes the Newton step
-δ = [J_e; J_c(q⁺)]⁻¹ [0; −r/dt]; for the square CJ system, re-solving with the target
-moved by A δ gives exactly θ̇ + δ (J_e δ = 0), so it needs no second solve.
+**QP.** With no bound active, the QP's optimum is the optimum of its equality-constrained
+part (the box then only cuts away points the objective does not prefer: the problem is
+convex), which has a closed form. Every x with A x = b is x = K v + N b (v = J_e x), so
+½‖W^½(J_e x − ū)‖² + ½λ‖x‖² is minimised by (W + λKᵀK) v = W ū − λKᵀN b, i.e.
+
+.. math::  x = x_{cj} - \lambda K G^{-1} K^\top x_{cj},\qquad G = W + \lambda K^\top K
+
+(x_cj the CJ solution; the ρ-term of the objective is zero on A x = b). The path checks
+that x lies inside the bounds with a margin larger than the readable path's "on a bound"
+tolerance, so both paths agree that no bound is active; otherwise DAQP decides.
+
+**Discrete-time form** (:mod:`cjik.solvers.base`). The readable path's Newton step is the
+δ with J_e δ = 0 and J_c(q⁺) δ dt = −r, J_c the exact error Jacobian at q⁺. With N a
+basis of null(J_e), δ = N y, (J_c(q⁺) N) y = −r/dt: an r×r solve, no second
+factorisation. Moving the target by A δ = y moves the CJ solution by N y = δ exactly and
+the QP solution by (I − λKG⁻¹Kᵀ) N y (both are affine in b).
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from functools import partial
 
 import numpy as np
@@ -37,10 +51,16 @@ import pinocchio as pin
 from scipy.linalg import lapack
 
 from ..constraint import InsertionConstraint
-from .base import LazySolution, Solution, Status, Step
+from .base import LazySolution, Solution, Status
 
+_new = object.__new__
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _LOCAL = pin.ReferenceFrame.LOCAL
+
+#: 1/‖M⁻¹‖_F bounds σ_min(J_r) = σ_min of M⁻¹'s first 6 columns' inverse and σ_min(A)
+#: from below; the fast paths run only where it is ≥ 2 × this (the CJ law's default
+#: damping threshold: no damping is due there, and A has full rank with margin).
+REGULAR = 1e-3
 
 
 def spd_extremes(S: np.ndarray) -> tuple[float, float]:
@@ -58,16 +78,32 @@ def spd_extremes(S: np.ndarray) -> tuple[float, float]:
     return max(float(eig[0]), 0.0), float(eig[-1])
 
 
-def regular(S: np.ndarray) -> bool:
-    """S = A Aᵀ: A has full row rank with margin (σ_min(A) ≥ 1e-8 max(1, σ_max(A)), ten
-    times the readable path's test); False (NaN included) leaves the step to it."""
-    low, high = spd_extremes(S)
-    return low > 1e-16 * max(1.0, high)
-
-
-def _sigma_min(K: np.ndarray) -> float:
-    """σ_min(J_r) = 1 / σ_max(K), K = M⁻¹[:, :6] (module docstring)."""
+def _sigma_min_Jr(K: np.ndarray) -> float:
+    """σ_min(J_r) = 1 / σ_max(K), K = M⁻¹[I_6; 0] (module docstring)."""
     return 1.0 / math.sqrt(max(float(lapack.dsyevd(K.T @ K, compute_v=0)[0][-1]), 1e-300))
+
+
+def _sigma_min_A(A: np.ndarray) -> float:
+    """σ_min(A) (the QP reports A's conditioning)."""
+    return math.sqrt(spd_extremes(A @ A.T)[0])
+
+
+def _solve_small(C: np.ndarray | list, g: list[float]) -> list[float] | None:
+    """y with C y = g for a small square C (array or rows of floats; closed form for
+    r ≤ 2); None if singular."""
+    if not isinstance(C, list):
+        C = C.tolist()
+    if len(g) == 1:
+        c = C[0][0]
+        return [g[0] / c] if c != 0.0 and math.isfinite(c) else None
+    if len(g) == 2:
+        (a, b), (c, d) = C
+        det = a * d - b * c
+        if det == 0.0 or not math.isfinite(det):
+            return None
+        return [(d * g[0] - b * g[1]) / det, (a * g[1] - c * g[0]) / det]
+    _, _, y, info = lapack.dgesv(np.array(C), np.array(g))
+    return y.tolist() if info == 0 else None
 
 
 def eligible(solver) -> bool:  # type: ignore[no-untyped-def]
@@ -81,55 +117,74 @@ def eligible(solver) -> bool:  # type: ignore[no-untyped-def]
 
 
 class Kernel:
-    """Buffers and the per-step kinematics of the fast paths.
+    """Buffers and the per-step work of the fast paths.
 
-    After :meth:`load` returns True: ``M`` = [J_e; A] (n×n, Fortran order), ``rhs`` =
-    [ū; b] with b = −k c, ``A``, ``error`` c, ``lower``/``upper`` — the values
-    ``Solver.prepare`` computes. ``J_e``, ``target`` are views into the buffers.
+    The kernel works on a private copy of the robot's Pinocchio model with F_r added as
+    an operational frame, so Pinocchio returns J_0r^B = Ad_{g_ra} J_0a^B and F_r's pose
+    directly. :meth:`load` computes, at q: ``M`` = [J_e; A] (n×n, Fortran order), the
+    right-hand side [ū; b] with b = −k c (``rhs``, ``target`` its last r entries),
+    ``minus_error`` −c and the step's speed bounds (Python lists, :func:`cjik.limits.step_bounds`'s
+    numbers). :meth:`factor` solves the square system; :meth:`discrete` applies the
+    discrete-time form.
     """
 
-    def __init__(self, solver) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, solver, margin: float = 0.0) -> None:  # type: ignore[no-untyped-def]
         robot, c = solver.robot, solver.constraint
         self.solver = solver
         self.constraint = c
-        self.model = robot.model
-        self.data = robot.model.createData()
-        self.next_data = robot.model.createData()
+        model = pin.Model(robot.model)
+        fa = model.frames[c.frame_id]
+        self.fr = model.addFrame(
+            pin.Frame(
+                "cjik_insertion_frame",
+                fa.parentJoint,
+                c.frame_id,
+                fa.placement * c.placement,
+                pin.FrameType.OP_FRAME,
+            )
+        )
+        self.model, self.data = model, model.createData()  # at q, then at the predicted q⁺
         self.nv, self.r = robot.nv, c.r
-        self.ee, self.fa = robot.ee_frame_id, c.frame_id
-        self.Lambda = np.array(c.Lambda)
-        self.H_lin = np.array(c.H[:, :3])
-        self.H_rot = np.array(c.H[:, 3:]) if np.any(c.H[:, 3:]) else None
-        self.HR = self.H_lin @ c.rotation.T  # R_rᵀ(p_r − o) = R_arᵀ(p − R_aᵀ(o − p_a))
-        # the paper's case (H = eq. 13 or "x", no rotation): c is a slice of that vector
-        self.lateral = self.H_rot is None and np.array_equal(self.HR, np.eye(3)[: self.r])
-        self.Ad = np.array(c.Ad_ra)
-        self.placement = c.placement
-        self.point = np.array(c.point)
+        self.q_shape = (robot.nv,)
+        self.ee = robot.ee_frame_id
+        H = np.array(c.H)
+        self.H = H
+        # H selects position axes of F_r (the paper's "xy", "x", ...): then c = d[rows];
+        # otherwise general matrices (rotation rows, a custom H)
+        unit = np.all((H == 0.0) | (H == 1.0), axis=1) & (np.count_nonzero(H, axis=1) == 1)
+        rows = np.argmax(H, axis=1).tolist()
+        self.rows: slice | list[int] | None = None
+        if bool(np.all(unit)) and max(rows) <= 2:
+            self.rows = (
+                slice(rows[0], rows[-1] + 1) if rows == list(range(rows[0], rows[-1] + 1)) else rows
+            )
         qmin, qmax = robot.position_limits
-        self.q_range = np.vstack([qmin, qmax])  # (2, nv)
-        vmax = np.array(robot.velocity_limits)
-        zeros = np.zeros(self.nv)
-        self.clip_lo = np.vstack([-vmax, zeros])  # lower ∈ [−v, 0], upper ∈ [0, v]
-        self.clip_hi = np.vstack([zeros, vmax])
+        self.limits = list(
+            zip(robot.velocity_limits.tolist(), qmin.tolist(), qmax.tolist(), strict=True)
+        )
         self.flip = robot.flipper_index
         if robot.flipper is not None:
-            self.h_lo, self.h_hi = robot.flipper.height_range
-            self.l_f, self.flip_rate = robot.flipper.length, robot.flipper.speed_limit
-        n = self.nv
+            f = robot.flipper
+            self.h_lo, self.h_hi = f.height_range
+            self.l_f, self.flip_rate = f.length, f.speed_limit
+        # a step is handed over if θ̇ comes within `margin` of a bound (the QP: its "on a
+        # bound" test, cjik.limits.active_bounds, uses 1e-9 × max(1, |bound|) ≤ margin)
+        self.margin = margin
+        n, r = self.nv, self.r
         self.M = np.empty((n, n), order="F")
-        self.rhs = np.empty(n)
-        self.J_e = self.M[:6]
-        self.A = self.M[6:]  # written in place by load
-        self.target = self.rhs[6:]
-        self.E = np.hstack([self.H_lin, np.zeros((self.r, 3))])  # error Jacobian's H E factor
-        self.newton_M = np.empty((n, n), order="F")  # [J_e; J_c(q⁺)]
-        self.newton_rhs = np.zeros(n)
-        self.q = self.twist = self.error = self.lower = self.upper = None
+        B = np.zeros((n, n + 1), order="F")  # [[ū; b], [0; I_r], [I_6; 0]]
+        B[6:, 1 : 1 + r] = np.eye(r)
+        B[:6, 1 + r :] = np.eye(6)
+        self.B = B
+        self.rhs, self.target = B[:, 0], B[6:, 0]
+        self.q = self.twist = self.minus_error = None
+        self.lower: list[float] = []
+        self.upper: list[float] = []
         self.dt = 0.0
 
+    # -- the step at q --------------------------------------------------------------------
     def load(self, q: object, twist: object, dt: object) -> bool:
-        """Compute the step; False hands it to the readable path (which validates).
+        """Compute the step at q; False hands it to the readable path (which validates).
 
         A non-finite ū is not checked here: it makes the residual NaN, and every fast path
         accepts a result only if its residual compares ≤ its tolerance.
@@ -140,132 +195,167 @@ class Kernel:
             dt = float(dt)  # type: ignore[arg-type]
         except (TypeError, ValueError):
             return False
-        if q.shape != (self.nv,) or twist.shape != (6,) or not (0.0 < dt < math.inf):
+        if q.shape != self.q_shape or twist.shape != (6,) or not (0.0 < dt < math.inf):
             return False
-        if not math.isfinite(float(q @ q)):
-            return False  # (ū's finiteness shows in the residual)
-        c = self.constraint
-        if not c.engaged:
-            return False  # the first solve engages the constraint on validated input
-        model, data, M, rhs = self.model, self.data, self.M, self.rhs
+        qs = q.tolist()
+        if not math.isfinite(sum(qs)) or not self.constraint.engaged:
+            return False  # (the first solve engages the constraint on validated input)
+        model, data, M = self.model, self.data, self.M
         pin.computeJointJacobians(model, data, q)
         M[:6] = pin.getFrameJacobian(model, data, self.ee, _LWA)
-        np.matmul(self.Lambda, pin.getFrameJacobian(model, data, self.fa, _LOCAL), out=self.A)
-        self.error = error = self._error(pin.updateFramePlacement(model, data, self.fa))
-        rhs[:6] = twist
-        np.multiply(error, -self.solver.drift_gain, out=self.target)
-        clip_lo, clip_hi = self.clip_lo, self.clip_hi
-        if self.flip is not None:  # eq. 5 at the current angle: l_f sin α α̇_max
-            x = min(max(float(q[self.flip]), self.h_lo), self.h_hi) / self.l_f
-            v = self.l_f * math.sqrt(max(0.0, 1.0 - x * x)) * self.flip_rate
-            clip_lo[0, self.flip], clip_hi[1, self.flip] = -v, v
-        # limits.step_bounds: (q_range − q)/dt clamped into [−v, 0] and [0, v]
-        self.lower, self.upper = np.minimum(
-            np.maximum((self.q_range - q) * (1.0 / dt), clip_lo), clip_hi
-        )
+        J = pin.getFrameJacobian(model, data, self.fr, _LOCAL)  # J_0r^B
+        if self.rows is not None:
+            M[6:] = J[self.rows]
+        else:
+            np.matmul(self.H, J, out=M[6:])
+        self.minus_error = self._minus_error(pin.updateFramePlacement(model, data, self.fr))[0]
+        self.rhs[:6] = twist
+        np.multiply(self.minus_error, self.solver.drift_gain, out=self.target)  # b = −k c
         self.q, self.twist, self.dt = q, twist, dt
+        self._bounds(qs, dt)
         return True
 
-    @property
-    def twist_norm(self) -> float:
-        """|ū| (the residual tolerances scale with max(1, |ū|))."""
-        return math.sqrt(float(self.twist @ self.twist))
-
-    def tolerance(self, residual: float, tol: float) -> bool:
-        """residual ≤ tol · max(1, |ū|), False for NaN (|ū| computed only when needed)."""
-        return residual <= tol or residual <= tol * self.twist_norm
-
-    def _error(self, oMa: pin.SE3) -> np.ndarray:
-        """c = H [R_rᵀ (p_r − o); log(R_refᵀ R_r)] (InsertionConstraint.offset)."""
-        c = self.constraint
-        d = self.point - oMa.actInv(c.opening)
-        error = d[: self.r] if self.lateral else self.HR @ d
-        if self.H_rot is not None:
-            R = oMa.rotation @ self.placement.rotation
-            error = error + self.H_rot @ pin.log3(c.reference_rotation.T @ R)
-        return error
+    def _bounds(self, qs: list[float], dt: float) -> None:
+        """cjik.limits.step_bounds, on Python floats (8 numbers: faster than NumPy calls)."""
+        limits = self.limits  # (v_max, q_min, q_max) per joint
+        if self.flip is not None:  # Flipper.height_rate_bound (eq. 5) at the current angle
+            x = min(max(qs[self.flip], self.h_lo), self.h_hi) / self.l_f  # (ends beyond them)
+            limits = limits.copy()
+            _, a, b = limits[self.flip]
+            v = self.l_f * math.sin(math.acos(min(max(x, -1.0), 1.0))) * self.flip_rate
+            limits[self.flip] = (v, a, b)
+        m, lower, upper = self.margin, [], []
+        for (v, a, b), x in zip(limits, qs, strict=False):  # (lengths checked in load)
+            # max(−v, min(0, (q_min − q)/dt)) and min(v, max(0, (q_max − q)/dt))
+            p = (a - x) / dt
+            if p > 0.0:
+                p = 0.0
+            if p < -v:
+                p = -v
+            lower.append(p + m)
+            p = (b - x) / dt
+            if p < 0.0:
+                p = 0.0
+            if p > v:
+                p = v
+            upper.append(p - m)
+        self.lower, self.upper = lower, upper
 
     def inside(self, qdot: np.ndarray) -> bool:
-        """lower ≤ θ̇ ≤ upper."""
-        return not ((qdot > self.upper) | (qdot < self.lower)).any()
+        """lower + margin ≤ θ̇ ≤ upper − margin."""
+        for a, x, b in zip(self.lower, qdot.tolist(), self.upper, strict=False):
+            if not a <= x <= b:
+                return False
+        return True
 
-    def strictly_inside(self, qdot: np.ndarray) -> bool:
-        """lower < θ̇ < upper (no bound active)."""
-        return not ((qdot >= self.upper) | (qdot <= self.lower)).any()
+    def _minus_error(self, oMr: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
+        """(−c, o_r) with o_r = R_rᵀ(o − p_r) = −d, the opening's centre in F_r's frame:
+        c = H [d; log(R_refᵀ R_r)] (InsertionConstraint.offset; signs kept this way
+        round, as they come out of Pinocchio, to save the negations)."""
+        o_r = oMr.actInv(self.constraint.opening)
+        if self.rows is not None:
+            return o_r[self.rows], o_r
+        R = self.constraint.reference_rotation
+        log = pin.log3(R.T.dot(oMr.rotation)) if R is not None else np.zeros(3)
+        return self.H.dot(np.concatenate([o_r, -log])), o_r
 
-    # -- the discrete-time form ---------------------------------------------------------
-    def newton_step(self, qdot: np.ndarray, goal: np.ndarray) -> tuple[float, np.ndarray | None]:
-        """(predicted residual, Newton δ with J_e δ = 0 and J_c(q⁺) δ dt = −r, or None)."""
-        model, data = self.model, self.next_data
-        q_next = self.q + qdot * self.dt
-        pin.forwardKinematics(model, data, q_next)
-        oMa = pin.updateFramePlacement(model, data, self.fa)
-        residual = self._error(oMa) - goal
-        worst = max(map(abs, residual.tolist()))
-        if worst <= self.solver.discrete_tol:
-            return worst, None
-        pin.computeJointJacobians(model, data, q_next)
-        # the exact Jacobian of c at q⁺: H [[I, [d]×], [0, J_log3]] Ad_ra J_a (error_jacobian)
-        oMr = oMa * self.placement
-        d = oMr.rotation.T @ (oMr.translation - self.constraint.opening)
-        E = self.E  # [H_lin, H_lin [d]× + H_rot J_log3]
-        E[:, 3:] = self.H_lin @ pin.skew(d)
-        if self.H_rot is not None:
-            log = pin.log3(self.constraint.reference_rotation.T @ oMr.rotation)
-            E[:, 3:] += self.H_rot @ pin.Jlog3(pin.exp3(log))
-        M, rhs = self.newton_M, self.newton_rhs
-        M[:6] = self.J_e
-        M[6:] = (E @ self.Ad) @ pin.getFrameJacobian(model, data, self.fa, _LOCAL)
-        rhs[6:] = residual * (-1.0 / self.dt)
-        _, _, delta, info = lapack.dgesv(M, rhs)
-        return worst, (delta if info == 0 else None)
+    def factor(self, threshold: float = REGULAR) -> np.ndarray | None:
+        """M⁻¹ [[ū; b], [0; I_r], [I_6; 0]] = [θ̇_cj, N, K], or None unless
+        1/‖M⁻¹‖_F ≥ 2 threshold (no damping is due, A has full rank with margin)."""
+        X, info = lapack.dgesv(self.M, self.B)[2:]
+        if info != 0:
+            return None
+        # 1/‖M⁻¹‖_F bounds σ_min(J_r) = 1/‖K‖₂ and σ_min(A) ≥ σ_min(M) from below; A's
+        # full-rank test (σ_min(A) ≥ 1e-9 max(1, σ_max(A))) then holds for any
+        # σ_max(A) < 2e6, i.e. any arm smaller than a few km. (‖M⁻¹‖_F² as one dot product
+        # of the F-ordered columns: an overflow near a singularity gives inf, NaN fails too.)
+        inverse = X[:, 1:].ravel(order="F")
+        if not float(inverse.dot(inverse)) * (4.0 * threshold * threshold) <= 1.0:
+            return None  # damping near or on, or A near singular: the readable path decides
+        return X
 
-    def discrete(
-        self, qdot: np.ndarray, resolve: Callable[[np.ndarray, np.ndarray], np.ndarray | None]
-    ) -> tuple[np.ndarray, float] | None:
+    # -- the discrete-time form -----------------------------------------------------------
+    def newton_matrix(self, T: np.ndarray, o_r: np.ndarray, oMr: pin.SE3) -> np.ndarray:
+        """J_c(q⁺) N = H [[I, [d]×], [0, J_log3]] T with T = J_0r^B(q⁺) N and d = −o_r
+        (InsertionConstraint.error_jacobian)."""
+        if self.rows is not None:
+            return (T[:3] - pin.skew(o_r).dot(T[3:]))[self.rows]
+        E = np.eye(6)
+        E[:3, 3:] = pin.skew(-o_r)
+        R = self.constraint.reference_rotation
+        if R is not None:
+            E[3:, 3:] = pin.Jlog3(R.T.dot(oMr.rotation))
+        return self.H.dot(E).dot(T)
+
+    def discrete(self, qdot: np.ndarray, N: np.ndarray, response: np.ndarray) -> tuple | None:
         """Solver._correct_discrete by Newton steps: (θ̇, predicted residual) or None.
 
-        ``resolve(θ̇, δ)`` re-solves with the target already moved by A δ and returns the
-        new θ̇, or None to hand the step back.
+        ``response`` (n×r) is how θ̇ moves when the target moves by y (N for CJ); each step
+        moves it by y = A δ, δ = N y the Newton step (module docstring).
         """
         s = self.solver
-        goal = (1.0 - min(s.drift_gain * self.dt, 1.0)) * self.error
+        model, data, dt, fr = self.model, self.data, self.dt, self.fr
+        # goal = (1 − min(k dt, 1)) c; with m = −c, the residual c⁺ − goal is −(m⁺ − g)
+        g = (1.0 - min(s.drift_gain * dt, 1.0)) * self.minus_error
+        rows, opening = self.rows, self.constraint.opening
         for _ in range(s.discrete_iterations):
-            worst, delta = self.newton_step(qdot, goal)
-            if delta is None:
-                return (qdot, worst) if worst <= s.discrete_tol else None
-            self.target += self.A @ delta
-            qdot = resolve(qdot, delta)
-            if qdot is None:
+            pin.computeJointJacobians(model, data, qdot * dt + self.q)
+            oMr = pin.updateFramePlacement(model, data, fr)
+            if rows is not None:  # _minus_error, inline
+                o_r = oMr.actInv(opening)
+                m = o_r[rows]
+            else:
+                m, o_r = self._minus_error(oMr)
+            w = (m - g).tolist()  # −residual
+            worst = max(map(abs, w))
+            if worst <= s.discrete_tol:
+                return qdot, worst
+            T = pin.getFrameJacobian(model, data, fr, _LOCAL).dot(N)
+            y = _solve_small(self.newton_matrix(T, o_r, oMr), [e / dt for e in w])
+            if y is None:
                 return None
-        data = self.next_data
-        pin.forwardKinematics(self.model, data, self.q + qdot * self.dt)
-        oMa = pin.updateFramePlacement(self.model, data, self.fa)
-        return qdot, max(map(abs, (self._error(oMa) - goal).tolist()))
+            y = np.array(y)
+            qdot = qdot + response.dot(y)
+            self.target += y  # A δ = A N y = y
+            if not self.inside(qdot):
+                return None
+        pin.forwardKinematics(model, data, qdot * dt + self.q)
+        m = self._minus_error(pin.updateFramePlacement(model, data, fr))[0]
+        return qdot, max(map(abs, (m - g).tolist()))
 
     def solution(
-        self, qdot: np.ndarray, times: tuple[float, float, float], **fields: object
+        self,
+        qdot: np.ndarray,
+        times: tuple[float, float, float],
+        tol_factor: float = 1.0,
+        **fields: object,
     ) -> Solution | None:
         """An OK Solution of θ̇ (Solver._solution's fields and the timing split), or None if
-        its constraint residual is not ≤ the solver's tolerance (NaN included)."""
-        residual = self.M @ qdot - self.rhs  # [J_e θ̇ − ū; A θ̇ − b]
+        its constraint residual is not ≤ tol_factor × the solver's tolerance (NaN included)."""
+        residual = self.M.dot(qdot) - self.rhs  # [J_e θ̇ − ū; A θ̇ − b], checked, not trusted
         worst = max(map(abs, residual[6:].tolist()))
-        if not self.tolerance(worst, self.solver.constraint_tol):
+        tol = self.solver.constraint_tol * tol_factor
+        if not (worst <= tol or worst <= tol * math.sqrt(float(self.twist.dot(self.twist)))):
             return None
         t0, t1, t2 = times
         t3 = time.perf_counter()
         target = self.target.copy()
-        return LazySolution(
+        solution = _new(LazySolution)  # its fields set at once (no dataclass __init__)
+        solution.__dict__.update(
             qdot=qdot,
             status=Status.OK,
             constraint_velocity=residual[6:] + target,
             constraint_target=target,
             constraint_residual=worst,
             twist_error=residual[:6],
+            bound_violation=0.0,
+            active_bounds=(),
             solve_time=t3 - t0,
             timings={"kinematics": t1 - t0, "build": t2 - t1, "solve": t3 - t2},
-            **fields,  # type: ignore[arg-type]
+            message="",
+            **fields,
         )
+        return solution
 
 
 class FastCJ:
@@ -274,8 +364,6 @@ class FastCJ:
     def __init__(self, solver) -> None:  # type: ignore[no-untyped-def]
         self.solver = solver
         self.k = Kernel(solver)
-        n = solver.robot.nv
-        self.B = np.asfortranarray(np.hstack([np.zeros((n, 1)), np.eye(n)]))  # [[ū; b], I]
 
     def solve(self, q: object, twist: object, dt: object) -> Solution | None:
         t0 = time.perf_counter()
@@ -283,25 +371,17 @@ class FastCJ:
         if not k.load(q, twist, dt):
             return None
         t1 = time.perf_counter()
-        B = self.B  # [[ū; b], I]: θ̇ and M⁻¹ from one factorisation
-        B[:, 0] = k.rhs
-        X, info = lapack.dgesv(k.M, B)[2:]
-        if info != 0:
-            return None
-        qdot, inverse = X[:, 0], X[:, 1:]
-        # 1/‖M⁻¹‖_F bounds both σ_min(J_r) = 1/‖M⁻¹[:, :6]‖₂ and σ_min(A) ≥ 1/‖M⁻¹[:, 6:]‖₂
-        # from below: no damping is due and A has full rank (the readable path's test,
-        # σ_min(A) ≥ 1e-9 max(1, σ_max(A)), holds for any σ_max(A) < 2e5, i.e. any robot
-        # smaller than a few km); the exact σ_min(J_r) is computed if the Solution's is read
-        frobenius = lapack.dlange("F", inverse)  # scaled in LAPACK: no overflow near singular
+        X = k.factor(max(s.singular_threshold, REGULAR))
         t2 = time.perf_counter()
-        if not frobenius * 2.0 * s.singular_threshold <= 1.0:
-            return None  # damping near or on, or A near singular: the readable path decides
+        if X is None:
+            return None
+        r = k.r
+        qdot, N = X[:, 0], X[:, 1 : 1 + r]
         if not k.inside(qdot):
             return None  # a bound left: the readable path words it
         discrete_residual = math.nan
         if s.discrete and s.drift_gain > 0.0:
-            corrected = k.discrete(qdot, self._resolve)
+            corrected = k.discrete(qdot, N, N)
             if corrected is None:
                 return None
             qdot, discrete_residual = corrected
@@ -309,77 +389,65 @@ class FastCJ:
             qdot,
             (t0, t1, t2),
             rank=6,
-            sigma_min=partial(_sigma_min, inverse[:, :6].copy()),
+            _sigma_min=partial(_sigma_min_Jr, X[:, 1 + r :]),
             discrete_residual=discrete_residual,
         )
 
-    def _resolve(self, qdot: np.ndarray, delta: np.ndarray) -> np.ndarray | None:
-        """The square system with the target moved by A δ: θ̇ + δ exactly (J_e δ = 0)."""
-        qdot = qdot + delta
-        return qdot if self.k.inside(qdot) else None
-
 
 class FastQP:
-    """Fast path of the QP solver with DAQP called directly (warm-started), when no
-    bound is active (then the QP's optimum is clean and needs no correction)."""
+    """Fast path of the QP solver: the closed-form optimum when no bound is active
+    (module docstring); a step that reaches a bound goes to DAQP."""
 
     def __init__(self, solver) -> None:  # type: ignore[no-untyped-def]
         from .qp import TRACKING_TOL  # (qp imports this module)
 
         self.solver = solver
-        self.k = Kernel(solver)
+        vmax = max(1.0, *solver.robot.velocity_limits)
+        self.k = Kernel(solver, margin=2e-9 * vmax)  # > active_bounds' 1e-9 max(1, |bound|)
         self.tracking_tol = TRACKING_TOL
-        self.W = np.concatenate([solver._sqrt_w, np.ones(solver.constraint.r)])[:, None]
-        self.P: np.ndarray | None = None
-        self.Mw: np.ndarray | None = None
+        self.W = np.diag(solver.weights)
 
     def solve(self, q: object, twist: object, dt: object) -> Solution | None:
         t0 = time.perf_counter()
         k, s = self.k, self.solver
         if not k.load(q, twist, dt):
             return None
-        S = k.A @ k.A.T
-        if not regular(S):
-            return None
         t1 = time.perf_counter()
-        self.Mw = Mw = self.W * k.M  # [W^½ J_e; A]
-        P = Mw.T @ Mw
-        P.flat[:: P.shape[0] + 1] += s.damping
-        self.P = P
-        x = self._qp()
-        t2 = time.perf_counter()
-        if x is None:
+        X = k.factor()
+        if X is None:
             return None
+        r = k.r
+        qdot, N, K = X[:, 0], X[:, 1 : 1 + r], X[:, 1 + r :]
+        if s.damping > 0.0:  # [x, N_qp] = (I − λ K G⁻¹ Kᵀ)[x_cj, N], G = W + λ KᵀK
+            T = K.T.dot(X)  # [Kᵀx_cj, KᵀN, KᵀK]
+            _, _, Z, info = lapack.dgesv(T[:, 1 + r :] * s.damping + self.W, T[:, : 1 + r])
+            if info != 0:
+                return None
+            Y = X[:, : 1 + r] - K.dot(Z * s.damping)
+            qdot, N_qp = Y[:, 0], Y[:, 1:]
+        else:
+            N_qp = N
+        t2 = time.perf_counter()
+        if not k.inside(qdot):
+            return None  # a bound is reached: DAQP decides
         discrete_residual = math.nan
         if s.discrete and s.drift_gain > 0.0:
-            corrected = k.discrete(x, lambda qdot, delta: self._qp())
+            corrected = k.discrete(qdot, N, N_qp)
             if corrected is None:
                 return None
-            x, discrete_residual = corrected
-        return k.solution(
-            x,
+            qdot, discrete_residual = corrected
+        solution = k.solution(
+            qdot,
             (t0, t1, t2),
-            rank=k.r,
-            sigma_min=math.sqrt(spd_extremes(S)[0]),
+            1e-3,  # QPSolver._enforce would correct a larger residual
+            rank=r,
+            _sigma_min=partial(_sigma_min_A, np.array(k.M[6:])),
             discrete_residual=discrete_residual,
         )
-
-    def _qp(self) -> np.ndarray | None:
-        """DAQP on the current target; None unless its optimum is clean, strictly inside
-        the bounds and tracks the twist (QPSolver._solve's OK case, no correction)."""
-        k, s = self.k, self.solver
-        f = -((self.W[:, 0] * k.rhs) @ self.Mw)
-        step = Step(k.q, k.twist, k.dt, None, k.J_e, k.A, k.target.copy(), k.lower, k.upper)  # type: ignore[arg-type]
-        x = s._solve_daqp(step, self.P, f)[0]
-        if x is None or not k.strictly_inside(x):
-            return None
-        residual = k.M @ x - k.rhs
-        tol = s.constraint_tol * max(1.0, k.twist_norm)
-        if not max(map(abs, residual[6:].tolist())) <= 1e-3 * tol:  # _enforce would correct
-            return None
-        twist_error = residual[:6]
-        if not math.sqrt(float(twist_error @ twist_error)) <= self.tracking_tol * max(
-            1.0, k.twist_norm
-        ):
-            return None
-        return x
+        # the readable path's status: the twist tracked to TRACKING_TOL (else SINGULAR)
+        if solution is not None:
+            miss = solution.twist_error
+            tol = self.tracking_tol * max(1.0, math.sqrt(float(k.twist.dot(k.twist))))
+            if not math.sqrt(float(miss.dot(miss))) <= tol:
+                return None
+        return solution
