@@ -1,10 +1,16 @@
 r"""``cjik bench``: per-step cost of every solver and QP backend against a mink baseline.
 
 Workload: the paper's task (5 cm sine, 40 Hz) run once in a kinematic closed loop; every
-entry then solves the same sequence of (q_k, ū_k), interleaved step by step in one
-process, in a fresh random order each step, so machine noise and what the other entries
-leave in the caches hit all of them alike. A step is everything a control loop pays:
-kinematics update, build, solve (and checks).
+entry then solves the same sequence of (q_k, ū_k), interleaved in one process, twice:
+
+- the warm pass: in each round every entry runs a block of consecutive steps (20 by
+  default), the entries in a fresh random order per round — a solver called step after
+  step, as in a control loop or a sweep;
+- the cold pass: every entry on step k before any on step k + 1, in a fresh random order
+  per step — each step starts from what up to a dozen other solvers left in the caches,
+  which costs a small step tens of µs (the floor 2.4 → 5.3 µs), a large one about as much.
+
+A step is everything a control loop pays: kinematics update, build, solve (and checks).
 
 Entries: each registered cjik solver at its defaults (discrete-time form on), the
 velocity-level variant of "cj" and "qp" (``discrete=False``: the same problem mink
@@ -135,13 +141,15 @@ class Bench:
         fa = InsertionConstraint(robot).frame_id
         LWA, LOCAL = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED, pin.ReferenceFrame.LOCAL
 
+        zero, no_split = np.zeros(robot.nv), {}  # (made once: the floor is the calls alone)
+
         def step(k: int) -> tuple[np.ndarray, dict[str, float], float]:
             q = self.qs[k]
             pin.computeJointJacobians(model, data, q)
             pin.getFrameJacobian(model, data, ee, LWA)
             pin.getFrameJacobian(model, data, fa, LOCAL)
             pin.updateFramePlacement(model, data, fa)
-            return np.zeros(robot.nv), {}, 0.0
+            return zero, no_split, 0.0
 
         self._add("floor: Pinocchio kinematics update", step, check=False)
 
@@ -348,6 +356,8 @@ def format_report(report: dict[str, object]) -> str:
             "",
             f"batch evaluation of {b['configurations']} configurations (J_r's singular values, "
             f"condition, rank and θ̇): {b['per_configuration_us']:.2f} µs per configuration, "
-            f"{b['x_floor']:.2f} × the Pinocchio update loop alone ({b['floor_loop_us']:.2f} µs)",
+            f"{b['per_configuration_us'] / report['floor_us']:.2f} × the floor row "
+            f"({report['floor_us']:.2f} µs), {b['x_floor']:.2f} × a bare loop of the floor's "
+            f"Pinocchio calls ({b['floor_loop_us']:.2f} µs)",
         ]
     return "\n".join(lines)

@@ -140,5 +140,9 @@ def test_bench_reports_accuracy_of_every_entry():
         assert row["constraint_residual"] <= 1e-9, row["name"]
         assert row["bound_violation"] <= 1e-9, row["name"]
         assert row["median_us"] > 0
+    for row in report["rows"]:  # both passes timed every entry
+        assert row["cold_median_us"] > 0 and np.isfinite(row["cold_x_mink"]), row["name"]
+    assert report["cold_baseline"].startswith("mink") and report["block"] >= 1
     assert report["batch"]["per_configuration_us"] > 0
-    assert "× faster than mink" in format_report(report)
+    text = format_report(report)
+    assert "× faster than mink" in text and "cold median µs" in text

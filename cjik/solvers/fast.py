@@ -27,7 +27,7 @@ part (the box then only cuts away points the objective does not prefer: the prob
 convex), which has a closed form. Every x with A x = b is x = K v + N b (v = J_e x), so
 ½‖W^½(J_e x − ū)‖² + ½λ‖x‖² is minimised by (W + λKᵀK) v = W ū − λKᵀN b, i.e.
 
-.. math::  x = x_{cj} - \lambda K G^{-1} K^\top x_{cj},\qquad G = W + \lambda K^\top K
+.. math::  x = x_{cj} - K (K^\top K + W/\lambda)^{-1} K^\top x_{cj}
 
 (x_cj the CJ solution; the ρ-term of the objective is zero on A x = b). The path checks
 that x lies inside the bounds with a margin larger than the readable path's "on a bound"
@@ -37,7 +37,7 @@ tolerance, so both paths agree that no bound is active; otherwise DAQP decides.
 δ with J_e δ = 0 and J_c(q⁺) δ dt = −r, J_c the exact error Jacobian at q⁺. With N a
 basis of null(J_e), δ = N y, (J_c(q⁺) N) y = −r/dt: an r×r solve, no second
 factorisation. Moving the target by A δ = y moves the CJ solution by N y = δ exactly and
-the QP solution by (I − λKG⁻¹Kᵀ) N y (both are affine in b).
+the QP solution by (I − K(KᵀK + W/λ)⁻¹Kᵀ) N y (both are affine in b).
 """
 
 from __future__ import annotations
@@ -149,6 +149,7 @@ class Kernel:
         self.ee = robot.ee_frame_id
         H = np.array(c.H)
         self.H = H
+        self.rotation_rows = bool(np.any(H[:, 3:]))  # (InsertionConstraint.engaged)
         # H selects position axes of F_r (the paper's "xy", "x", ...): then c = d[rows];
         # otherwise general matrices (rotation rows, a custom H)
         unit = np.all((H == 0.0) | (H == 1.0), axis=1) & (np.count_nonzero(H, axis=1) == 1)
@@ -198,8 +199,13 @@ class Kernel:
         if q.shape != self.q_shape or twist.shape != (6,) or not (0.0 < dt < math.inf):
             return False
         qs = q.tolist()
-        if not math.isfinite(sum(qs)) or not self.constraint.engaged:
-            return False  # (the first solve engages the constraint on validated input)
+        c = self.constraint  # (the first solve engages it, on validated input)
+        if (
+            not math.isfinite(sum(qs))
+            or c.opening is None
+            or (c.reference_rotation is None and self.rotation_rows)
+        ):
+            return False
         model, data, M = self.model, self.data, self.M
         pin.computeJointJacobians(model, data, q)
         M[:6] = pin.getFrameJacobian(model, data, self.ee, _LWA)
@@ -208,7 +214,11 @@ class Kernel:
             M[6:] = J[self.rows]
         else:
             np.matmul(self.H, J, out=M[6:])
-        self.minus_error = self._minus_error(pin.updateFramePlacement(model, data, self.fr))[0]
+        oMr = pin.updateFramePlacement(model, data, self.fr)
+        if self.rows is not None:  # (_minus_error, inline)
+            self.minus_error = oMr.actInv(c.opening)[self.rows]
+        else:
+            self.minus_error = self._minus_error(oMr)[0]
         self.rhs[:6] = twist
         np.multiply(self.minus_error, self.solver.drift_gain, out=self.target)  # b = −k c
         self.q, self.twist, self.dt = q, twist, dt
@@ -320,7 +330,8 @@ class Kernel:
             if not self.inside(qdot):
                 return None
         pin.forwardKinematics(model, data, qdot * dt + self.q)
-        m = self._minus_error(pin.updateFramePlacement(model, data, fr))[0]
+        oMr = pin.updateFramePlacement(model, data, fr)
+        m = oMr.actInv(opening)[rows] if rows is not None else self._minus_error(oMr)[0]
         return qdot, max(map(abs, (m - g).tolist()))
 
     def solution(
@@ -332,20 +343,21 @@ class Kernel:
     ) -> Solution | None:
         """An OK Solution of θ̇ (Solver._solution's fields and the timing split), or None if
         its constraint residual is not ≤ tol_factor × the solver's tolerance (NaN included)."""
-        residual = self.M.dot(qdot) - self.rhs  # [J_e θ̇ − ū; A θ̇ − b], checked, not trusted
+        achieved = self.M.dot(qdot)  # [J_e θ̇; A θ̇]
+        goal = self.rhs.copy()  # [ū; b] (the buffer is reused next step)
+        residual = achieved - goal  # checked, not trusted
         worst = max(map(abs, residual[6:].tolist()))
         tol = self.solver.constraint_tol * tol_factor
         if not (worst <= tol or worst <= tol * math.sqrt(float(self.twist.dot(self.twist)))):
             return None
         t0, t1, t2 = times
         t3 = time.perf_counter()
-        target = self.target.copy()
         solution = _new(LazySolution)  # its fields set at once (no dataclass __init__)
         solution.__dict__.update(
             qdot=qdot,
             status=Status.OK,
-            constraint_velocity=residual[6:] + target,
-            constraint_target=target,
+            constraint_velocity=achieved[6:],
+            constraint_target=goal[6:],
             constraint_residual=worst,
             twist_error=residual[:6],
             bound_violation=0.0,
@@ -406,6 +418,7 @@ class FastQP:
         self.k = Kernel(solver, margin=2e-9 * vmax)  # > active_bounds' 1e-9 max(1, |bound|)
         self.tracking_tol = TRACKING_TOL
         self.W = np.diag(solver.weights)
+        self.damping, self.W_over_damping = math.nan, self.W  # W/λ, for the λ last seen
 
     def solve(self, q: object, twist: object, dt: object) -> Solution | None:
         t0 = time.perf_counter()
@@ -418,12 +431,14 @@ class FastQP:
             return None
         r = k.r
         qdot, N, K = X[:, 0], X[:, 1 : 1 + r], X[:, 1 + r :]
-        if s.damping > 0.0:  # [x, N_qp] = (I − λ K G⁻¹ Kᵀ)[x_cj, N], G = W + λ KᵀK
+        if s.damping > 0.0:  # [x, N_qp] = (I − K (KᵀK + W/λ)⁻¹ Kᵀ)[x_cj, N]
+            if s.damping != self.damping:
+                self.damping, self.W_over_damping = s.damping, self.W / s.damping
             T = K.T.dot(X)  # [Kᵀx_cj, KᵀN, KᵀK]
-            _, _, Z, info = lapack.dgesv(T[:, 1 + r :] * s.damping + self.W, T[:, : 1 + r])
+            _, _, Z, info = lapack.dgesv(T[:, 1 + r :] + self.W_over_damping, T[:, : 1 + r])
             if info != 0:
                 return None
-            Y = X[:, : 1 + r] - K.dot(Z * s.damping)
+            Y = X[:, : 1 + r] - K.dot(Z)
             qdot, N_qp = Y[:, 0], Y[:, 1:]
         else:
             N_qp = N
