@@ -14,7 +14,8 @@ A step is everything a control loop pays: kinematics update, build, solve (and c
 
 Entries: each registered cjik solver at its defaults (discrete-time form on), the
 velocity-level variant of "cj" and "qp" (``discrete=False``: the same problem mink
-solves), "qp" with every available backend, and mink 1.3's ``solve_ik`` with
+solves), "cj" and "qp" without their fast paths (``fast=False``: the readable path),
+"qp" with every available backend, and mink 1.3's ``solve_ik`` with
 ``cjik.mink.InsertionTask`` as a hard constraint, a ``FrameTask`` on the end effector (its
 target the desired pose), ``VelocityLimit``, ``ConfigurationLimit`` and
 ``cjik.mink.FlipperSpeedLimit`` (the 45 °/s flipper bound at the current angle, which
@@ -299,6 +300,8 @@ def run_bench(steps: int = 1000, batch: int = 10_000, block: int = 20) -> dict[s
             bench.add_solver(name, name)
     bench.add_solver("cj (velocity level)", "cj", discrete=False)
     bench.add_solver("qp (velocity level)", "qp", discrete=False)
+    bench.add_solver("cj (readable path)", "cj", fast=False)  # what the fast paths save
+    bench.add_solver("qp (readable path)", "qp", fast=False)
     for backend in available_backends():
         if backend != "daqp":
             bench.add_solver(f"qp [{backend}]", "qp", backend=backend)

@@ -57,9 +57,9 @@ _new = object.__new__
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _LOCAL = pin.ReferenceFrame.LOCAL
 
-#: 1/‖M⁻¹‖_F bounds σ_min(J_r) = σ_min of M⁻¹'s first 6 columns' inverse and σ_min(A)
-#: from below; the fast paths run only where it is ≥ 2 × this (the CJ law's default
-#: damping threshold: no damping is due there, and A has full rank with margin).
+#: 1/‖M⁻¹‖_F is a lower bound of σ_min(J_r) = 1/‖K‖₂ and of σ_min(A); the fast paths run
+#: only where it is ≥ 2 × this (the CJ law's default damping threshold): no damping is due
+#: there, and A has full rank with margin.
 REGULAR = 1e-3
 
 
@@ -120,12 +120,12 @@ class Kernel:
     """Buffers and the per-step work of the fast paths.
 
     The kernel works on a private copy of the robot's Pinocchio model with F_r added as
-    an operational frame, so Pinocchio returns J_0r^B = Ad_{g_ra} J_0a^B and F_r's pose
-    directly. :meth:`load` computes, at q: ``M`` = [J_e; A] (n×n, Fortran order), the
-    right-hand side [ū; b] with b = −k c (``rhs``, ``target`` its last r entries),
-    ``minus_error`` −c and the step's speed bounds (Python lists, :func:`cjik.limits.step_bounds`'s
-    numbers). :meth:`factor` solves the square system; :meth:`discrete` applies the
-    discrete-time form.
+    an operational frame, so Pinocchio returns J_0r^B = Ad_{g_ra} J_0a^B (eq. 8) and F_r's
+    pose directly. :meth:`load` computes, at q: ``M`` = [J_e; A] (n×n, Fortran order),
+    the right-hand side [ū; b] with b = −k c (``rhs``; ``target`` is b), ``minus_error``
+    −c and the step's speed bounds (Python lists with
+    :func:`cjik.limits.step_bounds`'s numbers). :meth:`factor` solves the square system;
+    :meth:`discrete` applies the discrete-time form.
     """
 
     def __init__(self, solver, margin: float = 0.0) -> None:  # type: ignore[no-untyped-def]
@@ -210,14 +210,12 @@ class Kernel:
         pin.computeJointJacobians(model, data, q)
         M[:6] = pin.getFrameJacobian(model, data, self.ee, _LWA)
         J = pin.getFrameJacobian(model, data, self.fr, _LOCAL)  # J_0r^B
-        if self.rows is not None:
-            M[6:] = J[self.rows]
-        else:
-            np.matmul(self.H, J, out=M[6:])
         oMr = pin.updateFramePlacement(model, data, self.fr)
-        if self.rows is not None:  # (_minus_error, inline)
+        if self.rows is not None:  # A = H J_0r^B, −c: rows of J and of o_r (_minus_error)
+            M[6:] = J[self.rows]
             self.minus_error = oMr.actInv(c.opening)[self.rows]
         else:
+            np.matmul(self.H, J, out=M[6:])
             self.minus_error = self._minus_error(oMr)[0]
         self.rhs[:6] = twist
         np.multiply(self.minus_error, self.solver.drift_gain, out=self.target)  # b = −k c
@@ -339,10 +337,12 @@ class Kernel:
         qdot: np.ndarray,
         times: tuple[float, float, float],
         tol_factor: float = 1.0,
+        tracking_tol: float | None = None,
         **fields: object,
     ) -> Solution | None:
         """An OK Solution of θ̇ (Solver._solution's fields and the timing split), or None if
-        its constraint residual is not ≤ tol_factor × the solver's tolerance (NaN included)."""
+        its constraint residual is not ≤ tol_factor × the solver's tolerance, or (with
+        ``tracking_tol``) |J_e θ̇ − ū| not ≤ tracking_tol · max(1, |ū|); NaN fails both."""
         achieved = self.M.dot(qdot)  # [J_e θ̇; A θ̇]
         goal = self.rhs.copy()  # [ū; b] (the buffer is reused next step)
         residual = achieved - goal  # checked, not trusted
@@ -350,6 +350,12 @@ class Kernel:
         tol = self.solver.constraint_tol * tol_factor
         if not (worst <= tol or worst <= tol * math.sqrt(float(self.twist.dot(self.twist)))):
             return None
+        if tracking_tol is not None:
+            miss = residual[:6].dot(residual[:6])
+            if not (
+                miss <= tracking_tol**2 or miss <= tracking_tol**2 * self.twist.dot(self.twist)
+            ):
+                return None
         t0, t1, t2 = times
         t3 = time.perf_counter()
         solution = _new(LazySolution)  # its fields set at once (no dataclass __init__)
@@ -435,7 +441,7 @@ class FastQP:
             if s.damping != self.damping:
                 self.damping, self.W_over_damping = s.damping, self.W / s.damping
             T = K.T.dot(X)  # [Kᵀx_cj, KᵀN, KᵀK]
-            _, _, Z, info = lapack.dgesv(T[:, 1 + r :] + self.W_over_damping, T[:, : 1 + r])
+            _, Z, info = lapack.dposv(T[:, 1 + r :] + self.W_over_damping, T[:, : 1 + r])
             if info != 0:
                 return None
             Y = X[:, : 1 + r] - K.dot(Z)
@@ -451,18 +457,12 @@ class FastQP:
             if corrected is None:
                 return None
             qdot, discrete_residual = corrected
-        solution = k.solution(
+        return k.solution(
             qdot,
             (t0, t1, t2),
             1e-3,  # QPSolver._enforce would correct a larger residual
+            self.tracking_tol,  # else the readable path's status is SINGULAR
             rank=r,
-            _sigma_min=partial(_sigma_min_A, np.array(k.M[6:])),
+            _sigma_min=partial(_sigma_min_A, k.M[6:].copy()),
             discrete_residual=discrete_residual,
         )
-        # the readable path's status: the twist tracked to TRACKING_TOL (else SINGULAR)
-        if solution is not None:
-            miss = solution.twist_error
-            tol = self.tracking_tol * max(1.0, math.sqrt(float(k.twist.dot(k.twist))))
-            if not math.sqrt(float(miss.dot(miss))) <= tol:
-                return None
-        return solution
