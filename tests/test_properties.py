@@ -181,6 +181,31 @@ def test_cj_scaling_keeps_the_constraint(p):
     assert sol.constraint_residual <= tol
 
 
+@CI
+@given(
+    p=problems(),
+    axes=st.lists(st.sampled_from(AXES), min_size=2, max_size=2, unique=True).map(tuple),
+    which=st.sampled_from(["cj", "qp"]),
+    discrete=st.booleans(),
+)
+def test_fast_paths_give_the_readable_paths_numbers(p, axes, which, discrete):
+    """Where a fast path answers (n = 6 + r: two axes here), it answers as the readable path."""
+    p = {**p, "axes": axes}
+    fast, slow = (
+        cjik.make_solver(
+            which, ROBOT, _constraint(p), drift_gain=p["gain"], discrete=discrete, fast=f
+        )  # fmt: skip
+        for f in (True, False)
+    )
+    assert fast._fast is not None
+    a, b = fast.solve(p["q"], p["twist"], p["dt"]), slow.solve(p["q"], p["twist"], p["dt"])
+    assert a.status is b.status, (a.message, b.message)
+    assert np.allclose(a.qdot, b.qdot, rtol=1e-8, atol=1e-11)
+    assert np.allclose(a.constraint_target, b.constraint_target, rtol=1e-8, atol=1e-12)
+    assert a.bound_violation == pytest.approx(b.bound_violation, abs=1e-12)
+    assert a.discrete_residual == pytest.approx(b.discrete_residual, abs=1e-10, nan_ok=True)
+
+
 # -- known solver issues, pinned (found by the properties above; cjik/solvers is not ours) -----
 #: joint_2 at its lower range end, an opening 7.8 mm off a point on half_arm_1_link
 PINNED_SCALE = {

@@ -48,7 +48,7 @@ from functools import partial
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg import lapack
+from scipy.linalg import blas, lapack
 
 from ..constraint import InsertionConstraint
 from .base import LazySolution, Solution, Status
@@ -275,10 +275,9 @@ class Kernel:
             return None
         # 1/‖M⁻¹‖_F bounds σ_min(J_r) = 1/‖K‖₂ and σ_min(A) ≥ σ_min(M) from below; A's
         # full-rank test (σ_min(A) ≥ 1e-9 max(1, σ_max(A))) then holds for any
-        # σ_max(A) < 2e6, i.e. any arm smaller than a few km. (‖M⁻¹‖_F² as one dot product
-        # of the F-ordered columns: an overflow near a singularity gives inf, NaN fails too.)
-        inverse = X[:, 1:].ravel(order="F")
-        if not float(inverse.dot(inverse)) * (4.0 * threshold * threshold) <= 1.0:
+        # σ_max(A) < 2e6, i.e. any arm smaller than a few km. (BLAS dnrm2 of the F-ordered
+        # columns: scaled, so a huge inverse near a singularity does not overflow; NaN fails.)
+        if not blas.dnrm2(X[:, 1:].ravel(order="F")) * 2.0 * threshold <= 1.0:
             return None  # damping near or on, or A near singular: the readable path decides
         return X
 
