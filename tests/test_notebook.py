@@ -26,6 +26,7 @@ def test_constraint_satisfaction_notebook(tmp_path, monkeypatch):
     images = sum(
         "image/png" in out.get("data", {}) for cell in nb.cells for out in cell.get("outputs", [])
     )
-    assert images == 4
+    assert images == 5
+    assert "rank 6 at 100% of samples" in text  # J_r regular all along the paper's run
     relative = float(text.split("largest relative difference ")[1].split()[0])
     assert relative < 1e-5  # the two solvers agree where no bound is active (issue 3's tolerance)
