@@ -16,6 +16,9 @@ def test_discrete_form_holds_the_opening_at_any_rate(solver, rate, move):
         solver, trajectory, duration, rate, FORMS["discrete, k = 10/s"]
     )
     assert distance < 0.01e-3  # 0.01 mm
+    # each step: |c(q⁺) − (1 − k dt) c(q)| ≤ discrete_tol per component, so |c| stays under
+    # discrete_tol / min(k dt, 1) per component, √2 times that for the lateral distance
+    assert distance <= 2**0.5 * 5e-8 / min(10.0 / rate, 1.0)
     assert "singular" not in statuses and "infeasible" not in statuses
 
 

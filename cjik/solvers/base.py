@@ -161,8 +161,9 @@ class Solver(ABC):
         discrete: use the discrete-time form (module docstring) when drift_gain > 0.
         discrete_iterations: most Newton corrections per solve.
         discrete_tol: predicted position-level residual that ends them [m, rad]
-            (5e-8: 50 nm, 200 times under the 0.01 mm the opening is held to; one
-            Newton step gets there from the tens of µm of a 40 Hz step).
+            (5e-8: 50 nm; one Newton step gets there from the tens of µm of a 40 Hz
+            step). The opening error then stays under discrete_tol / min(k dt, 1):
+            0.2 µm at 40 Hz, 50 times under the 0.01 mm the opening is held to.
         task: which twist components to track: one of :data:`TASKS` ("full" default;
             "position+pointing" leaves the tool's roll free), or a (k, 6) selection
             matrix in world axes.
