@@ -178,7 +178,7 @@ class Kernel:
         B[:6, 1 + r :] = np.eye(6)
         self.B = B
         self.rhs, self.target = B[:, 0], B[6:, 0]
-        self.q = self.twist = self.minus_error = None
+        self.q = self.twist = self.minus_error = self.A = None
         self.lower: list[float] = []
         self.upper: list[float] = []
         self.dt = 0.0
@@ -212,11 +212,12 @@ class Kernel:
         J = pin.getFrameJacobian(model, data, self.fr, _LOCAL)  # J_0r^B
         oMr = pin.updateFramePlacement(model, data, self.fr)
         if self.rows is not None:  # A = H J_0r^B, −c: rows of J and of o_r (_minus_error)
-            M[6:] = J[self.rows]
+            self.A = A = J[self.rows]  # (J is new every step: a Solution may keep A)
             self.minus_error = oMr.actInv(c.opening)[self.rows]
         else:
-            np.matmul(self.H, J, out=M[6:])
+            self.A = A = self.H.dot(J)
             self.minus_error = self._minus_error(oMr)[0]
+        M[6:] = A
         self.rhs[:6] = twist
         np.multiply(self.minus_error, self.solver.drift_gain, out=self.target)  # b = −k c
         self.q, self.twist, self.dt = q, twist, dt
@@ -439,11 +440,11 @@ class FastQP:
         if s.damping > 0.0:  # [x, N_qp] = (I − K (KᵀK + W/λ)⁻¹ Kᵀ)[x_cj, N]
             if s.damping != self.damping:
                 self.damping, self.W_over_damping = s.damping, self.W / s.damping
-            T = K.T.dot(X)  # [Kᵀx_cj, KᵀN, KᵀK]
-            _, Z, info = lapack.dposv(T[:, 1 + r :] + self.W_over_damping, T[:, : 1 + r])
+            T = X.T.dot(K)  # [x_cj, N, K]ᵀ K: its rows are contiguous, no copies below
+            _, Z, info = lapack.dposv(T[1 + r :] + self.W_over_damping, T[: 1 + r].T)
             if info != 0:
                 return None
-            Y = X[:, : 1 + r] - K.dot(Z)
+            Y = np.subtract(X[:, : 1 + r], K.dot(Z), order="F")  # (contiguous columns)
             qdot, N_qp = Y[:, 0], Y[:, 1:]
         else:
             N_qp = N
@@ -462,6 +463,6 @@ class FastQP:
             1e-3,  # QPSolver._enforce would correct a larger residual
             self.tracking_tol,  # else the readable path's status is SINGULAR
             rank=r,
-            _sigma_min=partial(_sigma_min_A, k.M[6:].copy()),
+            _sigma_min=partial(_sigma_min_A, k.A),
             discrete_residual=discrete_residual,
         )
