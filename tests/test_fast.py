@@ -7,6 +7,7 @@ import pytest
 
 import cjik
 from cjik.bench import DT, format_report, run_bench, workload
+from cjik.solvers import Status
 from cjik.solvers.base import LazySolution
 
 
@@ -34,7 +35,8 @@ def test_fast_path_equals_readable_path(name, discrete, sequence, rng):
         twist = twists[k] * (40.0 if k % 3 == 0 else 1.0)
         a, b = fast.solve(qs[k], twist, DT), slow.solve(qs[k], twist, DT)
         used += isinstance(a, LazySolution)
-        assert a.status is b.status
+        assert a.status is b.status and a.message == b.message
+        assert a.active_bounds == b.active_bounds
         assert np.allclose(a.qdot, b.qdot, rtol=1e-8, atol=1e-11)
         assert np.allclose(a.twist_error, b.twist_error, atol=1e-9)
         assert np.allclose(a.constraint_velocity, b.constraint_velocity, atol=1e-12)
@@ -103,7 +105,7 @@ def test_fast_path_equals_readable_path_beyond_the_paper(case, name, solver_opti
     """Other constraints, configurations, weights and damping: the same numbers."""
     options = dict(CASES[case])
     robot = cjik.load_robot(options.pop("robot", "rosi_gen3"))
-    used = 0
+    used = limited = 0
     for trial in range(3):
         for q, twist, (fast, slow) in _loop(robot, name, options, solver_options, rng):
             a, b = fast.solve(q, twist, DT), slow.solve(q, twist, DT)
@@ -116,9 +118,13 @@ def test_fast_path_equals_readable_path_beyond_the_paper(case, name, solver_opti
             assert a.rank == b.rank
             assert a.discrete_residual == pytest.approx(b.discrete_residual, abs=1e-9, nan_ok=True)
             assert a.bound_violation == pytest.approx(b.bound_violation)
-            if isinstance(a, LazySolution):
-                assert b.bound_violation == 0.0 and a.ok
+            assert a.active_bounds == b.active_bounds and a.message == b.message
+            if isinstance(a, LazySolution):  # a fast path answered: OK or LIMITED, in bounds
+                assert b.bound_violation == 0.0 and a.status in (Status.OK, Status.LIMITED)
+                limited += a.status is Status.LIMITED
     assert used >= 20  # the fast path covered a good part of the 120 steps
+    if name == "qp" and "fast" not in solver_options:
+        assert limited > 0  # ... including steps on a bound (DAQP on the kernel's matrices)
 
 
 def test_fast_path_hands_bad_input_to_the_readable_path(robot):

@@ -7,9 +7,10 @@ Most of a readable step is Python and NumPy call overhead, not arithmetic (an 8�
 buffers and one LAPACK factorisation. It covers the common case — a material insertion
 point (:class:`~cjik.InsertionConstraint`), the full 6-D task, no secondary objective,
 n = 6 + r joints — and returns ``None`` whenever anything falls outside it (bad or
-non-finite input, the first solve, a singular or nearly singular configuration, a bound
-that is reached), so the readable path computes, reports or raises exactly as it always
-does. Tests check that both paths give the same θ̇, status and residuals.
+non-finite input, the first solve, a singular or nearly singular configuration, a CJ
+output beyond a bound, a QP result that needs care), so the readable path computes,
+reports or raises exactly as it always does. Tests check that both paths give the same
+θ̇, status, message and residuals.
 
 **CJ.** With n = 6 + r the law is the square system
 
@@ -31,19 +32,23 @@ convex), which has a closed form. Every x with A x = b is x = K v + N b (v = J_e
 
 (x_cj the CJ solution; the ρ-term of the objective is zero on A x = b). The path checks
 that x lies inside the bounds with a margin larger than the readable path's "on a bound"
-tolerance, so both paths agree that no bound is active; otherwise DAQP decides.
+tolerance, so both paths agree that no bound is active. Otherwise DAQP solves the QP on
+the kernel's matrices, as the readable path calls it, and the result is taken when it
+needs no correction (the readable path's status rules then apply unchanged).
 
 **Discrete-time form** (:mod:`cjik.solvers.base`). The readable path's Newton step is the
 δ with J_e δ = 0 and J_c(q⁺) δ dt = −r, J_c the exact error Jacobian at q⁺. With N a
 basis of null(J_e), δ = N y, (J_c(q⁺) N) y = −r/dt: an r×r solve, no second
-factorisation. Moving the target by A δ = y moves the CJ solution by N y = δ exactly and
-the QP solution by (I − K(KᵀK + W/λ)⁻¹Kᵀ) N y (both are affine in b).
+factorisation. Moving the target by A δ = y moves the CJ solution by N y = δ exactly and,
+with no bound active, the QP solution by (I − K(KᵀK + W/λ)⁻¹Kᵀ) N y (both are affine in
+b); with a bound active the QP is solved again.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from functools import partial
 
 import numpy as np
@@ -51,7 +56,7 @@ import pinocchio as pin
 from scipy.linalg import blas, lapack
 
 from ..constraint import InsertionConstraint
-from .base import LazySolution, Solution, Status
+from .base import LazySolution, Solution, Status, Step
 
 _new = object.__new__
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -104,6 +109,14 @@ def _solve_small(C: np.ndarray | list, g: list[float]) -> list[float] | None:
         return [(d * g[0] - b * g[1]) / det, (a * g[1] - c * g[0]) / det]
     _, _, y, info = lapack.dgesv(np.array(C), np.array(g))
     return y.tolist() if info == 0 else None
+
+
+def _moved(
+    response: np.ndarray, inside: Callable[[np.ndarray], bool], qdot: np.ndarray, y: np.ndarray
+) -> np.ndarray | None:
+    """θ̇ + response · y, the solution for a target moved by y, if inside the bounds."""
+    qdot = qdot + response.dot(y)
+    return qdot if inside(qdot) else None
 
 
 def eligible(solver) -> bool:  # type: ignore[no-untyped-def]
@@ -179,8 +192,9 @@ class Kernel:
         self.B = B
         self.rhs, self.target = B[:, 0], B[6:, 0]
         self.q = self.twist = self.minus_error = self.A = None
-        self.lower: list[float] = []
+        self.lower: list[float] = []  # the step's bounds, and inside them by the margin
         self.upper: list[float] = []
+        self.inner: tuple[list[float], list[float]] = ([], [])
         self.dt = 0.0
 
     # -- the step at q --------------------------------------------------------------------
@@ -233,7 +247,7 @@ class Kernel:
             _, a, b = limits[self.flip]
             v = self.l_f * math.sin(math.acos(min(max(x, -1.0), 1.0))) * self.flip_rate
             limits[self.flip] = (v, a, b)
-        m, lower, upper = self.margin, [], []
+        lower, upper = [], []
         for (v, a, b), x in zip(limits, qs, strict=False):  # (lengths checked in load)
             # max(−v, min(0, (q_min − q)/dt)) and min(v, max(0, (q_max − q)/dt))
             p = (a - x) / dt
@@ -241,18 +255,27 @@ class Kernel:
                 p = 0.0
             if p < -v:
                 p = -v
-            lower.append(p + m)
+            lower.append(p)
             p = (b - x) / dt
             if p < 0.0:
                 p = 0.0
             if p > v:
                 p = v
-            upper.append(p - m)
+            upper.append(p)
         self.lower, self.upper = lower, upper
+        m = self.margin
+        self.inner = ([a + m for a in lower], [b - m for b in upper]) if m else (lower, upper)
+
+    def lower_array(self) -> np.ndarray:
+        return np.array(self.lower)
+
+    def upper_array(self) -> np.ndarray:
+        return np.array(self.upper)
 
     def inside(self, qdot: np.ndarray) -> bool:
         """lower + margin ≤ θ̇ ≤ upper − margin."""
-        for a, x, b in zip(self.lower, qdot.tolist(), self.upper, strict=False):
+        lower, upper = self.inner
+        for a, x, b in zip(lower, qdot.tolist(), upper, strict=False):
             if not a <= x <= b:
                 return False
         return True
@@ -295,11 +318,16 @@ class Kernel:
             E[3:, 3:] = pin.Jlog3(R.T.dot(oMr.rotation))
         return self.H.dot(E).dot(T)
 
-    def discrete(self, qdot: np.ndarray, N: np.ndarray, response: np.ndarray) -> tuple | None:
+    def discrete(
+        self,
+        qdot: np.ndarray,
+        N: np.ndarray,
+        advance: Callable[[np.ndarray, np.ndarray], np.ndarray | None],
+    ) -> tuple | None:
         """Solver._correct_discrete by Newton steps: (θ̇, predicted residual) or None.
 
-        ``response`` (n×r) is how θ̇ moves when the target moves by y (N for CJ); each step
-        moves it by y = A δ, δ = N y the Newton step (module docstring).
+        Each Newton step δ = N y moves the target by y = A δ; ``advance(θ̇, y)`` returns the
+        solver's θ̇ for the moved target (for CJ θ̇ + N y), or None to hand the step back.
         """
         s = self.solver
         model, data, dt, fr = self.model, self.data, self.dt, self.fr
@@ -323,9 +351,9 @@ class Kernel:
             if y is None:
                 return None
             y = np.array(y)
-            qdot = qdot + response.dot(y)
             self.target += y  # A δ = A N y = y
-            if not self.inside(qdot):
+            qdot = advance(qdot, y)
+            if qdot is None:
                 return None
         pin.forwardKinematics(model, data, qdot * dt + self.q)
         oMr = pin.updateFramePlacement(model, data, fr)
@@ -340,9 +368,10 @@ class Kernel:
         tracking_tol: float | None = None,
         **fields: object,
     ) -> Solution | None:
-        """An OK Solution of θ̇ (Solver._solution's fields and the timing split), or None if
-        its constraint residual is not ≤ tol_factor × the solver's tolerance, or (with
-        ``tracking_tol``) |J_e θ̇ − ū| not ≤ tracking_tol · max(1, |ū|); NaN fails both."""
+        """A Solution of θ̇ (Solver._solution's fields and the timing split; OK unless
+        ``fields`` say otherwise), or None if its constraint residual is not ≤ tol_factor ×
+        the solver's tolerance, or (with ``tracking_tol``) |J_e θ̇ − ū| not ≤
+        tracking_tol · max(1, |ū|); NaN fails both."""
         achieved = self.M.dot(qdot)  # [J_e θ̇; A θ̇]
         goal = self.rhs.copy()  # [ū; b] (the buffer is reused next step)
         residual = achieved - goal  # checked, not trusted
@@ -359,7 +388,8 @@ class Kernel:
         t0, t1, t2 = times
         t3 = time.perf_counter()
         solution = _new(LazySolution)  # its fields set at once (no dataclass __init__)
-        solution.__dict__.update(
+        state = solution.__dict__
+        state.update(
             qdot=qdot,
             status=Status.OK,
             constraint_velocity=achieved[6:],
@@ -371,8 +401,8 @@ class Kernel:
             solve_time=t3 - t0,
             timings={"kinematics": t1 - t0, "build": t2 - t1, "solve": t3 - t2},
             message="",
-            **fields,
         )
+        state.update(fields)  # (the bounded QP path sets status, active_bounds, message)
         return solution
 
 
@@ -399,7 +429,7 @@ class FastCJ:
             return None  # a bound left: the readable path words it
         discrete_residual = math.nan
         if s.discrete and s.drift_gain > 0.0:
-            corrected = k.discrete(qdot, N, N)
+            corrected = k.discrete(qdot, N, partial(_moved, N, k.inside))
             if corrected is None:
                 return None
             qdot, discrete_residual = corrected
@@ -413,8 +443,13 @@ class FastCJ:
 
 
 class FastQP:
-    """Fast path of the QP solver: the closed-form optimum when no bound is active
-    (module docstring); a step that reaches a bound goes to DAQP."""
+    """Fast path of the QP solver (DAQP called directly, the default backend).
+
+    With no bound active: the closed-form optimum (module docstring), no backend call.
+    When the closed form leaves the bounds: DAQP on the kernel's matrices, with the
+    readable path's own objective, result check (``QPSolver._enforce``) and status rules;
+    anything but a clean OK or LIMITED result goes back to the readable path.
+    """
 
     def __init__(self, solver) -> None:  # type: ignore[no-untyped-def]
         from .qp import TRACKING_TOL  # (qp imports this module)
@@ -425,6 +460,8 @@ class FastQP:
         self.tracking_tol = TRACKING_TOL
         self.W = np.diag(solver.weights)
         self.damping, self.W_over_damping = math.nan, self.W  # W/λ, for the λ last seen
+        self.row_scale = np.concatenate([np.sqrt(solver.weights), np.ones(solver.constraint.r)])
+        self.names = solver.robot.joint_names
 
     def solve(self, q: object, twist: object, dt: object) -> Solution | None:
         t0 = time.perf_counter()
@@ -450,10 +487,10 @@ class FastQP:
             N_qp = N
         t2 = time.perf_counter()
         if not k.inside(qdot):
-            return None  # a bound is reached: DAQP decides
+            return self._bounded(N, (t0, t1, t2))  # a bound is reached: DAQP decides
         discrete_residual = math.nan
         if s.discrete and s.drift_gain > 0.0:
-            corrected = k.discrete(qdot, N, N_qp)
+            corrected = k.discrete(qdot, N, partial(_moved, N_qp, k.inside))
             if corrected is None:
                 return None
             qdot, discrete_residual = corrected
@@ -465,4 +502,91 @@ class FastQP:
             rank=r,
             _sigma_min=partial(_sigma_min_A, k.A),
             discrete_residual=discrete_residual,
+        )
+
+    # -- a bound reached -------------------------------------------------------------------
+    def _bounded(self, N: np.ndarray, times: tuple[float, float, float]) -> Solution | None:
+        """QPSolver._solve (then _correct_discrete) on the kernel's matrices: DAQP called
+        as the readable path calls it, the clean case of its result check, its status rules.
+
+        The objective (QPSolver._objective) is ½‖M_w θ̇ − g‖² + ½λ‖θ̇‖², M_w = [W^½ J_e; A],
+        g = [W^½ ū; b]: P = M_wᵀM_w + λI, f = −M_wᵀ g, and moving the target by y moves f
+        by −Aᵀ y.
+        """
+        k, s = self.k, self.solver
+        n = k.nv
+        Mw = self.row_scale[:, None] * k.M
+        P = Mw.T.dot(Mw)
+        P.flat[:: n + 1] += s.damping
+        f = -(self.row_scale * k.rhs).dot(Mw)
+        step = Step(k.q, k.twist, k.dt, None, k.M[:6], k.A, k.target, k.lower_array(),
+                    k.upper_array())  # fmt: skip
+        tol = s.constraint_tol * max(1.0, math.sqrt(float(k.twist.dot(k.twist))))
+        result = self._qp(step, P, f, tol)
+        if result is None:
+            return None
+        qdot, status, message, active = result
+        discrete_residual = math.nan
+        if s.discrete and s.drift_gain > 0.0:
+            last = [(f, status, message, active)]
+
+            def advance(x: np.ndarray, y: np.ndarray) -> np.ndarray | None:
+                moved = last[-1][0] - y.dot(k.A)  # (the kernel's target moved by y already)
+                again = self._qp(step, P, moved, tol)
+                if again is None:
+                    return None
+                last.append((moved, *again[1:]))
+                return again[0]
+
+            corrected = k.discrete(qdot, N, advance)
+            if corrected is None:
+                return None
+            qdot, discrete_residual = corrected
+            _, status, message, active = last[-1]
+        return k.solution(
+            qdot,
+            times,
+            1e-3,  # the result check accepted it at that
+            status=status,
+            active_bounds=active,
+            message=message,
+            rank=k.r,
+            _sigma_min=partial(_sigma_min_A, k.A),
+            discrete_residual=discrete_residual,
+        )
+
+    def _qp(
+        self, step: Step, P: np.ndarray, f: np.ndarray, tol: float
+    ) -> tuple[np.ndarray, Status, str, tuple[str, ...]] | None:
+        """(θ̇, status, message, joints on a bound) of QPSolver._solve when DAQP solves, its
+        result needs no correction (QPSolver._enforce's clean case: clipping it to the
+        bounds and its equality residual are both ≤ 1e-3 tol) and the status is OK or
+        LIMITED; None for anything else (the readable path words it)."""
+        s, k = self.solver, self.k
+        x, why, _ = s._solve_daqp(step, P, f)
+        if x is None or why:
+            return None
+        clipped = np.minimum(np.maximum(x, step.lower), step.upper)
+        excess = max(map(abs, (clipped - x).tolist()))
+        residual = max(map(abs, (step.A.dot(clipped) - step.target).tolist()))
+        if not (excess <= 1e-3 * tol and residual <= 1e-3 * tol):
+            return None
+        # cjik.limits.active_bounds: within 1e-9 max(1, |bound|) of a bound
+        active = tuple(
+            name
+            for name, v, a, b in zip(self.names, clipped.tolist(), k.lower, k.upper, strict=False)
+            if v >= b - 1e-9 * max(1.0, abs(a), abs(b)) or v <= a + 1e-9 * max(1.0, abs(a), abs(b))
+        )
+        if not active:  # the readable path's tracking test decides OK or SINGULAR
+            miss = k.M[:6].dot(clipped) - k.twist
+            if not math.sqrt(float(miss.dot(miss))) <= self.tracking_tol * max(
+                1.0, math.sqrt(float(k.twist.dot(k.twist)))
+            ):
+                return None
+            return clipped, Status.OK, "", active
+        return (
+            clipped,
+            Status.LIMITED,
+            f"on a bound: {', '.join(active)} (tracking reduced)",
+            active,
         )
