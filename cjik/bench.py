@@ -15,7 +15,8 @@ A step is everything a control loop pays: kinematics update, build, solve (and c
 Entries: each registered cjik solver at its defaults (discrete-time form on), the
 velocity-level variant of "cj" and "qp" (``discrete=False``: the same problem mink
 solves), "cj" and "qp" without their fast paths (``fast=False``: the readable path),
-"qp" with every available backend, and mink 1.3's ``solve_ik`` with
+"qp" on commands 40 times larger (the joint speed bounds are reached on every step, so
+the QP calls DAQP), "qp" with every available backend, and mink 1.3's ``solve_ik`` with
 ``cjik.mink.InsertionTask`` as a hard constraint, a ``FrameTask`` on the end effector (its
 target the desired pose), ``VelocityLimit``, ``ConfigurationLimit`` and
 ``cjik.mink.FlipperSpeedLimit`` (the 45 °/s flipper bound at the current angle, which
@@ -154,11 +155,16 @@ class Bench:
 
         self._add("floor: Pinocchio kinematics update", step, check=False)
 
-    def add_solver(self, label: str, name: str, **options: object) -> None:
+    def add_solver(
+        self, label: str, name: str, twist_scale: float = 1.0, **options: object
+    ) -> None:
+        """A cjik solver; ``twist_scale`` multiplies the commands (40: the joint speed
+        bounds are reached, the QP trades tracking)."""
         solver = make_solver(name, self.robot, self._constraint(), **options)
+        twists = self.twists * twist_scale
 
         def step(k: int) -> tuple[np.ndarray, dict[str, float], float]:
-            sol = solver.solve(self.qs[k], self.twists[k], DT)
+            sol = solver.solve(self.qs[k], twists[k], DT)
             return sol.qdot, sol.timings, sol.constraint_residual
 
         self._add(label, step)
@@ -302,6 +308,9 @@ def run_bench(steps: int = 1000, batch: int = 10_000, block: int = 20) -> dict[s
     bench.add_solver("qp (velocity level)", "qp", discrete=False)
     bench.add_solver("cj (readable path)", "cj", fast=False)  # what the fast paths save
     bench.add_solver("qp (readable path)", "qp", fast=False)
+    bench.add_solver("qp, ū × 40: on a bound", "qp", twist_scale=40.0)  # DAQP every step
+    bench.add_solver("qp, ū × 40 (velocity level)", "qp", twist_scale=40.0, discrete=False)
+    bench.add_solver("qp, ū × 40 (readable path)", "qp", twist_scale=40.0, fast=False)
     for backend in available_backends():
         if backend != "daqp":
             bench.add_solver(f"qp [{backend}]", "qp", backend=backend)
