@@ -242,11 +242,13 @@ class Kernel:
         """cjik.limits.step_bounds, on Python floats (8 numbers: faster than NumPy calls)."""
         limits = self.limits  # (v_max, q_min, q_max) per joint
         if self.flip is not None:  # Flipper.height_rate_bound (eq. 5) at the current angle
-            x = min(max(qs[self.flip], self.h_lo), self.h_hi) / self.l_f  # (ends beyond them)
+            h = qs[self.flip]  # (beyond the range's ends, the end's bound)
+            h = self.h_lo if h < self.h_lo else (self.h_hi if h > self.h_hi else h)
+            x = h / self.l_f
+            x = -1.0 if x < -1.0 else (1.0 if x > 1.0 else x)
             limits = limits.copy()
             _, a, b = limits[self.flip]
-            v = self.l_f * math.sin(math.acos(min(max(x, -1.0), 1.0))) * self.flip_rate
-            limits[self.flip] = (v, a, b)
+            limits[self.flip] = (self.l_f * math.sin(math.acos(x)) * self.flip_rate, a, b)
         lower, upper = [], []
         for (v, a, b), x in zip(limits, qs, strict=False):  # (lengths checked in load)
             # max(−v, min(0, (q_min − q)/dt)) and min(v, max(0, (q_max − q)/dt))
