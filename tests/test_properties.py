@@ -200,6 +200,7 @@ def test_fast_paths_give_the_readable_paths_numbers(p, axes, which, discrete):
     assert fast._fast is not None
     a, b = fast.solve(p["q"], p["twist"], p["dt"]), slow.solve(p["q"], p["twist"], p["dt"])
     assert a.status is b.status, (a.message, b.message)
+    assert a.message == b.message and a.active_bounds == b.active_bounds
     assert np.allclose(a.qdot, b.qdot, rtol=1e-8, atol=1e-11)
     assert np.allclose(a.constraint_target, b.constraint_target, rtol=1e-8, atol=1e-12)
     assert a.bound_violation == pytest.approx(b.bound_violation, abs=1e-12)
