@@ -40,7 +40,14 @@ def active_bounds(
     names: tuple[str, ...],
     tol: float = 1e-9,
 ) -> tuple[str, ...]:
-    """Names of the joints whose speed sits on a bound (within tol, relative)."""
-    scale = np.maximum(1.0, np.maximum(np.abs(lower), np.abs(upper)))
-    at = (qdot >= upper - tol * scale) | (qdot <= lower + tol * scale)
-    return tuple(n for n, a in zip(names, at, strict=True) if a)
+    """Names of the joints whose speed sits on a bound: within tol · max(1, |bound|) of it.
+
+    (On Python floats: for a handful of joints that is several times faster than NumPy
+    calls, and this runs on every QP step with a bound active.)
+    """
+    rows = zip(names, qdot.tolist(), lower.tolist(), upper.tolist(), strict=True)
+    return tuple(
+        name
+        for name, x, lo, hi in rows
+        if x >= hi - tol * max(1.0, abs(lo), abs(hi)) or x <= lo + tol * max(1.0, abs(lo), abs(hi))
+    )

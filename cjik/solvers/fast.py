@@ -67,6 +67,9 @@ _LOCAL = pin.ReferenceFrame.LOCAL
 #: there, and A has full rank with margin.
 REGULAR = 1e-3
 
+#: QP statuses the bounded fast path returns (any other goes to the readable path)
+_FAST_STATUSES = (Status.OK, Status.LIMITED)
+
 
 def spd_extremes(S: np.ndarray) -> tuple[float, float]:
     """(λ_min, λ_max) of a small symmetric PSD matrix (closed form for 1×1 and 2×2)."""
@@ -93,10 +96,9 @@ def _sigma_min_A(A: np.ndarray) -> float:
     return math.sqrt(spd_extremes(A @ A.T)[0])
 
 
-def _solve_small(C: np.ndarray | list, g: list[float]) -> list[float] | None:
-    """y with C y = g for a small square C (array or rows of floats; closed form for
-    r ≤ 2); None if singular."""
-    if not isinstance(C, list):
+def _solve_small(C: np.ndarray, g: list[float]) -> list[float] | None:
+    """y with C y = g for a small square C (closed form for r ≤ 2); None if singular."""
+    if len(g) <= 2:
         C = C.tolist()
     if len(g) == 1:
         c = C[0][0]
@@ -107,7 +109,7 @@ def _solve_small(C: np.ndarray | list, g: list[float]) -> list[float] | None:
         if det == 0.0 or not math.isfinite(det):
             return None
         return [(d * g[0] - b * g[1]) / det, (a * g[1] - c * g[0]) / det]
-    _, _, y, info = lapack.dgesv(np.array(C), np.array(g))
+    _, _, y, info = lapack.dgesv(C, np.array(g))
     return y.tolist() if info == 0 else None
 
 
@@ -162,7 +164,6 @@ class Kernel:
         self.ee = robot.ee_frame_id
         H = np.array(c.H)
         self.H = H
-        self.rotation_rows = bool(np.any(H[:, 3:]))  # (InsertionConstraint.engaged)
         # H selects position axes of F_r (the paper's "xy", "x", ...): then c = d[rows];
         # otherwise general matrices (rotation rows, a custom H)
         unit = np.all((H == 0.0) | (H == 1.0), axis=1) & (np.count_nonzero(H, axis=1) == 1)
@@ -213,25 +214,17 @@ class Kernel:
         if q.shape != self.q_shape or twist.shape != (6,) or not (0.0 < dt < math.inf):
             return False
         qs = q.tolist()
-        c = self.constraint  # (the first solve engages it, on validated input)
-        if (
-            not math.isfinite(sum(qs))
-            or c.opening is None
-            or (c.reference_rotation is None and self.rotation_rows)
-        ):
-            return False
+        c = self.constraint
+        if not math.isfinite(sum(qs)) or not c.engaged:
+            return False  # (the first solve engages the constraint, on validated input)
         model, data, M = self.model, self.data, self.M
         pin.computeJointJacobians(model, data, q)
         M[:6] = pin.getFrameJacobian(model, data, self.ee, _LWA)
         J = pin.getFrameJacobian(model, data, self.fr, _LOCAL)  # J_0r^B
         oMr = pin.updateFramePlacement(model, data, self.fr)
-        if self.rows is not None:  # A = H J_0r^B, −c: rows of J and of o_r (_minus_error)
-            self.A = A = J[self.rows]  # (J is new every step: a Solution may keep A)
-            self.minus_error = oMr.actInv(c.opening)[self.rows]
-        else:
-            self.A = A = self.H.dot(J)
-            self.minus_error = self._minus_error(oMr)[0]
-        M[6:] = A
+        # A = H J_0r^B (J is new every step, so a Solution may keep A)
+        self.A = M[6:] = J[self.rows] if self.rows is not None else self.H.dot(J)
+        self.minus_error = self._minus_error(oMr)[0]
         self.rhs[:6] = twist
         np.multiply(self.minus_error, self.solver.drift_gain, out=self.target)  # b = −k c
         self.q, self.twist, self.dt = q, twist, dt
@@ -267,12 +260,6 @@ class Kernel:
         self.lower, self.upper = lower, upper
         m = self.margin
         self.inner = ([a + m for a in lower], [b - m for b in upper]) if m else (lower, upper)
-
-    def lower_array(self) -> np.ndarray:
-        return np.array(self.lower)
-
-    def upper_array(self) -> np.ndarray:
-        return np.array(self.upper)
 
     def inside(self, qdot: np.ndarray) -> bool:
         """lower + margin ≤ θ̇ ≤ upper − margin."""
@@ -335,15 +322,10 @@ class Kernel:
         model, data, dt, fr = self.model, self.data, self.dt, self.fr
         # goal = (1 − min(k dt, 1)) c; with m = −c, the residual c⁺ − goal is −(m⁺ − g)
         g = (1.0 - min(s.drift_gain * dt, 1.0)) * self.minus_error
-        rows, opening = self.rows, self.constraint.opening
         for _ in range(s.discrete_iterations):
             pin.computeJointJacobians(model, data, qdot * dt + self.q)
             oMr = pin.updateFramePlacement(model, data, fr)
-            if rows is not None:  # _minus_error, inline
-                o_r = oMr.actInv(opening)
-                m = o_r[rows]
-            else:
-                m, o_r = self._minus_error(oMr)
+            m, o_r = self._minus_error(oMr)
             w = (m - g).tolist()  # −residual
             worst = max(map(abs, w))
             if worst <= s.discrete_tol:
@@ -358,9 +340,30 @@ class Kernel:
             if qdot is None:
                 return None
         pin.forwardKinematics(model, data, qdot * dt + self.q)
-        oMr = pin.updateFramePlacement(model, data, fr)
-        m = oMr.actInv(opening)[rows] if rows is not None else self._minus_error(oMr)[0]
+        m = self._minus_error(pin.updateFramePlacement(model, data, fr))[0]
         return qdot, max(map(abs, (m - g).tolist()))
+
+    def finish(
+        self,
+        qdot: np.ndarray,
+        N: np.ndarray,
+        advance: Callable[[np.ndarray, np.ndarray], np.ndarray | None],
+        times: tuple[float, float, float],
+        tol_factor: float = 1.0,
+        tracking_tol: float | None = None,
+        **fields: object,
+    ) -> Solution | None:
+        """The discrete-time form (when on), then :meth:`solution`; None hands back."""
+        s = self.solver
+        discrete_residual = math.nan
+        if s.discrete and s.drift_gain > 0.0:
+            corrected = self.discrete(qdot, N, advance)
+            if corrected is None:
+                return None
+            qdot, discrete_residual = corrected
+        return self.solution(
+            qdot, times, tol_factor, tracking_tol, discrete_residual=discrete_residual, **fields
+        )
 
     def solution(
         self,
@@ -429,18 +432,13 @@ class FastCJ:
         qdot, N = X[:, 0], X[:, 1 : 1 + r]
         if not k.inside(qdot):
             return None  # a bound left: the readable path words it
-        discrete_residual = math.nan
-        if s.discrete and s.drift_gain > 0.0:
-            corrected = k.discrete(qdot, N, partial(_moved, N, k.inside))
-            if corrected is None:
-                return None
-            qdot, discrete_residual = corrected
-        return k.solution(
+        return k.finish(
             qdot,
+            N,
+            partial(_moved, N, k.inside),
             (t0, t1, t2),
             rank=6,
             _sigma_min=partial(_sigma_min_Jr, X[:, 1 + r :]),
-            discrete_residual=discrete_residual,
         )
 
 
@@ -448,9 +446,10 @@ class FastQP:
     """Fast path of the QP solver (DAQP called directly, the default backend).
 
     With no bound active: the closed-form optimum (module docstring), no backend call.
-    When the closed form leaves the bounds: DAQP on the kernel's matrices, with the
-    readable path's own objective, result check (``QPSolver._enforce``) and status rules;
-    anything but a clean OK or LIMITED result goes back to the readable path.
+    When the closed form leaves the bounds: DAQP on the kernel's matrices, then the
+    readable path's own result check (``QPSolver._enforce``) and status rules
+    (``QPSolver._status``); anything but an OK or LIMITED result goes back to the readable
+    path.
     """
 
     def __init__(self, solver) -> None:  # type: ignore[no-untyped-def]
@@ -462,8 +461,6 @@ class FastQP:
         self.tracking_tol = TRACKING_TOL
         self.W = np.diag(solver.weights)
         self.damping, self.W_over_damping = math.nan, self.W  # W/λ, for the λ last seen
-        self.row_scale = np.concatenate([np.sqrt(solver.weights), np.ones(solver.constraint.r)])
-        self.names = solver.robot.joint_names
 
     def solve(self, q: object, twist: object, dt: object) -> Solution | None:
         t0 = time.perf_counter()
@@ -490,105 +487,60 @@ class FastQP:
         t2 = time.perf_counter()
         if not k.inside(qdot):
             return self._bounded(N, (t0, t1, t2))  # a bound is reached: DAQP decides
-        discrete_residual = math.nan
-        if s.discrete and s.drift_gain > 0.0:
-            corrected = k.discrete(qdot, N, partial(_moved, N_qp, k.inside))
-            if corrected is None:
-                return None
-            qdot, discrete_residual = corrected
-        return k.solution(
+        return k.finish(
             qdot,
+            N,
+            partial(_moved, N_qp, k.inside),
             (t0, t1, t2),
             1e-3,  # QPSolver._enforce would correct a larger residual
             self.tracking_tol,  # else the readable path's status is SINGULAR
             rank=r,
             _sigma_min=partial(_sigma_min_A, k.A),
-            discrete_residual=discrete_residual,
         )
 
     # -- a bound reached -------------------------------------------------------------------
     def _bounded(self, N: np.ndarray, times: tuple[float, float, float]) -> Solution | None:
-        """QPSolver._solve (then _correct_discrete) on the kernel's matrices: DAQP called
-        as the readable path calls it, the clean case of its result check, its status rules.
+        """QPSolver._solve (then _correct_discrete) on the kernel's matrices and DAQP.
 
-        The objective (QPSolver._objective) is ½‖M_w θ̇ − g‖² + ½λ‖θ̇‖², M_w = [W^½ J_e; A],
-        g = [W^½ ū; b]: P = M_wᵀM_w + λI, f = −M_wᵀ g, and moving the target by y moves f
-        by −Aᵀ y.
+        The objective (QPSolver._objective) is made once: f = −M_wᵀ g with g = [W^½ ū; b],
+        so moving the target by y moves f by −Aᵀ y, and P does not change.
         """
         k, s = self.k, self.solver
-        n = k.nv
-        Mw = self.row_scale[:, None] * k.M
-        P = Mw.T.dot(Mw)
-        P.flat[:: n + 1] += s.damping
-        f = -(self.row_scale * k.rhs).dot(Mw)
-        step = Step(k.q, k.twist, k.dt, None, k.M[:6], k.A, k.target, k.lower_array(),
-                    k.upper_array())  # fmt: skip
-        tol = s.constraint_tol * max(1.0, math.sqrt(float(k.twist.dot(k.twist))))
-        result = self._qp(step, P, f, tol)
+        # (the kernel's target is the step's: the Newton steps move it in place)
+        step = Step(k.q, k.twist, k.dt, None, k.M[:6], k.A, k.target, np.array(k.lower),
+                    np.array(k.upper))  # fmt: skip
+        P, f = s._objective(step)
+        result = self._qp(step, P, f)
         if result is None:
             return None
-        qdot, status, message, active = result
-        discrete_residual = math.nan
-        if s.discrete and s.drift_gain > 0.0:
-            last = [(f, status, message, active)]
+        last = [(f, *result[1:])]
 
-            def advance(x: np.ndarray, y: np.ndarray) -> np.ndarray | None:
-                moved = last[-1][0] - y.dot(k.A)  # (the kernel's target moved by y already)
-                again = self._qp(step, P, moved, tol)
-                if again is None:
-                    return None
-                last.append((moved, *again[1:]))
-                return again[0]
-
-            corrected = k.discrete(qdot, N, advance)
-            if corrected is None:
+        def advance(x: np.ndarray, y: np.ndarray) -> np.ndarray | None:
+            moved = last[-1][0] - y.dot(k.A)  # (the kernel's target moved by y already)
+            again = self._qp(step, P, moved)
+            if again is None:
                 return None
-            qdot, discrete_residual = corrected
-            _, status, message, active = last[-1]
-        return k.solution(
-            qdot,
-            times,
-            1e-3,  # the result check accepted it at that
-            status=status,
-            active_bounds=active,
-            message=message,
-            rank=k.r,
-            _sigma_min=partial(_sigma_min_A, k.A),
-            discrete_residual=discrete_residual,
-        )
+            last.append((moved, *again[1:]))
+            return again[0]
+
+        solution = k.finish(result[0], N, advance, times, rank=k.r,
+                            _sigma_min=partial(_sigma_min_A, k.A))  # fmt: skip
+        if solution is not None:  # the last solve's status, message and bounds
+            _, solution.status, solution.message, solution.active_bounds = last[-1]
+        return solution
 
     def _qp(
-        self, step: Step, P: np.ndarray, f: np.ndarray, tol: float
+        self, step: Step, P: np.ndarray, f: np.ndarray
     ) -> tuple[np.ndarray, Status, str, tuple[str, ...]] | None:
-        """(θ̇, status, message, joints on a bound) of QPSolver._solve when DAQP solves, its
-        result needs no correction (QPSolver._enforce's clean case: clipping it to the
-        bounds and its equality residual are both ≤ 1e-3 tol) and the status is OK or
-        LIMITED; None for anything else (the readable path words it)."""
-        s, k = self.solver, self.k
-        x, why, _ = s._solve_daqp(step, P, f)
-        if x is None or why:
+        """(θ̇, status, message, joints on a bound) of QPSolver._solve when DAQP solves and
+        the status is OK or LIMITED; None for anything else (the readable path words it)."""
+        s = self.solver
+        x, _, _ = s._solve_daqp(step, P, f)
+        if x is None:
             return None
-        clipped = np.minimum(np.maximum(x, step.lower), step.upper)
-        excess = max(map(abs, (clipped - x).tolist()))
-        residual = max(map(abs, (step.A.dot(clipped) - step.target).tolist()))
-        if not (excess <= 1e-3 * tol and residual <= 1e-3 * tol):
+        twist_norm = math.sqrt(float(step.twist.dot(step.twist)))
+        x, why = s._enforce(step, x, s.constraint_tol * max(1.0, twist_norm))
+        if x is None:
             return None
-        # cjik.limits.active_bounds: within 1e-9 max(1, |bound|) of a bound
-        active = tuple(
-            name
-            for name, v, a, b in zip(self.names, clipped.tolist(), k.lower, k.upper, strict=False)
-            if v >= b - 1e-9 * max(1.0, abs(a), abs(b)) or v <= a + 1e-9 * max(1.0, abs(a), abs(b))
-        )
-        if not active:  # the readable path's tracking test decides OK or SINGULAR
-            miss = k.M[:6].dot(clipped) - k.twist
-            if not math.sqrt(float(miss.dot(miss))) <= self.tracking_tol * max(
-                1.0, math.sqrt(float(k.twist.dot(k.twist)))
-            ):
-                return None
-            return clipped, Status.OK, "", active
-        return (
-            clipped,
-            Status.LIMITED,
-            f"on a bound: {', '.join(active)} (tracking reduced)",
-            active,
-        )
+        status, message, active = s._status(step, x, why, twist_norm)
+        return (x, status, message, active) if status in _FAST_STATUSES else None

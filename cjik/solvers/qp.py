@@ -43,6 +43,7 @@ result could not be corrected: zero output). Zero is always inside the bounds.
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from collections.abc import Mapping
@@ -210,22 +211,29 @@ class QPSolver(Solver):
             status = Status.INFEASIBLE if infeasible else Status.FAILED
             return self._zero(step, status, f"{why} ({self.backend}): zero output", **fields)
 
+        status, message, active = self._status(step, x, why, twist_norm)
+        fields["timings"] = {"build": t1 - t0, "solve": t2 - t1, "check": time.perf_counter() - t2}
+        return self._solution(step, x, status, active_bounds=active, message=message, **fields)
+
+    def _status(
+        self, step: Step, x: np.ndarray, why: str, twist_norm: float
+    ) -> tuple[Status, str, tuple[str, ...]]:
+        """(status, message, joints on a bound) of a checked result x: LIMITED on a bound,
+        else OK if the twist is tracked, SINGULAR if not (``why``: the check's note)."""
         active = active_bounds(x, step.lower, step.upper, self.robot.joint_names)
         status, notes = Status.OK, [why] if why else []
         if active:
             status = Status.LIMITED
             notes.insert(0, f"on a bound: {', '.join(active)} (tracking reduced)")
         else:
-            miss = float(np.linalg.norm(step.J_task @ x - step.twist_task))
+            error = step.J_task @ x - step.twist_task
+            miss = math.sqrt(float(error @ error))  # (np.linalg.norm's value, without its overhead)
             # a weighted secondary objective trades a little tracking on purpose
             tol = TRACKING_TOL if step.qdot0 is None else SECONDARY_TRACKING_TOL
             if miss > tol * max(1.0, twist_norm):
                 status = Status.SINGULAR
                 notes.insert(0, f"J_r near singular: twist missed by {miss:.3g} (least squares)")
-        fields["timings"] = {"build": t1 - t0, "solve": t2 - t1, "check": time.perf_counter() - t2}
-        return self._solution(
-            step, x, status, active_bounds=active, message="; ".join(notes), **fields
-        )
+        return status, "; ".join(notes), active
 
     def _objective(self, step: Step) -> tuple[np.ndarray, np.ndarray]:
         r"""(P, f) of ½ θ̇ᵀPθ̇ + fᵀθ̇ = ½‖Mθ̇ − g‖² + ½λ‖θ̇‖² + const.
@@ -310,13 +318,13 @@ class QPSolver(Solver):
         inside their bounds (a least-squares step), clipped and repeated at most
         ``_CORRECTION_ROUNDS`` times; it runs only if the residual exceeds 1e-3 · tol.
         """
-        if x.shape != (self.robot.nv,) or not np.all(np.isfinite(x)):
+        if x.shape != (self.robot.nv,) or not np.isfinite(x).all():
             return None, "backend returned a non-finite or misshapen result"
         clipped = np.minimum(np.maximum(x, step.lower), step.upper)
-        excess = float(np.abs(clipped - x).max())
+        excess = max(map(abs, (clipped - x).tolist()))  # (a few numbers: no NumPy reduction)
         x = clipped
         residual = step.target - step.A @ x
-        raw = worst = float(np.abs(residual).max())
+        raw = worst = max(map(abs, residual.tolist()))
         for _ in range(_CORRECTION_ROUNDS):
             if worst <= 1e-3 * tol:
                 break
