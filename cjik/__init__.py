@@ -4,44 +4,73 @@ The end effector follows a full 6-D command while a point of the arm that sits i
 opening (the insertion point, a remote centre of motion) does not move sideways:
 the constrained-Jacobian law of Novais, Coutinho & Lizarralde (analytic) and the
 same constraint as a hard equality in a QP with limits, behind one interface.
+
+The names below are loaded on first use (PEP 562), so ``import cjik`` costs about what
+``import pinocchio`` costs, and the core (model, constraints, control, limits, solvers,
+analysis) runs with NumPy, Pinocchio and DAQP alone. The simulator (``cjik.sim``), the
+experiments (``cjik.experiments``) and the mink adapter (``cjik.integrations``) need
+their extras; using one without it raises :class:`cjik.MissingExtraError`.
 """
 
-from .backends import available_backends
-from .constraint import InsertionConstraint, selection_matrix
-from .control import PoseLaw, quaternion_error
-from .exceptions import (
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+from cjik.exceptions import (
     BackendNotFound,
     CjikError,
     ConstraintDefinitionError,
     FlipperRangeError,
     FlipperSingularityError,
     InvalidInputError,
+    MissingExtraError,
     ModelError,
     SolverError,
     SolverNotFound,
     TaskFileError,
     UnknownNameError,
 )
-from .faults import Faults, Stall
-from .flippers import Flipper
-from .opening import OpeningConstraint
-from .robot import Robot, load_robot
-from .scene import ConveyorSpec, Scene, build_scene
-from .sim import ClosedLoop, Disturbance, RunLog, SimOptions
-from .solvers import (
-    ConstrainedJacobianSolver,
-    QPSolver,
-    Solution,
-    Solver,
-    Status,
-    available_solvers,
-    make_solver,
-    register_solver,
-)
-from .supervisor import Supervisor, SupervisorOptions
-from .taskfile import Task, load_task
 
 __version__ = "0.1.0"
+
+#: public name -> module that defines it (imported on first access)
+_LAZY: dict[str, str] = {
+    # core
+    "Robot": "cjik.model.robot",
+    "load_robot": "cjik.model.robot",
+    "Flipper": "cjik.model.flippers",
+    "InsertionConstraint": "cjik.constraints.insertion",
+    "selection_matrix": "cjik.constraints.insertion",
+    "OpeningConstraint": "cjik.constraints.opening",
+    "PoseLaw": "cjik.control.pose",
+    "quaternion_error": "cjik.control.pose",
+    "ConstrainedJacobianSolver": "cjik.solvers",
+    "QPSolver": "cjik.solvers",
+    "Solution": "cjik.solvers",
+    "Solver": "cjik.solvers",
+    "Status": "cjik.solvers",
+    "available_solvers": "cjik.solvers",
+    "make_solver": "cjik.solvers",
+    "register_solver": "cjik.solvers",
+    "available_backends": "cjik.solvers.backends",
+    # safety
+    "Supervisor": "cjik.safety.supervisor",
+    "SupervisorOptions": "cjik.safety.supervisor",
+    # simulation ([sim] extra)
+    "ConveyorSpec": "cjik.sim.scene",
+    "Scene": "cjik.sim.scene",
+    "build_scene": "cjik.sim.scene",
+    "ClosedLoop": "cjik.sim.loop",
+    "SimOptions": "cjik.sim.loop",
+    "Disturbance": "cjik.sim.disturbances",
+    "RunLog": "cjik.sim.log",
+    "Faults": "cjik.sim.faults",
+    "Stall": "cjik.sim.faults",
+    # experiments ([sim] extra)
+    "Task": "cjik.experiments.taskfile",
+    "load_task": "cjik.experiments.taskfile",
+}
 
 __all__ = [
     "BackendNotFound",
@@ -57,6 +86,7 @@ __all__ = [
     "FlipperSingularityError",
     "InsertionConstraint",
     "InvalidInputError",
+    "MissingExtraError",
     "ModelError",
     "OpeningConstraint",
     "PoseLaw",
@@ -86,3 +116,42 @@ __all__ = [
     "register_solver",
     "selection_matrix",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'cjik' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later reads skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
+
+if TYPE_CHECKING:  # what type checkers and IDEs see
+    from cjik.constraints.insertion import InsertionConstraint, selection_matrix
+    from cjik.constraints.opening import OpeningConstraint
+    from cjik.control.pose import PoseLaw, quaternion_error
+    from cjik.experiments.taskfile import Task, load_task
+    from cjik.model.flippers import Flipper
+    from cjik.model.robot import Robot, load_robot
+    from cjik.safety.supervisor import Supervisor, SupervisorOptions
+    from cjik.sim.disturbances import Disturbance
+    from cjik.sim.faults import Faults, Stall
+    from cjik.sim.log import RunLog
+    from cjik.sim.loop import ClosedLoop, SimOptions
+    from cjik.sim.scene import ConveyorSpec, Scene, build_scene
+    from cjik.solvers import (
+        ConstrainedJacobianSolver,
+        QPSolver,
+        Solution,
+        Solver,
+        Status,
+        available_solvers,
+        make_solver,
+        register_solver,
+    )
+    from cjik.solvers.backends import available_backends

@@ -63,3 +63,19 @@ class TaskFileError(CjikError):
 
 class SolverError(CjikError):
     """A solver failed in a way that is not a status (a backend crashed, say)."""
+
+
+class MissingExtraError(CjikError, ImportError):
+    """A part of cjik was used whose optional dependencies are not installed.
+
+    The message names the package that is missing and the extra that installs it
+    (``pip install "cjik[sim]"``).
+    """
+
+    def __init__(self, package: str, extra: str, what: str) -> None:
+        self.package = package
+        self.extra = extra
+        super().__init__(
+            f"{what} needs the Python package '{package}', which is not installed; "
+            f'install it with: pip install "cjik[{extra}]"'
+        )

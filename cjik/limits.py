@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .robot import Robot
+from cjik.model.robot import Robot
 
 
 def step_bounds(robot: Robot, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -51,3 +51,17 @@ def active_bounds(
         for name, x, lo, hi in rows
         if x >= hi - tol * max(1.0, abs(lo), abs(hi)) or x <= lo + tol * max(1.0, abs(lo), abs(hi))
     )
+
+
+def largest_feasible_scale(
+    base: np.ndarray, direction: np.ndarray, lower: np.ndarray, upper: np.ndarray
+) -> float:
+    """Largest s in [0, 1] with lower <= base + s * direction <= upper (0 if base is outside)."""
+    if np.any(base > upper) or np.any(base < lower):
+        return 0.0
+    s = 1.0
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # tiny directions
+        up = np.where(direction > 0, (upper - base) / direction, np.inf)
+        down = np.where(direction < 0, (lower - base) / direction, np.inf)
+    s = min(s, float(np.min(up)), float(np.min(down)))
+    return max(0.0, s)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from .exceptions import InvalidInputError
+from cjik.exceptions import InvalidInputError
 
 
 def as_vector(value: npt.ArrayLike, size: int, name: str) -> np.ndarray:

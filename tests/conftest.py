@@ -32,3 +32,16 @@ def random_configurations(
         q = robot.random_configuration(rng, margin=margin)
         qs.append(q)
     return qs
+
+
+_MJ_MODELS: dict = {}
+
+
+def mj_model(robot: cjik.Robot):
+    """MuJoCo's compiled model of the robot's MJCF file alone (the core itself needs none)."""
+    import mujoco
+
+    key = str(robot.mjcf_path)
+    if key not in _MJ_MODELS:
+        _MJ_MODELS[key] = mujoco.MjModel.from_xml_path(key)
+    return _MJ_MODELS[key]

@@ -7,8 +7,8 @@ import pytest
 from conftest import random_configurations
 
 import cjik
-from cjik.analysis import task_space
-from cjik.batch import evaluate
+from cjik.analysis.batch import evaluate
+from cjik.analysis.jacobians import task_space
 
 
 @pytest.mark.parametrize("name", ["rosi_gen3", "rosi_gen3_10dof"])

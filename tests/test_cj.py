@@ -5,7 +5,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
-from conftest import random_configurations
+from conftest import mj_model, random_configurations
 
 import cjik
 from cjik.solvers import Status
@@ -13,7 +13,7 @@ from cjik.solvers import Status
 
 def mujoco_lateral_speed(robot, constraint, q, qdot):
     """Lateral speed of F_r in F_r axes from MuJoCo's own point Jacobian (mj_jac)."""
-    m = robot.mj_model
+    m = mj_model(robot)
     d = mujoco.MjData(m)
     d.qpos[:] = q
     mujoco.mj_kinematics(m, d)

@@ -8,7 +8,7 @@ import pytest
 from conftest import random_configurations
 
 import cjik
-from cjik.constraint import null_space
+from cjik.constraints.insertion import null_space
 
 
 def test_paper_lambda_and_null_basis(robot):

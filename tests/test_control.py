@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 
 import cjik
-from cjik.control import quaternion_error, rotation_angle
+from cjik.control.pose import quaternion_error, rotation_angle
 
 
 def test_quaternion_error_shortest_way(rng):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import cjik
-from cjik.bench import DT, format_report, run_bench, workload
+from cjik.experiments.bench import DT, format_report, run_bench, workload
 from cjik.solvers import Status
 from cjik.solvers.base import LazySolution
 

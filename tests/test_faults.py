@@ -1,4 +1,4 @@
-"""Fault injection (cjik.faults) and the fault settings of task files ([sim], [faults])."""
+"""Fault injection (cjik.sim.faults) and the fault settings of task files ([sim], [faults])."""
 
 from __future__ import annotations
 
@@ -10,8 +10,9 @@ import pinocchio as pin
 import pytest
 
 import cjik
-from cjik import metrics
-from cjik.faults import (
+from cjik.experiments import metrics
+from cjik.experiments.taskfile import load_task
+from cjik.sim.faults import (
     DroppedCycles,
     Faults,
     FlipperLengthError,
@@ -23,8 +24,7 @@ from cjik.faults import (
     perturbed_mjcf,
     perturbed_robot,
 )
-from cjik.sim import TrackingLag
-from cjik.taskfile import load_task
+from cjik.sim.loop import TrackingLag
 
 T = 0.025  # [s] the paper's control period
 

@@ -1,4 +1,4 @@
-"""Metrics from MuJoCo's state against hand-computed cases (cjik.metrics)."""
+"""Metrics from MuJoCo's state against hand-computed cases (cjik.experiments.metrics)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ import pinocchio as pin
 import pytest
 
 import cjik
-from cjik import metrics
-from cjik.scene import build_scene
-from cjik.sim import RunLog
+from cjik.experiments import metrics
+from cjik.sim.loop import RunLog
+from cjik.sim.scene import build_scene
 
 
 def Rz(a: float) -> np.ndarray:

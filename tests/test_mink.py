@@ -1,4 +1,4 @@
-"""cjik.mink: the insertion constraint in mink.solve_ik, posed as cjik's QP, gives its θ̇."""
+"""cjik.integrations.mink: the insertion constraint in mink.solve_ik, posed as cjik's QP, gives its θ̇."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 import cjik
-import cjik.mink as cm
+import cjik.integrations.mink as cm
+from cjik.constraints.opening import OpeningConstraint
 from cjik.limits import step_bounds
-from cjik.opening import OpeningConstraint
 from cjik.solvers import Status
 
 DT = 0.025
@@ -35,7 +35,7 @@ def engage_displaced(c, q, offset):
 
 
 def mink_qdot(model, robot, c, q, twist, solver, limits=None, weights=None, **settings):
-    """θ̇ from mink.solve_ik posed as cjik's QP (see cjik.mink's module docstring)."""
+    """θ̇ from mink.solve_ik posed as cjik's QP (see cjik.integrations.mink's module docstring)."""
     configuration = mink.Configuration(model, q)
     insertion = cm.InsertionTask.from_drift_gain(c, K, DT)
     tasks = [
@@ -189,5 +189,5 @@ def test_misuse(robot, mj_model):
 
 def test_no_shadowing():
     """cjik/mink.py imports the third-party mink, not itself."""
-    assert cm.mink is mink and mink.__name__ == "mink" and cm.__name__ == "cjik.mink"
+    assert cm.mink is mink and mink.__name__ == "mink" and cm.__name__ == "cjik.integrations.mink"
     assert issubclass(cm.InsertionTask, mink.Task) and issubclass(cm.StepBoundsLimit, mink.Limit)

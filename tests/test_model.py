@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
-from conftest import random_configurations
+from conftest import mj_model, random_configurations
 
 import cjik
 
@@ -25,9 +25,24 @@ def test_joint_order_and_names(robot):
         "joint_7",
     )
     assert robot.nv == robot.nq == 8
-    m = robot.mj_model
+    m = mujoco.MjModel.from_xml_path(str(robot.mjcf_path))
     assert [m.joint(i).name for i in range(m.njnt)] == list(robot.joint_names)
     assert m.jnt_type[0] == mujoco.mjtJoint.mjJNT_SLIDE
+
+
+@pytest.mark.parametrize("name", ["rosi_gen3", "rosi_gen3_10dof"])
+def test_xml_extras_match_mujoco(name):
+    """Keyframes, numerics and sites read with xml.etree equal MuJoCo's compiled ones."""
+    robot = cjik.load_robot(name)
+    m = mujoco.MjModel.from_xml_path(str(robot.mjcf_path))
+    keys = {m.key(i).name: np.array(m.key(i).qpos) for i in range(m.nkey)}
+    assert set(keys) == set(robot.keyframes)
+    for key, qpos in keys.items():
+        assert np.array_equal(robot.keyframes[key], qpos)
+    assert np.array_equal(robot.q_home, keys["home"])
+    for i in range(m.nnumeric):
+        assert robot._numeric(m.numeric(i).name).tolist() == list(m.numeric(i).data)
+    assert robot._extras.sites == tuple(m.site(i).name for i in range(m.nsite))
 
 
 @pytest.mark.parametrize("name", ["rosi_gen3", "rosi_gen3_10dof"])
@@ -37,7 +52,7 @@ def test_mujoco_and_pinocchio_agree(name, rng):
         robot = cjik.load_robot(name)
     except cjik.ModelError:
         pytest.skip(f"{name} not shipped")
-    m = robot.mj_model
+    m = mujoco.MjModel.from_xml_path(str(robot.mjcf_path))
     d = mujoco.MjData(m)
     sid = m.site(robot.ee_site).id
     for q in random_configurations(robot, rng, 100):
@@ -60,7 +75,7 @@ def test_kinova_figures(robot):
     assert hi[robot.joint_index("joint_4")] == pytest.approx(2.5796)
     assert hi[robot.joint_index("joint_6")] == pytest.approx(2.0996)
     assert np.isinf(hi[robot.joint_index("joint_1")])  # continuous
-    masses = robot.mj_model.body_mass[robot.mj_model.body("base_link").id :]
+    masses = mj_model(robot).body_mass[mj_model(robot).body("base_link").id :]
     assert np.allclose(masses, [1.697, 1.3773, 1.1636, 1.1636, 0.9302, 0.6781, 0.6781, 0.5])
 
 
@@ -76,7 +91,7 @@ def test_flipper_parameters_and_home(robot):
 
 
 def test_every_link_has_collision_geometry(robot):
-    m = robot.mj_model
+    m = mj_model(robot)
     for b in range(1, m.nbody):
         geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == b and m.geom_contype[g]]
         assert geoms, f"body {m.body(b).name} has no collision geometry"
@@ -105,8 +120,8 @@ def test_pinocchio_frame_placement_matches_kinova_table(robot):
 
 
 def test_10dof_file_is_generated_from_the_8dof_one():
-    from cjik.robot import data_dir
-    from cjik.variants import make_10dof
+    from cjik.model.robot import data_dir
+    from cjik.model.variants import make_10dof
 
     assert (data_dir("robots") / "rosi_gen3_10dof.xml").read_text() == make_10dof()
 

@@ -8,7 +8,7 @@ import pytest
 from conftest import random_configurations
 
 import cjik
-from cjik.opening import OpeningConstraint, default_segment
+from cjik.constraints.opening import OpeningConstraint, default_segment
 from cjik.solvers import Status
 
 

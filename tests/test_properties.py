@@ -24,9 +24,9 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog
 
 import cjik
+from cjik.experiments.taskfile import load_task
 from cjik.limits import step_bounds
 from cjik.solvers import Status
-from cjik.taskfile import load_task
 
 CI = settings(
     max_examples=300,

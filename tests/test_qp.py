@@ -9,10 +9,10 @@ import pytest
 from test_cj import mujoco_lateral_speed
 
 import cjik
-from cjik.backends import DEFAULT_BACKEND, KNOWN_BACKENDS
-from cjik.constraint import null_space
+from cjik.constraints.insertion import null_space
 from cjik.limits import step_bounds
 from cjik.solvers import QPSolver, Status
+from cjik.solvers.backends import DEFAULT_BACKEND, KNOWN_BACKENDS
 
 DT = 0.025
 TWIST_SCALE = np.array([0.05, 0.05, 0.05, 0.2, 0.2, 0.2])  # [m/s, rad/s]

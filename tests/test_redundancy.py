@@ -7,8 +7,8 @@ import pinocchio as pin
 import pytest
 
 import cjik
-from cjik.analysis import task_space
-from cjik.objectives import JointLimitAvoidance, Manipulability, PreferredPosture
+from cjik.analysis.jacobians import task_space
+from cjik.control.objectives import JointLimitAvoidance, Manipulability, PreferredPosture
 from cjik.solvers import Status
 
 #: a start posture from which the 8-DOF law uses up most of the flipper's range on the
@@ -62,7 +62,7 @@ def test_secondary_objective_improves_its_measure(robot10):
 
 
 def test_manipulability_gradient_climbs(robot10):
-    from cjik.analysis import constrained_jacobian
+    from cjik.analysis.jacobians import constrained_jacobian
 
     c = cjik.InsertionConstraint(robot10)
     c.engage(robot10.q_home)
@@ -150,8 +150,8 @@ def test_bad_task_and_secondary(robot, constraint):
 
 def test_10dof_task_file_keeps_joints_from_their_limits():
     """The shipped 10-DOF task (kinematic, 40 s): secondary objective from the task file."""
-    from cjik.metrics import compute
-    from cjik.taskfile import load_task
+    from cjik.experiments.metrics import compute
+    from cjik.experiments.taskfile import load_task
 
     task = load_task("paper_sine_x_10dof")
     assert task.secondary == (("joint_limits", 1.0),)

@@ -1,4 +1,4 @@
-"""The scene and the closed-loop runner (cjik.scene, cjik.sim), and the paper's experiment."""
+"""The scene and the closed-loop runner (cjik.sim.scene, cjik.sim.loop), and the paper's experiment."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 import cjik
-from cjik import metrics
-from cjik.scene import ContactMonitor, build_scene, robot_geoms, structure_geoms
-from cjik.sim import ClosedLoop, Disturbance, RunLog, SimOptions
-from cjik.taskfile import load_task
-from cjik.trajectories import Hold, Sine
+from cjik.control.trajectories import Hold, Sine
+from cjik.experiments import metrics
+from cjik.experiments.taskfile import load_task
+from cjik.sim.loop import ClosedLoop, Disturbance, RunLog, SimOptions
+from cjik.sim.scene import ContactMonitor, build_scene, robot_geoms, structure_geoms
 
 #: The solvers the acceptance tests are about: the analytic law and the QP.
 ACCEPTANCE_SOLVERS = ("cj", "qp")

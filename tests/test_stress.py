@@ -1,4 +1,4 @@
-"""``cjik stress`` (cjik.stress): grids, parallel runs, the table, and the Must-show row."""
+"""``cjik stress`` (cjik.experiments.stress): grids, parallel runs, the table, and the Must-show row."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import textwrap
 import pytest
 
 import cjik
-from cjik.cli import main
-from cjik.stress import (
+from cjik.cli.main import main
+from cjik.experiments.stress import (
     COLUMNS,
     load_grid,
     markdown,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from cjik.studies import FORMS, MOVES, axis_distance_run, rate_study, rate_table
+from cjik.experiments.studies import FORMS, MOVES, axis_distance_run, rate_study, rate_table
 
 
 @pytest.mark.parametrize("solver", ["cj", "qp"])
@@ -41,7 +41,7 @@ def test_rate_table_formats_every_cell():
 
 @pytest.mark.parametrize("solver", ["cj", "qp"])
 def test_sliding_point_keeps_the_opening_5cm_deeper_and_back(solver):
-    from cjik.studies import SLIDING_FORMS, SLIDING_MOVES, sliding_run
+    from cjik.experiments.studies import SLIDING_FORMS, SLIDING_MOVES, sliding_run
 
     for move in SLIDING_MOVES.values():
         kind, options = SLIDING_FORMS["sliding point, discrete"]

@@ -1,4 +1,4 @@
-"""The supervisor (cjik.supervisor): its rules, the controlled stop, and what it records."""
+"""The supervisor (cjik.safety.supervisor): its rules, the controlled stop, and what it records."""
 
 from __future__ import annotations
 
@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 
 import cjik
-from cjik import metrics
-from cjik.faults import Faults, Stall
+from cjik.experiments import metrics
+from cjik.experiments.taskfile import load_task
 from cjik.limits import step_bounds
-from cjik.sim import Disturbance, RunLog
+from cjik.safety.supervisor import STOP_STATUSES, Supervisor, SupervisorOptions
+from cjik.sim.faults import Faults, Stall
+from cjik.sim.loop import Disturbance, RunLog
 from cjik.solvers import Status
-from cjik.supervisor import STOP_STATUSES, Supervisor, SupervisorOptions
-from cjik.taskfile import load_task
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +38,7 @@ def test_stalled_joint_stops_before_any_contact(paper, caplog):
     assert m_bare["supervisor"]["first_contact_s"] < 12.0  # the fault is real: it touches
 
     loop = paper.build("qp", duration=12.0, faults=faults, supervisor=True)
-    with caplog.at_level(logging.WARNING, logger="cjik.supervisor"):
+    with caplog.at_level(logging.WARNING, logger="cjik.safety.supervisor"):
         log = loop.run()
     m, _ = metrics.compute(log, loop.scene.model)
     sup = m["supervisor"]

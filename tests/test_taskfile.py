@@ -1,4 +1,4 @@
-"""Task files (cjik.taskfile) and the trajectories they name (cjik.trajectories)."""
+"""Task files (cjik.experiments.taskfile) and the trajectories they name (cjik.control.trajectories)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import pinocchio as pin
 import pytest
 
 import cjik
-from cjik.taskfile import load_task, shipped_tasks
-from cjik.trajectories import Bump, Circle, Hold, Sine, TwistStream
+from cjik.control.trajectories import Bump, Circle, Hold, Sine, TwistStream
+from cjik.experiments.taskfile import load_task, shipped_tasks
 
 SHIPPED = ("paper_sine_x", "circle_yz", "speed_limit", "along_axis", "operator_stream")
 

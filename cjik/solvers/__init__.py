@@ -10,12 +10,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from functools import partial
 
-from ..constraint import InsertionConstraint
-from ..exceptions import InvalidInputError, SolverNotFound
-from ..robot import Robot
-from .base import Solution, Solver, Status, Step
-from .cj import ConstrainedJacobianSolver
-from .qp import QPSolver
+from cjik.constraints.insertion import InsertionConstraint
+from cjik.exceptions import InvalidInputError, SolverNotFound
+from cjik.model.robot import Robot
+from cjik.solvers.base import Solution, Solver, Status, Step
+from cjik.solvers.cj import ConstrainedJacobianSolver
+from cjik.solvers.qp import QPSolver
 
 SolverFactory = Callable[..., Solver]
 _REGISTRY: dict[str, SolverFactory] = {}

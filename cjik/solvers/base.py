@@ -32,12 +32,12 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from ..constraint import InsertionConstraint
-from ..exceptions import InvalidInputError
-from ..limits import bound_violation, step_bounds
-from ..objectives import Objective
-from ..robot import Robot
-from ..validation import as_matrix, as_positive, as_vector
+from cjik.constraints.insertion import InsertionConstraint
+from cjik.control.objectives import Objective
+from cjik.exceptions import InvalidInputError
+from cjik.limits import bound_violation, step_bounds
+from cjik.model.robot import Robot
+from cjik.validation import as_matrix, as_positive, as_vector
 
 #: Named end-effector tasks: which components of the world-aligned twist [v; ω] to track.
 #: "pointing" tracks the angular rates about the tool's x and y axes (they turn its z
@@ -167,7 +167,7 @@ class Solver(ABC):
         task: which twist components to track: one of :data:`TASKS` ("full" default;
             "position+pointing" leaves the tool's roll free), or a (k, 6) selection
             matrix in world axes.
-        secondary: secondary objective(s) (:mod:`cjik.objectives`) for the redundancy
+        secondary: secondary objective(s) (:mod:`cjik.control.objectives`) for the redundancy
             left by the task and the constraint; none by default.
         secondary_ramp: time [s] over which the secondary objective fades in after the
             first solve or :meth:`reset` (0: at once).
@@ -220,7 +220,9 @@ class Solver(ABC):
             secondary = (secondary,)
         self.secondary = tuple(secondary)
         if not all(isinstance(o, Objective) for o in self.secondary):
-            raise InvalidInputError("secondary must be cjik.objectives.Objective instance(s)")
+            raise InvalidInputError(
+                "secondary must be cjik.control.objectives.Objective instance(s)"
+            )
         self.secondary_ramp = as_positive(secondary_ramp, "secondary_ramp", allow_zero=True)
         self._secondary_time = 0.0
         if not isinstance(fast, bool):

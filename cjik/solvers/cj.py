@@ -37,29 +37,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..constraint import InsertionConstraint
-from ..exceptions import InvalidInputError
-from ..linalg import damped_least_squares
-from ..robot import Robot
-from .base import Solution, Solver, Status, Step
-from .fast import FastCJ, eligible
+from cjik.constraints.insertion import InsertionConstraint
+from cjik.exceptions import InvalidInputError
+from cjik.limits import largest_feasible_scale
+from cjik.linalg import damped_least_squares
+from cjik.model.robot import Robot
+from cjik.solvers.base import Solution, Solver, Status, Step
+from cjik.solvers.fast import FastCJ, eligible
 
 VARIANTS = ("nullspace", "paper")
 LIMIT_MODES = ("report", "scale", "clip")
-
-
-def largest_feasible_scale(
-    base: np.ndarray, direction: np.ndarray, lower: np.ndarray, upper: np.ndarray
-) -> float:
-    """Largest s in [0, 1] with lower <= base + s * direction <= upper (0 if base is outside)."""
-    if np.any(base > upper) or np.any(base < lower):
-        return 0.0
-    s = 1.0
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # tiny directions
-        up = np.where(direction > 0, (upper - base) / direction, np.inf)
-        down = np.where(direction < 0, (lower - base) / direction, np.inf)
-    s = min(s, float(np.min(up)), float(np.min(down)))
-    return max(0.0, s)
 
 
 class ConstrainedJacobianSolver(Solver):

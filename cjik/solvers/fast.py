@@ -55,8 +55,8 @@ import numpy as np
 import pinocchio as pin
 from scipy.linalg import blas, lapack
 
-from ..constraint import InsertionConstraint
-from .base import LazySolution, Solution, Status, Step
+from cjik.constraints.insertion import InsertionConstraint
+from cjik.solvers.base import LazySolution, Solution, Status, Step
 
 _new = object.__new__
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
@@ -453,7 +453,7 @@ class FastQP:
     """
 
     def __init__(self, solver) -> None:  # type: ignore[no-untyped-def]
-        from .qp import TRACKING_TOL  # (qp imports this module)
+        from cjik.solvers.qp import TRACKING_TOL  # (qp imports this module)
 
         self.solver = solver
         vmax = max(1.0, *solver.robot.velocity_limits)

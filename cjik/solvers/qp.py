@@ -54,20 +54,20 @@ import numpy.typing as npt
 import qpsolvers
 from scipy.optimize import linprog
 
-from ..backends import (
+from cjik.constraints.insertion import InsertionConstraint
+from cjik.exceptions import InvalidInputError
+from cjik.limits import active_bounds
+from cjik.model.robot import Robot
+from cjik.solvers.backends import (
     DEFAULT_BACKEND,
     available_backends,
     backend_settings,
     check_backend,
     is_exact,
 )
-from ..constraint import InsertionConstraint
-from ..exceptions import InvalidInputError
-from ..limits import active_bounds
-from ..robot import Robot
-from ..validation import as_positive, as_vector
-from .base import Solution, Solver, Status, Step
-from .fast import FastQP, eligible
+from cjik.solvers.base import Solution, Solver, Status, Step
+from cjik.solvers.fast import FastQP, eligible
+from cjik.validation import as_positive, as_vector
 
 SINGULAR_RTOL = 1e-9  #: A is singular when σ_min(A) < SINGULAR_RTOL · max(1, σ_max(A))
 TRACKING_TOL = 1e-6  #: twist tracked when |J_e θ̇ − ū| ≤ TRACKING_TOL · max(1, |ū|)
@@ -91,7 +91,7 @@ class QPSolver(Solver):
         backend: QP backend, one of :func:`cjik.available_backends` (default DAQP).
         weights: per-axis task weights W (6,) for [v; ω], > 0 [1] (default ones).
         damping: λ ≥ 0 of the objective [1] (default 1e-10, see the module docstring).
-        settings: backend settings that override cjik's (:mod:`cjik.backends`).
+        settings: backend settings that override cjik's (:mod:`cjik.solvers.backends`).
         secondary_weight: w_s of a secondary objective's cost ½ w_s‖θ̇ − θ̇_0‖² (it
             trades a little tracking, relative size about w_s/σ_min(J_r)²).
         direct: call DAQP directly (a warm-started ``daqp.Model``, no qpsolvers

@@ -1,0 +1,1 @@
+"""Analysis of the constrained Jacobian J_r: rank, conditioning, batch evaluation."""

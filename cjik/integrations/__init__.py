@@ -1,0 +1,1 @@
+"""Adapters to other IK libraries: the insertion constraint in mink (``[mink]`` extra)."""

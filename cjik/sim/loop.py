@@ -1,0 +1,401 @@
+r"""Closed loop: a cjik solver driving the simulated robot (MuJoCo physics or pure kinematics).
+
+Timing (sample and hold). Physics runs at the MJCF's timestep (1 ms); the controller
+runs every T = 1/rate (40 Hz in the paper, §4), an integer number of physics steps.
+At each control instant t_k = k T (t_0 = 0 at the first control step) the controller
+
+1. reads only the measured MuJoCo state (``qpos``; plus sensor noise if asked);
+2. takes the desired pose and twist of the trajectory at t_k (bound to the pose it
+   measured at t_0) and forms ū with the pose law (eq. 21-22);
+3. asks the solver for θ̇ (the joint speeds, flipper height speed included);
+4. sends θ̇ to the drives, where it is held until t_{k+1}.
+
+Actuation. Each joint has a position servo and a velocity servo in the MJCF
+(``<joint>_pos``, ``<joint>_vel``). Every physics step the held command θ̇ is
+integrated into the position reference, q_ref += θ̇ δt, and the servos get
+ctrl_pos = q_ref, ctrl_vel = θ̇, i.e. τ = k_p (q_ref − q) + k_v (θ̇ − q̇): a position
+servo on the integrated command with velocity feed-forward. That is what the Gen3's
+low-level loop does with a joint-speed command (it holds position); a pure velocity
+servo, τ = k_v (θ̇ − q̇), has no position feedback, so any disturbance torque leaves a
+permanent drift and gravity makes it sag by τ_g / k_v. Gravity itself is compensated
+by MuJoCo's body ``gravcomp`` (every robot body has gravcomp="1"), standing in for the
+Gen3's and the flipper drives' own compensation.
+
+Kinematic mode (``mode="kinematic"``): no dynamics, q ← q + θ̇ T once per control
+period (the ideal robot); collisions are still detected. Use it for fast sweeps.
+
+Disturbances plug in at three hook points (:class:`Disturbance`): ``measure`` (what
+the controller reads), ``command`` (what leaves the controller for the drives, once per
+control period) and ``actuate`` (what the drives execute, every physics step). The
+built-in ones come from :class:`SimOptions` (sensor noise, command delay, drive
+saturation, tracking lag); pass more to :class:`ClosedLoop` (:mod:`cjik.sim.faults`:
+dropped cycles, stalled joints, flipper slip, an opening off its believed position...).
+A fourth hook, ``opening``, gives the opening's centre the controller engages with at
+t = 0 (the scene's by default). Model error is a controller ``robot`` built from another
+file (:func:`cjik.sim.faults.perturbed_robot`); a control rate lower than planned is
+``rate`` below ``planned_rate`` (the solver is told dt = 1/planned_rate).
+
+Safe behaviour: an optional :class:`cjik.safety.supervisor.Supervisor` sits between the solver
+and the disturbances (solver → supervisor → delay/drops/saturation → drives). It sees
+what the controller sees (the measured q, the controller's model, the solver's
+Solution) and may replace the command with a controlled stop; its events go to the
+log (``events``, ``supervisor``, ``stop_rule``, ``stop_time``). With a supervisor, a
+non-finite measurement is not given to the solver (it would raise): the supervisor
+stops the arm instead.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+from tqdm import tqdm
+
+from cjik.constraints.insertion import InsertionConstraint
+from cjik.control.pose import PoseLaw
+from cjik.control.trajectories import Reference, Trajectory
+from cjik.exceptions import InvalidInputError, ModelError
+from cjik.model.robot import Robot
+from cjik.safety.supervisor import Supervisor
+from cjik.sim.disturbances import (
+    CommandDelay,
+    Disturbance,
+    Saturation,
+    SensorNoise,
+    TrackingLag,
+    per_joint,
+)
+from cjik.sim.log import RunLog
+from cjik.sim.scene import Scene
+from cjik.solvers import Solver
+from cjik.validation import as_positive
+
+MODES = ("physics", "kinematic")
+MAX_DELAY = 10_000  #: [control periods] beyond this a command is not late but lost
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """How the loop is simulated.
+
+    Attributes:
+        mode: "physics" (MuJoCo dynamics, servos) or "kinematic" (q += θ̇ T).
+        noise: σ of the zero-mean Gaussian noise added to the measured joint positions
+            [rad, m for the flipper height]: a scalar or one value per joint.
+        delay: whole control periods between a solve and its command reaching the drives.
+        lag: time constant τ [s] of a first-order lag between the command and the speed
+            the drives execute (joint tracking lag): a scalar or one value per joint;
+            0 = none (for that joint).
+        saturate: the drives clip each speed command at its limit (the flipper's 45 °/s
+            mapped to a height speed at the current angle), as real drives do; False:
+            they follow any command (a law's excess then shows only in the commands).
+        seed: seed of the noise generator.
+    """
+
+    mode: str = "physics"
+    noise: float | tuple[float, ...] = 0.0
+    delay: int = 0
+    lag: float | tuple[float, ...] = 0.0
+    saturate: bool = True
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise InvalidInputError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        noise = np.atleast_1d(np.asarray(self.noise, dtype=float))
+        if noise.ndim != 1 or not np.all(np.isfinite(noise)) or np.any(noise < 0):
+            raise InvalidInputError(
+                f"noise must be finite and >= 0 (scalar or per joint), got {self.noise!r}"
+            )
+        if (
+            not isinstance(self.delay, int)
+            or isinstance(self.delay, bool)
+            or not 0 <= self.delay <= MAX_DELAY
+        ):
+            raise InvalidInputError(
+                f"delay must be an int in [0, {MAX_DELAY}] (control periods), got {self.delay!r}"
+            )
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise InvalidInputError(f"seed must be an int >= 0, got {self.seed!r}")
+        lag = np.atleast_1d(np.asarray(self.lag, dtype=float))
+        if lag.ndim != 1 or not np.all(np.isfinite(lag)) or np.any(lag < 0):
+            raise InvalidInputError(
+                f"lag must be finite and >= 0 (scalar or per joint), got {self.lag!r}"
+            )
+        if not isinstance(self.saturate, bool):
+            raise InvalidInputError(f"saturate must be true or false, got {self.saturate!r}")
+
+    def disturbances(self, robot: Robot) -> list[Disturbance]:
+        """The built-in disturbances these options ask for, in signal order."""
+        out: list[Disturbance] = []
+        noise = per_joint(self.noise, robot, "noise")
+        lag = per_joint(self.lag, robot, "lag")
+        if np.any(noise > 0):
+            out.append(SensorNoise(noise, self.seed))
+        if self.delay:
+            out.append(CommandDelay(self.delay))
+        if self.saturate:
+            out.append(Saturation(robot))
+        if np.any(lag > 0):
+            out.append(TrackingLag(lag if lag.size > 1 and np.ptp(lag) > 0 else float(lag[0])))
+        return out
+
+
+class ClosedLoop:
+    """The solver in closed loop with the simulated robot (see the module docstring).
+
+    Args:
+        robot: the controller's robot model (the same MJCF as the scene's robot, or a
+            perturbed one to study model error).
+        scene: the simulated scene (:func:`cjik.sim.scene.build_scene`).
+        solver: a cjik solver for ``robot`` and ``constraint``.
+        trajectory: anything with ``bind(start, insertion_rotation) -> Reference``.
+        law: the pose law (eq. 21-22).
+        rate: control rate [Hz]; 1 / rate must be a whole number of physics steps.
+        duration: run length [s]; samples at t = 0, T, ..., the last one at or before it.
+        options: :class:`SimOptions`.
+        disturbances: more disturbances, applied after the built-in ones.
+        q0: start configuration (default: the robot's ``home`` keyframe).
+        task: a name recorded in the log.
+        supervisor: a :class:`cjik.safety.supervisor.Supervisor` between the solver and the
+            drives (None: the solver's output goes to the drives as is).
+        planned_rate: the rate [Hz] the controller was designed for; the solver is given
+            dt = 1/planned_rate while the loop runs at ``rate`` (a control rate lower
+            than planned; default: ``rate``).
+        faults: a description of the injected faults, recorded in the log.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        scene: Scene,
+        solver: Solver,
+        trajectory: Trajectory,
+        law: PoseLaw,
+        *,
+        rate: float = 40.0,
+        duration: float = 40.0,
+        options: SimOptions | None = None,
+        disturbances: Sequence[Disturbance] = (),
+        q0: npt.ArrayLike | None = None,
+        task: str = "",
+        supervisor: Supervisor | None = None,
+        planned_rate: float | None = None,
+        faults: str = "",
+    ) -> None:
+        self.robot = robot
+        self.scene = scene
+        self.solver = solver
+        self.constraint: InsertionConstraint = solver.constraint
+        self.trajectory = trajectory
+        self.law = law
+        self.options = SimOptions() if options is None else options
+        self.rate = as_positive(rate, "rate")
+        self.duration = as_positive(duration, "duration", allow_zero=True)
+        self.q0 = robot.q_home.copy() if q0 is None else robot.check_q(q0, "q0")
+        self.task = task
+        model = scene.model
+        self.timestep = float(model.opt.timestep)
+        period = 1.0 / self.rate
+        self.substeps = int(round(period / self.timestep))
+        if self.substeps < 1 or abs(self.substeps * self.timestep - period) > 1e-9 * period:
+            raise InvalidInputError(
+                f"control period 1/{self.rate:g} s is not a whole number of physics steps "
+                f"of {self.timestep:g} s"
+            )
+        self.period = self.substeps * self.timestep
+        self.samples = int(math.floor(self.duration / self.period + 1e-9)) + 1
+        self.disturbances = [*self.options.disturbances(robot), *disturbances]
+        self.supervisor = supervisor
+        self.planned_rate = (
+            1.0 / self.period if planned_rate is None else as_positive(planned_rate, "planned_rate")
+        )
+        self.solver_dt = 1.0 / self.planned_rate  # what the controller believes T is
+        self.faults = str(faults)
+        self._pos_act, self._vel_act = self._servos(model)
+
+    def _servos(self, model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+        pos, vel = [], []
+        for joint in self.robot.joint_names:
+            for suffix, out in (("_pos", pos), ("_vel", vel)):
+                aid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, joint + suffix)
+                if aid < 0:
+                    raise ModelError(
+                        f"the scene has no actuator '{joint}{suffix}' (each joint needs a position "
+                        "servo <joint>_pos and a velocity servo <joint>_vel)"
+                    )
+                out.append(aid)
+        return np.array(pos), np.array(vel)
+
+    # -- the loop ----------------------------------------------------------------
+    def run(self, progress: bool = False) -> RunLog:
+        """Run the loop from q0 and return the log (``progress``: a tqdm bar on stderr)."""
+        robot, scene = self.robot, self.scene
+        model = scene.model
+        data = mujoco.MjData(model)
+        idx = scene.qpos_index
+        data.qpos[idx] = self.q0
+        mujoco.mj_forward(model, data)
+        q_ref = self.q0.copy()  # the position servos' reference, integrated from θ̇
+        for d in self.disturbances:
+            d.reset(self)
+        c = self.constraint
+        c.reset()
+        reset = getattr(self.solver, "reset", None)  # cjik solvers keep a little state
+        if callable(reset):
+            reset()
+        supervisor = self.supervisor
+        if supervisor is not None:
+            supervisor.reset(robot, self.period)
+
+        n, nv = self.samples, robot.nv
+        log = {
+            name: np.zeros((n, nv))
+            for name in ("q", "qdot", "q_measured", "qdot_cmd", "qdot_drive", "qdot_solver")
+        }
+        log.update(
+            p_des=np.full((n, 3), np.nan), R_des=np.full((n, 3, 3), np.nan),
+            twist_des=np.full((n, 6), np.nan), twist_cmd=np.full((n, 6), np.nan),
+            solve_time=np.zeros(n), constraint_residual=np.full(n, np.nan),
+            contact_steps=np.zeros(n, dtype=int), believed_axis_distance=np.full(n, np.nan),
+        )  # fmt: skip
+        status = np.empty(n, dtype=object)
+        state = np.full(n, "", dtype=object)
+        reference: Reference | None = None
+        point0, rotation0 = c.point.copy(), c.rotation.copy()
+
+        with _progress(n, progress, f"{self.task or 'run'} [{self.solver.name}]") as bar:
+            for k in range(n):
+                t = k * self.period
+                q_true = data.qpos[idx].copy()
+                q_meas = q_true
+                for d in self.disturbances:
+                    q_meas = d.measure(k, q_meas)
+                # with a supervisor a non-finite reading goes to it, not to the solver
+                usable = supervisor is None or bool(np.all(np.isfinite(q_meas)))
+                sol = None
+                if usable and reference is None:  # t = 0: bind to the measured start pose
+                    reference = self._engage(q_meas)
+                    point0, rotation0 = c.point.copy(), c.rotation.copy()  # F_r at t = 0
+                if usable and reference is not None:
+                    target, twist_des = reference(t)
+                    u = self.law(robot.ee_pose(q_meas), target, twist_des[:3], twist_des[3:])
+                    sol = self.solver.solve(q_meas, u, self.solver_dt)
+                    log["believed_axis_distance"][k] = c.axis_distance(q_meas)
+                    values = dict(
+                        p_des=target.translation, R_des=target.rotation, twist_des=twist_des,
+                        twist_cmd=u, solve_time=sol.solve_time, qdot_solver=sol.qdot,
+                        constraint_residual=sol.constraint_residual,
+                    )  # fmt: skip
+                    for name, value in values.items():
+                        log[name][k] = value
+                else:
+                    log["qdot_solver"][k] = np.nan
+                status[k] = "skipped" if sol is None else sol.status.value
+                if supervisor is None:
+                    assert sol is not None
+                    cmd = sol.qdot
+                else:
+                    cmd, state[k] = supervisor.step(
+                        k, t, q_meas, log["believed_axis_distance"][k], sol
+                    )
+                drive = cmd
+                for d in self.disturbances:
+                    drive = d.command(k, drive, q_true)
+                log["q"][k], log["qdot"][k], log["q_measured"][k] = q_true, data.qvel[idx], q_meas
+                log["qdot_cmd"][k], log["qdot_drive"][k] = cmd, drive
+                if k < n - 1:  # the last sample is logged, its command not executed
+                    log["contact_steps"][k] = self._advance(data, idx, drive, q_ref)
+                bar.update(1)
+
+        flipper = robot.flipper
+        events = () if supervisor is None else tuple(str(e) for e in supervisor.events)
+        stop = None if supervisor is None else supervisor.stop_event
+        return RunLog(
+            t=np.arange(n) * self.period,
+            status=status.astype(str),
+            scene=scene.xml,
+            joint_names=robot.joint_names,
+            ee_site=robot.ee_site,
+            insertion_body=c.body,
+            insertion_point=point0,
+            insertion_rotation=rotation0,
+            opening_centre=np.array(scene.opening_centre),
+            velocity_limits=np.array(robot.velocity_limits),
+            flipper_index=-1 if robot.flipper_index is None else int(robot.flipper_index),
+            flipper_length=float("nan") if flipper is None else flipper.length,
+            flipper_speed_limit=float("nan") if flipper is None else flipper.speed_limit,
+            solver=self.solver.name,
+            task=self.task,
+            mode=self.options.mode,
+            rate=1.0 / self.period,
+            timestep=self.timestep if self.options.mode == "physics" else self.period,
+            supervisor=state.astype(str),
+            events=events,
+            stop_rule="" if stop is None else stop.rule,
+            stop_time=float("nan") if stop is None else stop.t,
+            faults=self.faults,
+            **log,
+        )
+
+    def _engage(self, q: np.ndarray) -> Reference:
+        """Engage the constraint at the first measurement q and bind the trajectory to it.
+
+        The opening's centre is the scene's, as the ``opening`` hooks make the controller
+        believe it (an opening error, a registration on a perturbed model).
+        """
+        opening = np.array(self.scene.opening_centre)
+        for d in self.disturbances:
+            opening = d.opening(opening, q)
+        self.constraint.engage(q, opening=opening)
+        return self.trajectory.bind(self.robot.ee_pose(q), self.constraint.pose(q).rotation)
+
+    def _advance(
+        self, data: mujoco.MjData, idx: np.ndarray, drive: np.ndarray, q_ref: np.ndarray
+    ) -> int:
+        """Execute the held command over one control period; physics steps in contact.
+
+        Physics: every step the drives' speed (after the ``actuate`` hooks) is integrated
+        into the position reference ``q_ref`` (updated in place) and given to the position
+        and velocity servos. Kinematic: one Euler step q += θ̇ T.
+        """
+        model, monitor = self.scene.model, self.scene.monitor
+        if self.options.mode == "kinematic":
+            executed = drive
+            for d in self.disturbances:
+                executed = d.actuate(self.period, executed)
+            data.qpos[idx] += executed * self.period
+            data.qvel[idx] = executed
+            data.time += self.period
+            mujoco.mj_fwdPosition(model, data)  # kinematics and collisions
+            return int(monitor.count(data) > 0)
+        in_contact = 0
+        for _ in range(self.substeps):
+            executed = drive
+            for d in self.disturbances:
+                executed = d.actuate(self.timestep, executed)
+            q_ref += executed * self.timestep
+            data.ctrl[self._pos_act] = q_ref
+            data.ctrl[self._vel_act] = executed
+            mujoco.mj_step(model, data)
+            in_contact += monitor.count(data) > 0
+        return in_contact
+
+
+def _progress(total: int, enabled: bool, description: str) -> tqdm:
+    """A tqdm bar on stderr, shown on a terminal once the run has lasted 2 s."""
+    # disable=None lets tqdm switch itself off when stderr is not a terminal
+    return tqdm(
+        total=total,
+        desc=description,
+        unit="step",
+        delay=2.0,
+        disable=None if enabled else True,
+        leave=False,
+        file=sys.stderr,
+    )
