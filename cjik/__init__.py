@@ -62,7 +62,7 @@ _LAZY: dict[str, str] = {
     "Scene": "cjik.sim.scene",
     "build_scene": "cjik.sim.scene",
     "ClosedLoop": "cjik.sim.loop",
-    "SimOptions": "cjik.sim.loop",
+    "SimOptions": "cjik.sim.options",
     "Disturbance": "cjik.sim.disturbances",
     "RunLog": "cjik.sim.log",
     "Faults": "cjik.sim.faults",
@@ -142,7 +142,8 @@ if TYPE_CHECKING:  # what type checkers and IDEs see
     from cjik.sim.disturbances import Disturbance
     from cjik.sim.faults import Faults, Stall
     from cjik.sim.log import RunLog
-    from cjik.sim.loop import ClosedLoop, SimOptions
+    from cjik.sim.loop import ClosedLoop
+    from cjik.sim.options import SimOptions
     from cjik.sim.scene import ConveyorSpec, Scene, build_scene
     from cjik.solvers import (
         ConstrainedJacobianSolver,

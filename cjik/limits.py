@@ -1,31 +1,77 @@
-r"""Joint speed bounds for one control step.
+r"""Joint speed bounds for one control step: the one implementation every solver, the fast
+kernel, the supervisor's stop ramp and the simulated drives use.
 
 .. math::
 
-    \max\!\big(\underline{\dot\theta},\ \min(0, (q_{min} - q)/dt)\big) \;\le\; \dot\theta
-    \;\le\; \min\!\big(\overline{\dot\theta},\ \max(0, (q_{max} - q)/dt)\big)
+    \max\!\big(\underline{\dot\theta},\ \min(0, (q_{min} - q)/T)\big) \;\le\; \dot\theta
+    \;\le\; \min\!\big(\overline{\dot\theta},\ \max(0, (q_{max} - q)/T)\big)
 
-The speed limits :math:`\overline{\dot\theta}` include the flipper's 45 °/s mapped to a
-height speed at the current angle (eq. 5); the position part keeps
-:math:`q + \dot\theta\,dt` inside the joint ranges. Zero is always inside the bounds,
-so stopping is always allowed.
+For the arm's joints :math:`\overline{\dot\theta} = -\underline{\dot\theta}` is the rated
+speed. For the flipper height they are the mean height speeds the flippers can make over the
+step at 45 °/s inside their angle range (:meth:`cjik.Flipper.height_step_bounds`, from
+h = l_f cos α, eq. 4), not the instantaneous l_f sin α · α̇_max of eq. 5, which is zero at
+α = 0 and too small near it for a whole step. The position part keeps q + θ̇ T inside the
+joint ranges. Zero is always inside the bounds, so stopping is always allowed.
 """
 
 from __future__ import annotations
+
+from weakref import WeakKeyDictionary
 
 import numpy as np
 
 from cjik.model.robot import Robot
 
 
+class StepBounds:
+    """The step bounds of one robot, on Python floats (for a handful of joints several
+    times faster than NumPy calls; the solvers call it every step).
+
+    Args:
+        robot: the robot (speed limits, ranges, flipper).
+    """
+
+    def __init__(self, robot: Robot) -> None:
+        qmin, qmax = robot.position_limits
+        self.joints = list(
+            zip(robot.velocity_limits.tolist(), qmin.tolist(), qmax.tolist(), strict=True)
+        )
+        self.flipper = robot.flipper
+        self.flip = robot.flipper_index
+
+    def __call__(self, q: list[float], dt: float) -> tuple[list[float], list[float]]:
+        """(lower, upper) for a step of dt [s] from q (finite, nv values)."""
+        lower, upper = [], []
+        for (v, a, b), x in zip(self.joints, q, strict=True):
+            # max(−v, min(0, (q_min − q)/dt)) and min(v, max(0, (q_max − q)/dt))
+            lo = (a - x) / dt
+            lo = -v if lo < -v else (0.0 if lo > 0.0 else lo)
+            hi = (b - x) / dt
+            hi = v if hi > v else (0.0 if hi < 0.0 else hi)
+            lower.append(lo)
+            upper.append(hi)
+        if self.flipper is not None and self.flip is not None:
+            i = self.flip
+            lo, hi = self.flipper.height_step_bounds(q[i], dt)
+            lower[i], upper[i] = max(lower[i], lo), min(upper[i], hi)
+        return lower, upper
+
+
+_CACHE: WeakKeyDictionary[Robot, StepBounds] = WeakKeyDictionary()
+
+
+def step_bounds_of(robot: Robot) -> StepBounds:
+    """The (cached) :class:`StepBounds` of ``robot``."""
+    bounds = _CACHE.get(robot)
+    if bounds is None:
+        bounds = _CACHE[robot] = StepBounds(robot)
+    return bounds
+
+
 def step_bounds(robot: Robot, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) joint speed bounds for a step of length dt from q (a finite (nv,) array)."""
-    lo, hi = robot.bounds_at(q)
-    qmin, qmax = robot.position_limits
-    with np.errstate(invalid="ignore"):
-        lo_pos = np.minimum(0.0, (qmin - q) / dt)
-        hi_pos = np.maximum(0.0, (qmax - q) / dt)
-    return np.maximum(lo, lo_pos), np.minimum(hi, hi_pos)
+    lower, upper = step_bounds_of(robot)(np.asarray(q, dtype=float).tolist(), float(dt))
+    return np.array(lower), np.array(upper)
 
 
 def bound_violation(qdot: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
@@ -65,3 +111,25 @@ def largest_feasible_scale(
         down = np.where(direction < 0, (lower - base) / direction, np.inf)
     s = min(s, float(np.min(up)), float(np.min(down)))
     return max(0.0, s)
+
+
+def mean_flipper_speed(flipper, h: np.ndarray, dt: float) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """|mean α̇| [rad/s] over each step of a height trajectory h (N,): |Δ arccos(h/l_f)| / dt.
+
+    What the flipper drives had to do, computed from the heights alone (independent of
+    the bound formula). (N − 1,) values.
+    """
+    lo, hi = flipper.height_range
+    alpha = np.arccos(np.clip(np.clip(h, lo, hi) / flipper.length, -1.0, 1.0))
+    return np.abs(np.diff(alpha)) / dt
+
+
+__all__ = [
+    "StepBounds",
+    "active_bounds",
+    "bound_violation",
+    "largest_feasible_scale",
+    "mean_flipper_speed",
+    "step_bounds",
+    "step_bounds_of",
+]

@@ -45,3 +45,13 @@ def mj_model(robot: cjik.Robot):
     if key not in _MJ_MODELS:
         _MJ_MODELS[key] = mujoco.MjModel.from_xml_path(key)
     return _MJ_MODELS[key]
+
+
+def assert_promise(sol: cjik.Solution, velocity_tol: float = 1e-9, discrete_tol: float = 5e-8):
+    """The solver kept its constraint promise: A θ̇ = −k c at the velocity level
+    (``constraint_residual``), c(q + θ̇T) = g in the discrete-time form (``discrete_residual``,
+    the default 50 nm)."""
+    if np.isnan(sol.discrete_residual):
+        assert sol.constraint_residual <= velocity_tol, sol.message
+    else:
+        assert sol.discrete_residual <= discrete_tol, sol.message

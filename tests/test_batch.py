@@ -18,7 +18,7 @@ def test_batch_matches_single(name, rng):
     qs = np.array(random_configurations(robot, rng, 60))
     twists = rng.normal(size=(60, 6)) * 0.05
     res = evaluate(robot, c, qs, twists)
-    solver = cjik.make_solver("cj", robot, c, drift_gain=0.0, discrete=False)
+    solver = cjik.make_solver("cj", robot, c, drift_gain=0.0, discrete=False, on_limit="report")
     checked = 0
     for i, q in enumerate(qs):
         ts = task_space(robot, c, q)

@@ -32,7 +32,7 @@ def mujoco_lateral_speed(robot, constraint, q, qdot):
 def test_lateral_speed_zero_and_twist_exact(name, robot, rng):
     """500 random configurations and commands, drift_gain = 0, the paper's default split."""
     c = cjik.InsertionConstraint(robot)
-    solver = cjik.make_solver(name, robot, c, drift_gain=0.0)
+    solver = cjik.make_solver(name, robot, c, drift_gain=0.0, on_limit="report")  # the law
     checked_twist = 0
     for q in random_configurations(robot, rng, 500):
         c.reset()
@@ -71,7 +71,7 @@ def test_paper_variant_leaks_for_m_below_6(robot, rng):
 
 def test_variants_agree_when_m_is_6(robot, rng):
     c = cjik.InsertionConstraint(robot)
-    a = cjik.make_solver("cj", robot, c, drift_gain=0.0)
+    a = cjik.make_solver("cj", robot, c, drift_gain=0.0, on_limit="report")
     b = cjik.make_solver("cj-paper", robot, c, drift_gain=0.0)
     for q in random_configurations(robot, rng, 30):
         twist = rng.normal(size=6) * 0.05
@@ -107,7 +107,9 @@ def test_limits_report_scale_clip(robot):
     c = cjik.InsertionConstraint(robot)
     q = robot.q_home
     fast = np.array([2.0, -1.0, 0.5, 0.0, 0.0, 0.0])  # far beyond what the joints can do
-    rep = cjik.make_solver("cj", robot, c).solve(q, fast, 0.025)
+    assert cjik.make_solver("cj", robot, c).on_limit == "scale"  # the default keeps the bounds
+    assert cjik.make_solver("cj-paper", robot, c).on_limit == "report"  # the literal law
+    rep = cjik.make_solver("cj", robot, c, on_limit="report", discrete=False).solve(q, fast, 0.025)
     assert rep.status is Status.LIMITS_EXCEEDED and rep.bound_violation > 0.1
     assert "leaves" in rep.message
     c.reset()
@@ -117,11 +119,9 @@ def test_limits_report_scale_clip(robot):
     # with no drift target, scaling keeps the direction of the motion
     assert np.allclose(sc.qdot / np.linalg.norm(sc.qdot), rep.qdot / np.linalg.norm(rep.qdot))
     c.reset()
-    sd = cjik.make_solver("cj", robot, c, on_limit="scale").solve(q, fast, 0.025)
+    sd = cjik.make_solver("cj", robot, c).solve(q, fast, 0.025)
     assert sd.status is Status.LIMITED and sd.bound_violation <= 1e-12
-    assert (
-        sd.constraint_residual <= 1e-12 and sd.discrete_residual <= 1e-7
-    )  # scaled: Newton is approximate
+    assert sd.discrete_residual <= 5e-8  # the position-level promise, met inside the bounds
     c.reset()
     cl = cjik.make_solver("cj", robot, c, on_limit="clip").solve(q, fast, 0.025)
     assert cl.bound_violation <= 1e-12
@@ -157,7 +157,7 @@ def test_near_singular_J_r_is_damped_not_nan(robot):
 def test_register_own_solver(robot):
     class Frozen(cjik.Solver):
         def _solve(self, step):
-            return self._zero(step, Status.OK, "never moves")
+            return self._zero(Status.OK, "never moves")
 
     cjik.register_solver("frozen-test", lambda r, c, **kw: Frozen(r, c, **kw), overwrite=True)
     assert "frozen-test" in cjik.available_solvers()

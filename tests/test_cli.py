@@ -1,4 +1,4 @@
-"""The command line (cjik.cli.main): run, compare, output files, one-line errors."""
+"""The command line (cjik.cli): run, compare, output files, one-line errors."""
 
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 import cjik
-from cjik.cli.main import BUILTIN_SOLVERS, main
+from cjik.cli.compare import BUILTIN_SOLVERS
+from cjik.cli.main import main
 from cjik.experiments.plots import FIGURES
 
 
@@ -125,7 +126,7 @@ def test_malformed_file_from_the_console_script(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[trajectory]\ntype = 'sine'\namplitude = 'big'\nperiod = 4\n")
     proc = subprocess.run(
-        [sys.executable, "-m", "cjik.cli.main", "run", str(bad)],
+        [sys.executable, "-m", "cjik.cli", "run", str(bad)],
         capture_output=True,
         text=True,
         cwd=tmp_path,

@@ -40,11 +40,15 @@ def test_fast_path_equals_readable_path(name, discrete, sequence, rng):
         assert np.allclose(a.qdot, b.qdot, rtol=1e-8, atol=1e-11)
         assert np.allclose(a.twist_error, b.twist_error, atol=1e-9)
         assert np.allclose(a.constraint_velocity, b.constraint_velocity, atol=1e-12)
-        assert a.constraint_residual <= 1e-12 and b.constraint_residual <= 1e-12
+        assert a.constraint_residual == pytest.approx(b.constraint_residual, abs=1e-12)
         assert a.sigma_min == pytest.approx(b.sigma_min, rel=1e-7)
-        assert a.rank == b.rank
-        if discrete:
+        assert a.rank == b.rank and a.conditions == b.conditions
+        if discrete:  # the position-level promise, c(q + θ̇T) = g to 50 nm, when OK
             assert a.discrete_residual == pytest.approx(b.discrete_residual, abs=1e-9, nan_ok=True)
+            if a.status in (Status.OK, Status.LIMITED):
+                assert a.discrete_residual <= 5e-8
+        elif a.status in (Status.OK, Status.LIMITED):  # velocity level: A θ̇ = −k c exactly
+            assert a.constraint_residual <= 1e-12
     assert used > len(qs) // 2  # the fast path did the work
 
 
@@ -105,7 +109,7 @@ def test_fast_path_equals_readable_path_beyond_the_paper(case, name, solver_opti
     """Other constraints, configurations, weights and damping: the same numbers."""
     options = dict(CASES[case])
     robot = cjik.load_robot(options.pop("robot", "rosi_gen3"))
-    used = limited = 0
+    used = handed = 0
     for trial in range(3):
         for q, twist, (fast, slow) in _loop(robot, name, options, solver_options, rng):
             a, b = fast.solve(q, twist, DT), slow.solve(q, twist, DT)
@@ -119,12 +123,12 @@ def test_fast_path_equals_readable_path_beyond_the_paper(case, name, solver_opti
             assert a.discrete_residual == pytest.approx(b.discrete_residual, abs=1e-9, nan_ok=True)
             assert a.bound_violation == pytest.approx(b.bound_violation)
             assert a.active_bounds == b.active_bounds and a.message == b.message
-            if isinstance(a, LazySolution):  # a fast path answered: OK or LIMITED, in bounds
-                assert b.bound_violation == 0.0 and a.status in (Status.OK, Status.LIMITED)
-                limited += a.status is Status.LIMITED
+            if isinstance(a, LazySolution):  # a fast path answered: a clean step
+                assert b.bound_violation == 0.0 and a.status is Status.OK and not b.active_bounds
+            else:
+                handed += b.status is not Status.OK
     assert used >= 20  # the fast path covered a good part of the 120 steps
-    if name == "qp" and "fast" not in solver_options:
-        assert limited > 0  # ... including steps on a bound (DAQP on the kernel's matrices)
+    assert handed > 0  # ... and handed the steps on a bound to the readable path
 
 
 def test_fast_path_hands_bad_input_to_the_readable_path(robot):
@@ -143,7 +147,9 @@ def test_bench_reports_accuracy_of_every_entry():
     assert any(n.startswith("mink") for n in names) and "cj (velocity level)" in names
     for row in report["rows"]:
         assert row["failed_steps"] == 0, row["name"]
-        assert row["constraint_residual"] <= 1e-9, row["name"]
+        # velocity level: |A θ̇ + k c| [m/s]; discrete-time form: |c(q⁺) − g| ≤ discrete_tol [m]
+        limit = 5e-8 if row["promise"] == "discrete" else 1e-9
+        assert row["constraint_residual"] <= limit, row["name"]
         assert row["bound_violation"] <= 1e-9, row["name"]
         assert row["median_us"] > 0
     for row in report["rows"]:  # both passes timed every entry

@@ -12,6 +12,7 @@ import pytest
 import cjik
 from cjik.experiments import metrics
 from cjik.experiments.taskfile import load_task
+from cjik.sim.disturbances import TrackingLag
 from cjik.sim.faults import (
     DroppedCycles,
     Faults,
@@ -24,7 +25,6 @@ from cjik.sim.faults import (
     perturbed_mjcf,
     perturbed_robot,
 )
-from cjik.sim.loop import TrackingLag
 
 T = 0.025  # [s] the paper's control period
 

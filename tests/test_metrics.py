@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import mujoco
@@ -11,7 +12,7 @@ import pytest
 
 import cjik
 from cjik.experiments import metrics
-from cjik.sim.loop import RunLog
+from cjik.sim.log import RunLog
 from cjik.sim.scene import build_scene
 
 
@@ -145,10 +146,12 @@ def test_insertion_point_velocity_and_axis_distance(robot, scene):
 
 def test_speed_use_and_flipper_command(robot, scene):
     q = robot.q_home
-    alpha = robot.flipper.alpha(q[robot.flipper_index])
-    bound_h = robot.flipper.length * math.sin(alpha) * robot.flipper.speed_limit
+    f, i = robot.flipper, robot.flipper_index
+    T = 0.025  # the log's rate is 40 Hz
+    alpha = f.alpha(q[i])
+    lower, _ = f.height_step_bounds(q[i], T)  # the step's bound down (α rising at 45 °/s)
     cmd = 0.5 * np.array(robot.velocity_limits)
-    cmd[robot.flipper_index] = -1.5 * bound_h  # 150 % of the flipper's bound: α̇ = +67.5 °/s
+    cmd[i] = 1.5 * lower  # 150 % of the flipper's bound
     X = robot.ee_pose(q)
     log = _log(
         robot,
@@ -162,9 +165,14 @@ def test_speed_use_and_flipper_command(robot, scene):
     )
     s = metrics.series(log)
     use = s.speed_use[0]
-    assert use[robot.flipper_index] == pytest.approx(1.5)
-    assert np.allclose(np.delete(use, robot.flipper_index), 0.5)
-    assert s.flipper_command_deg_s[0] == pytest.approx(1.5 * 45.0)
+    assert use[i] == pytest.approx(1.5)
+    assert np.allclose(np.delete(use, i), 0.5)
+    # the mean α̇ over the period the command asks for (about 1.5 × 45 °/s)
+    reached = math.acos((q[i] + cmd[i] * T) / f.length)
+    assert s.flipper_command_deg_s[0] == pytest.approx(math.degrees(reached - alpha) / T)
+    assert s.flipper_command_deg_s[0] == pytest.approx(1.5 * 45.0, rel=1e-2)
+    assert np.all(s.flipper_speed_deg_s[:-1] == 0.0)  # the logged h does not move
+    assert np.isnan(s.flipper_speed_deg_s[-1])
     summary = metrics.summarise(s, log)
     assert summary["speed_limits"]["samples_over_limit"] == 2
     assert summary["speed_limits"]["max_use_joint"] == "flipper_height"
@@ -213,3 +221,57 @@ def test_metrics_use_mujoco_not_pinocchio(robot, scene):
         X = robot.ee_pose(q)
         assert np.allclose(data.site_xpos[sid], X.translation, atol=1e-9)
         assert np.allclose(data.site_xmat[sid].reshape(3, 3), X.rotation, atol=1e-9)
+
+
+def _flipper_run(robot, scene, deg_s: float, n: int = 41) -> RunLog:
+    """A log whose flipper starts at α = 0 and turns down at deg_s [°/s] (its h integrated
+    from the commands, as the kinematic loop does); the arm holds home."""
+    f, i = robot.flipper, robot.flipper_index
+    T = 0.025
+    swing = math.radians(deg_s) * T
+    h = f.length  # α = 0
+    q, cmd = np.tile(robot.q_home, (n, 1)), np.zeros((n, robot.nv))
+    for k in range(n):
+        q[k, i] = h
+        cmd[k, i] = f.length * (math.cos(f.alpha(h) + swing) - h / f.length) / T
+        h = h + cmd[k, i] * T
+    X = robot.ee_pose(robot.q_home)
+    log = _log(
+        robot, scene, robot.q_home, np.zeros(8), [X.translation] * n, [X.rotation] * n,
+        np.arange(n) * T,
+    )  # fmt: skip
+    return dataclasses.replace(log, q=q, qdot=cmd, qdot_cmd=cmd, qdot_drive=cmd)
+
+
+def test_flipper_at_exactly_45_deg_s_from_alpha_zero(robot, scene):
+    """Leaving α = 0 at the exact bound: the simulated flipper speed is 45 °/s (eq. 5 would
+    call it infinite at α = 0), the command uses 100 % of its bound, and the checks pass."""
+    log = _flipper_run(robot, scene, 45.0)
+    i = robot.flipper_index
+    lower = robot.flipper.height_step_bounds(log.q[0, i], 0.025)[0]
+    assert log.qdot_cmd[0, i] == pytest.approx(lower, rel=1e-12)  # the exact step bound
+    m, s = metrics.compute(log)
+    limits = m["whole_run"]["speed_limits"]
+    assert np.allclose(s.flipper_speed_deg_s[:-1], 45.0, rtol=1e-9)
+    assert math.isfinite(limits["max_flipper_deg_s"])
+    assert limits["max_flipper_deg_s"] == pytest.approx(45.0, rel=1e-9)
+    assert np.allclose(s.flipper_command_deg_s, 45.0, rtol=1e-9)
+    assert np.allclose(s.speed_use[:, i], 1.0, rtol=1e-9)
+    assert limits["max_use_each"]["flipper_height"] == pytest.approx(1.0, rel=1e-9)
+    assert limits["samples_over_limit"] == 0
+    assert m["checks"]["flipper_speed_deg_s"]["ok"] is True
+    assert m["checks"]["flipper_speed_deg_s"]["bound"] == pytest.approx(45.0)
+    assert m["checks"]["speed_limits_use"]["ok"] is True
+
+
+def test_flipper_faster_than_45_deg_s_fails_the_check(robot, scene):
+    log = _flipper_run(robot, scene, 46.0)
+    m, s = metrics.compute(log)
+    assert m["whole_run"]["speed_limits"]["max_flipper_deg_s"] == pytest.approx(46.0, rel=1e-9)
+    assert m["checks"]["flipper_speed_deg_s"]["ok"] is False
+    use = s.speed_use[:, robot.flipper_index]
+    assert np.all(use > 1.02)  # the height's use: (46/45)² at α = 0, 46/45 once sin α ≈ α
+    assert use[0] == pytest.approx(
+        (1 - math.cos(math.radians(46) * 0.025)) / (1 - math.cos(math.radians(45) * 0.025))
+    )
+    assert m["checks"]["speed_limits_use"]["ok"] is False

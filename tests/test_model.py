@@ -11,6 +11,7 @@ import pytest
 from conftest import mj_model, random_configurations
 
 import cjik
+from cjik.limits import step_bounds
 
 
 def test_joint_order_and_names(robot):
@@ -99,14 +100,27 @@ def test_every_link_has_collision_geometry(robot):
         assert all(int(m.geom_type[g]) in kinds for g in geoms)
 
 
-def test_velocity_bounds_follow_flipper_angle(robot):
+def test_step_bounds_follow_flipper_angle(robot):
+    """cjik.limits.step_bounds: the arm's rated speeds; for the flipper height the height
+    changes 45 °/s can make over the step from the current α (≈ eq. 5's l_f sin α α̇_max
+    at α = 45°), and at α = 0 it may go down but not up (no longer frozen)."""
+    T = 0.025
+    f, i = robot.flipper, robot.flipper_index
+    swing = f.speed_limit * T
     q = robot.q_home.copy()
-    lo, hi = robot.velocity_bounds(q)
-    f = robot.flipper
-    assert hi[0] == pytest.approx(f.length * math.sin(math.pi / 4) * f.speed_limit)
-    assert np.allclose(lo, -hi)
-    q[0] = f.length  # alpha = 0: the height cannot change at bounded flipper speed
-    assert robot.velocity_bounds(q)[1][0] == pytest.approx(0.0, abs=1e-12)
+    lo, hi = step_bounds(robot, q, T)
+    alpha = f.alpha(q[i])
+    assert alpha == pytest.approx(math.pi / 4)
+    assert hi[i] == pytest.approx(f.length * (math.cos(alpha - swing) - math.cos(alpha)) / T)
+    assert lo[i] == pytest.approx(f.length * (math.cos(alpha + swing) - math.cos(alpha)) / T)
+    eq5 = f.length * math.sin(alpha) * f.speed_limit
+    assert hi[i] == pytest.approx(eq5, rel=1e-2) and lo[i] == pytest.approx(-eq5, rel=1e-2)
+    arm = np.arange(robot.nv) != i  # home is more than a step from every range end
+    assert np.allclose(hi[arm], robot.velocity_limits[arm]) and np.allclose(lo[arm], -hi[arm])
+    q[i] = f.length  # α = 0
+    lo, hi = step_bounds(robot, q, T)
+    assert hi[i] == 0.0
+    assert lo[i] == pytest.approx(f.length * (math.cos(swing) - 1.0) / T) and lo[i] < 0.0
 
 
 def test_pinocchio_frame_placement_matches_kinova_table(robot):

@@ -6,9 +6,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from conftest import assert_promise
+from scipy.optimize import lsq_linear
 from test_cj import mujoco_lateral_speed
 
 import cjik
+import cjik.solvers.qp as qp_module
 from cjik.constraints.insertion import null_space
 from cjik.limits import step_bounds
 from cjik.solvers import QPSolver, Status
@@ -57,8 +60,9 @@ def inactive_cases() -> tuple[list[Case], int]:
     robot = cjik.load_robot("rosi_gen3")
     rng = np.random.default_rng(31)
     c = cjik.InsertionConstraint(robot)
+    law = cjik.make_solver("cj", robot, c, on_limit="report")  # the unbounded law's speeds
     cj = cjik.make_solver("cj", robot, c)
-    qp = cjik.make_solver("qp", robot, c)
+    qp = cjik.make_solver("qp", robot, c, fast=False)  # DAQP on every step, no closed form
     cases, total = [], 500
     for i in range(total):
         q = robot.random_configuration(rng, margin=0.05)
@@ -68,7 +72,7 @@ def inactive_cases() -> tuple[list[Case], int]:
         if cond_Jr(robot, c, q) >= 100.0:
             continue
         lower, upper = step_bounds(robot, q, DT)
-        first = cj.solve(q, twist, DT)
+        first = law.solve(q, twist, DT)
         use = float(np.max(np.maximum(first.qdot / upper, first.qdot / lower)))
         if use > 0.5:
             twist = twist * 0.5 / use
@@ -86,7 +90,7 @@ def test_qp_equals_cj_where_no_bound_is_active(inactive_cases, robot):
         assert case.qp.status is Status.OK and case.qp.active_bounds == (), case.qp.message
         rel = np.linalg.norm(case.qp.qdot - case.cj.qdot) / np.linalg.norm(case.cj.qdot)
         worst = max(worst, rel)
-        assert case.qp.constraint_residual <= 1e-9
+        assert_promise(case.qp)
         assert_within_bounds(robot, case.q, case.qp.qdot)
     assert worst <= 1e-5
 
@@ -102,7 +106,7 @@ def test_every_backend_gives_the_same_speeds(backend, inactive_cases, robot):
         assert sol.status is Status.OK, sol.message
         ref = case.qp.qdot
         assert np.linalg.norm(sol.qdot - ref) <= 1e-5 * np.linalg.norm(ref)
-        assert sol.constraint_residual <= 1e-9
+        assert_promise(sol)
         assert_within_bounds(robot, case.q, sol.qdot)
 
 
@@ -139,7 +143,9 @@ def test_bounds_active_constraint_kept_cj_exceeds_clip_breaks(backend, robot, rn
         qp = cjik.make_solver("qp", robot, c, backend=backend, direct=False, drift_gain=drift)
         sol = qp.solve(q, twist, DT)
         lower, upper = step_bounds(robot, q, DT)
-        assert sol.status is Status.LIMITED and sol.active_bounds, sol.message
+        # on a bound; near a singularity of J_r it says both (SINGULAR first)
+        assert Status.LIMITED in sol.conditions and sol.active_bounds, sol.message
+        assert sol.status in (Status.LIMITED, Status.SINGULAR), sol.message
         for name in sol.active_bounds:
             j = robot.joint_index(name)
             gap = min(abs(sol.qdot[j] - upper[j]), abs(sol.qdot[j] - lower[j]))
@@ -148,15 +154,21 @@ def test_bounds_active_constraint_kept_cj_exceeds_clip_breaks(backend, robot, rn
             )  # as cjik.limits.active_bounds
         assert_within_bounds(robot, q, sol.qdot)
         assert sol.bound_violation == 0.0
-        residual = np.max(np.abs(c.jacobian(q) @ sol.qdot - sol.constraint_target))
-        assert residual <= 1e-9 and sol.constraint_residual <= 1e-9
-        if drift == 0.0:
+        if drift == 0.0:  # the velocity level (k = 0): A θ̇ = 0, checked against MuJoCo
+            residual = np.max(np.abs(c.jacobian(q) @ sol.qdot - sol.constraint_target))
+            assert residual <= 1e-9 and sol.constraint_residual <= 1e-9
             lateral = np.max(np.abs(mujoco_lateral_speed(robot, c, q, sol.qdot)))
             assert lateral <= 1e-9
-        worst_qp = max(worst_qp, residual)
+            worst_qp = max(worst_qp, residual)
+        else:  # the discrete-time form: c(q + θ̇T) = g, checked here by Pinocchio
+            goal = (1.0 - min(drift * DT, 1.0)) * c.error(q)
+            assert np.max(np.abs(c.error(q + sol.qdot * DT) - goal)) <= 5e-8
+            assert_promise(sol)
         assert np.linalg.norm(sol.twist_error) > 1e-3 * np.linalg.norm(twist)  # tracking traded
 
-        report = cjik.make_solver("cj", robot, c, drift_gain=drift).solve(q, twist, DT)
+        report = cjik.make_solver("cj", robot, c, drift_gain=drift, on_limit="report").solve(
+            q, twist, DT
+        )
         if report.status is not Status.SINGULAR:  # J_r regular: the exact law leaves the bounds
             assert report.status is Status.LIMITS_EXCEEDED and report.bound_violation > 0.0
             cj_exceeds += 1
@@ -183,26 +195,36 @@ def test_range_end_and_flipper_bound(robot):
     sol = qp.solve(q, push, DT)
     assert sol.status is Status.LIMITED and "joint_2" in sol.active_bounds
     assert sol.qdot[i2] <= 0.0 and q[i2] + sol.qdot[i2] * DT <= robot.position_limits[1][i2]
-    assert sol.constraint_residual <= 1e-9
+    assert_promise(sol)
     assert_within_bounds(robot, q, sol.qdot)
 
-    f = robot.flipper_index
+    f, lf, rate = robot.flipper_index, robot.flipper.length, np.radians(45.0)
     alpha = np.radians(5.0)
     q = robot.q_home.copy()
-    q[f] = robot.flipper.length * np.cos(alpha)
+    q[f] = lf * np.cos(alpha)
     c.reset()
-    sol = qp.solve(q, [0.0, 0.0, -0.5, 0.0, 0.0, 0.0], DT)  # far faster down than the arm can
-    bound = robot.flipper.length * np.sin(alpha) * np.radians(45.0)
+    sol = qp.solve(q, [0.0, 0.0, -0.5, 0.0, 0.0, 0.0], DT)  # far faster than the arm can
+    # up (α shrinks) / down (α grows) at 45 °/s over the step: l_f (cos(α ∓ α̇T) − cos α) / T
+    up = lf * (np.cos(alpha - rate * DT) - np.cos(alpha)) / DT
+    down = lf * (np.cos(alpha + rate * DT) - np.cos(alpha)) / DT
     assert "flipper_height" in sol.active_bounds
-    assert abs(sol.qdot[f]) == pytest.approx(bound, rel=1e-12) and abs(sol.qdot[f]) <= bound
+    assert sol.qdot[f] == pytest.approx(up if sol.qdot[f] > 0 else down, rel=1e-12)
+    alpha_next = np.arccos((q[f] + sol.qdot[f] * DT) / lf)
+    assert abs(alpha_next - alpha) / DT == pytest.approx(rate, rel=1e-9)  # 45 °/s over the step
     assert_within_bounds(robot, q, sol.qdot)
 
-    q[f] = robot.flipper.length  # α = 0: the height cannot change at a finite flipper speed
+    q[f] = lf  # α = 0: the flippers can leave it (no absorbing state), only downwards
     c.reset()
-    sol = qp.solve(q, [0.0, 0.0, -0.05, 0.0, 0.0, 0.0], DT)
-    assert sol.status is Status.LIMITED and "flipper_height" in sol.active_bounds
-    assert sol.qdot[f] == 0.0 and sol.constraint_residual <= 1e-9
-    assert_within_bounds(robot, q, sol.qdot)
+    lower, upper = step_bounds(robot, q, DT)
+    assert upper[f] == 0.0 and lower[f] == pytest.approx(lf * (np.cos(rate * DT) - 1.0) / DT)
+    for _ in range(20):  # a command whose exact solution lowers the chassis (ḣ < 0 here)
+        sol = qp.solve(q, [0.0, 0.0, 0.05, 0.0, 0.0, 0.0], DT)
+        assert_within_bounds(robot, q, sol.qdot)
+        assert_promise(sol)
+        q = q + sol.qdot * DT
+    assert q[f] < lf - 1e-3  # it left α = 0 (the instantaneous bound l_f sin α α̇_max froze it)
+    alpha = np.arccos(q[f] / lf)
+    assert 0.0 < alpha <= 20 * rate * DT + 1e-12
 
 
 def test_weights_trade_tracking_between_axes(robot):
@@ -217,7 +239,7 @@ def test_weights_trade_tracking_between_axes(robot):
     assert np.linalg.norm(rot.twist_error[3:]) < 0.02 * np.linalg.norm(plain.twist_error[3:])
     assert np.linalg.norm(rot.twist_error[:3]) > np.linalg.norm(plain.twist_error[:3])
     for sol in (plain, rot):
-        assert sol.constraint_residual <= 1e-9
+        assert_promise(sol)
         assert_within_bounds(robot, robot.q_home, sol.qdot)
 
 
@@ -226,7 +248,8 @@ def test_zero_twist_gives_zero_speed_and_timings(robot):
     sol = cjik.make_solver("qp", robot, c).solve(robot.q_home, np.zeros(6), DT)
     assert sol.ok and np.allclose(sol.qdot, 0.0, atol=1e-14) and sol.active_bounds == ()
     assert {"kinematics", "build", "solve"} <= set(sol.timings) and sol.solve_time > 0.0
-    assert sol.rank == 2 and sol.sigma_min > 0.0  # of A
+    assert sol.rank == 6 and sol.sigma_min > 0.0  # of J_r (6×6), as the analytic law's
+    assert sol.constraint_rank == 2 and sol.constraint_sigma_min > 0.0  # of A
 
 
 def test_drift_feedback_decays(robot):
@@ -247,8 +270,10 @@ def test_drift_feedback_decays(robot):
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-def test_infeasible_gives_zero(backend, robot, rng):
-    """A 5 cm offset with k = 200 asks 10 m/s across the link: bounds and equality conflict."""
+def test_unreachable_correction_is_the_best_the_bounds_allow(backend, robot, rng):
+    """A 5 cm offset with k = 200 asks 10 m/s across the link: bounds and equality conflict.
+    The QP reduces the opening error as far as the bounds allow (never increases it), says
+    so, and stays inside the bounds."""
     c = cjik.InsertionConstraint(robot)
     solver = cjik.make_solver(
         "qp", robot, c, backend=backend, direct=backend == "daqp", drift_gain=200.0
@@ -257,9 +282,17 @@ def test_infeasible_gives_zero(backend, robot, rng):
         q = robot.random_configuration(rng, margin=0.05)
         engage_displaced(c, q, [0.05, 0.0])
         sol = solver.solve(q, rng.normal(size=6) * TWIST_SCALE, DT)
-        assert sol.status is Status.INFEASIBLE, sol.message
-        assert np.all(sol.qdot == 0.0) and "cannot hold" in sol.message
-        assert sol.constraint_residual == pytest.approx(np.max(np.abs(sol.constraint_target)))
+        assert sol.status is Status.CORRECTION_LIMITED, sol.message
+        assert "predicted |c(q⁺)|" in sol.message
+        assert_within_bounds(robot, q, sol.qdot)
+        before, after = np.linalg.norm(c.error(q)), np.linalg.norm(c.error(q + sol.qdot * DT))
+        assert after == pytest.approx(sol.predicted_error, abs=1e-12)
+        assert after < before - 1e-3  # millimetres closed in one step, not nothing
+        # the best inside the bounds: the bounded least squares of an independent solver
+        lower, upper = step_bounds(robot, q, DT)
+        J_c, goal = c.error_jacobian(q), (1.0 - min(200.0 * DT, 1.0)) * c.error(q)
+        best = lsq_linear(J_c * DT, goal - c.error(q), bounds=(lower, upper), tol=1e-12)
+        assert after <= np.linalg.norm(c.error(q + best.x * DT)) + 1e-4
     # the same solver recovers at the next feasible step (no stale warm start)
     engage_displaced(c, q, np.zeros(2))
     sol = solver.solve(q, np.zeros(6), DT)
@@ -281,16 +314,16 @@ def test_singular_A_gives_safe_zero(direct, robot):
     [("daqp", {"iter_limit": 1}), ("osqp", {"max_iter": 1}), ("proxqp", {"max_iter": 1})],
 )
 def test_backend_failure_gives_zero(backend, settings, robot, monkeypatch):
-    """A failed backend: an LP says the problem is feasible, the other exact backends
-    solve it; if they cannot either, the status is FAILED with a safe zero output."""
-    c = cjik.InsertionConstraint(robot)
-    solver = cjik.make_solver("qp", robot, c, backend=backend, settings=settings)
+    """A failed backend: the bounded least squares finds the problem feasible and DAQP at
+    cjik's settings solves it; if nothing can, the status is FAILED with a safe zero."""
+    c = cjik.InsertionConstraint(robot)  # (velocity level: one QP per step)
+    solver = cjik.make_solver("qp", robot, c, backend=backend, settings=settings, discrete=False)
     twist = [0.5, -0.2, 0.1, 0.0, 0.3, 0.0]
     rescued = solver.solve(robot.q_home, twist, DT)
     assert rescued.status in (Status.OK, Status.LIMITED), rescued.message
-    assert "solved by" in rescued.message
+    assert "solved by daqp" in rescued.message
     assert_within_bounds(robot, robot.q_home, rescued.qdot)
-    monkeypatch.setattr(QPSolver, "_fallback", lambda self, *a: (None, "no rescue"))
+    monkeypatch.setattr(qp_module, "bounded_least_squares", lambda *a: None)
     c.reset()
     sol = solver.solve(robot.q_home, twist, DT)
     assert sol.status is Status.FAILED and np.all(sol.qdot == 0.0), sol.message
@@ -308,8 +341,19 @@ def test_loose_backend_result_is_corrected(backend, robot, rng):
         q = robot.random_configuration(rng, margin=0.05)
         c.reset()
         sol = solver.solve(q, rng.normal(size=6) * TWIST_SCALE * 5.0, DT)
-        assert sol.status in (Status.LIMITED, Status.OK, Status.SINGULAR), sol.message
-        assert sol.constraint_residual <= 1e-9 and sol.bound_violation == 0.0
+        # the loose optimum moves between the iterates of the discrete-time form, which may
+        # then stop short of 50 nm: it says so and never lets the opening error grow
+        assert sol.status in (
+            Status.LIMITED,
+            Status.OK,
+            Status.SINGULAR,
+            Status.CORRECTION_LIMITED,
+        ), sol.message
+        if sol.status is Status.CORRECTION_LIMITED:
+            assert sol.predicted_error <= 5e-8 / 0.25 + 1e-15
+        else:
+            assert_promise(sol)
+        assert sol.bound_violation == 0.0
         assert_within_bounds(robot, q, sol.qdot)
         corrected += "corrected" in sol.message
     assert corrected >= 10

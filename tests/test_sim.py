@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import mujoco
 import numpy as np
 import pytest
 
 import cjik
 from cjik.control.trajectories import Hold, Sine
+from cjik.exceptions import InvalidInputError
 from cjik.experiments import metrics
 from cjik.experiments.taskfile import load_task
-from cjik.sim.loop import ClosedLoop, Disturbance, RunLog, SimOptions
+from cjik.limits import step_bounds
+from cjik.sim.disturbances import Disturbance, Saturation
+from cjik.sim.log import RunLog
+from cjik.sim.loop import ClosedLoop, SimOptions
 from cjik.sim.scene import ContactMonitor, build_scene, robot_geoms, structure_geoms
 
 #: The solvers the acceptance tests are about: the analytic law and the QP.
@@ -174,13 +180,37 @@ def test_tracking_lag_slows_the_joints(robot, scene):
 
 
 def test_saturation_clips_to_the_bounds(robot, scene):
-    log = _loop(
+    loop = _loop(
         robot, scene, trajectory=Sine(0.04, 1.0), duration=0.5, mode="kinematic", saturate=True
-    ).run()
+    )
+    log = loop.run()
     for q, cmd, drive in zip(log.q, log.qdot_cmd, log.qdot_drive, strict=True):
-        lo, hi = robot.velocity_bounds(q)
+        lo, hi = step_bounds(robot, q, loop.period)  # at the true q, over the loop's period
         assert np.all(drive <= hi + 1e-12) and np.all(drive >= lo - 1e-12)
         assert np.allclose(drive, np.clip(cmd, lo, hi))
+
+
+def test_saturation_lets_the_flipper_leave_alpha_zero_and_stops_at_range_ends(robot):
+    """The drives clip at the step's bounds: from α = 0 the flippers go down at 45 °/s over
+    the period (the instantaneous eq. 5 bound froze them), not up; a joint at its upper
+    end may not go further; the bounds are for the loop's period."""
+    f, i, j = robot.flipper, robot.flipper_index, robot.joint_index("joint_2")
+    saturation = Saturation(robot)
+    with pytest.raises(InvalidInputError, match="reset"):
+        saturation.command(0, np.zeros(robot.nv), robot.q_home)
+    for period in (0.025, 0.01):
+        saturation.reset(SimpleNamespace(robot=robot, constraint=None, period=period))
+        q = robot.q_home.copy()
+        q[i], q[j] = f.length, robot.position_limits[1][j]  # α = 0; joint_2 at its upper end
+        big = 10.0 * np.asarray(robot.velocity_limits)
+        down = saturation.command(0, -big, q)
+        assert f.alpha(q[i] + down[i] * period) == pytest.approx(f.speed_limit * period)
+        assert np.allclose(np.delete(down, i), -np.delete(robot.velocity_limits, i))
+        up = saturation.command(0, big, q)
+        assert up[i] == 0.0 and up[j] == 0.0
+        assert np.array_equal(
+            saturation.command(0, big, q), np.clip(big, *step_bounds(robot, q, period))
+        )
 
 
 def test_disturbance_hooks_are_called(robot, scene):

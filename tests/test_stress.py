@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
 import textwrap
 
+import psutil
 import pytest
 
 import cjik
 from cjik.cli.main import main
+from cjik.experiments.jsonio import json_ready
 from cjik.experiments.stress import (
     COLUMNS,
     load_grid,
@@ -170,3 +174,90 @@ def test_a_case_the_loop_rejects_fails_before_anything_runs(tmp_path, capsys):
     assert main(["stress", "paper_sine_x", "--grid", str(grid), "--out", str(tmp_path)]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "case 'case[0]': stall joint 'joint_9' is not a joint" in err
+
+
+@contextlib.contextmanager
+def _deadline(seconds: float):
+    """TimeoutError in this (the main) thread once ``seconds`` of wall clock have passed."""
+
+    def expire(signum, frame):
+        raise TimeoutError(f"still running after {seconds:g} s")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def _comparable(rows):
+    """The rows as strict JSON data (NaN as None, so equal runs compare equal), without
+    wall-clock columns (none today: stop and contact times are simulated time)."""
+    return [{k: v for k, v in r.items() if "wall" not in k} for r in json_ready(rows)]
+
+
+def test_ray_backend_gives_the_process_pools_table():
+    """The same grid on the process pool and on a local Ray instance (2 CPUs): the same
+    rows in the same order, progress as runs finish, and Ray shut down afterwards with
+    none of its processes left. Ray is in the dev extra: no skip when it is missing."""
+    import ray
+
+    cases, _ = load_grid("faults")
+    chosen = [c for c in cases if c.name in ("none", COMBINED)]  # seeded noise and drops
+    solvers = [parse_solver("cj"), parse_solver("qp")]
+    grid = dict(duration=0.5, mode="kinematic", workers=2)
+    pool = run_stress("along_axis", chosen, solvers, **grid)
+    assert not ray.is_initialized()
+    before = {p.pid for p in psutil.Process().children(recursive=True)}
+    seen = []
+    try:
+        with _deadline(120):
+            distributed = run_stress(
+                "along_axis",
+                chosen,
+                solvers,
+                **grid,
+                backend="ray",
+                on_result=lambda done, total, row: seen.append((done, total)),
+            )
+    finally:
+        ray.shutdown()  # no-op unless run_stress failed to
+    assert not ray.is_initialized()  # run_stress started Ray, so it shut it down
+    left = [p for p in psutil.Process().children(recursive=True) if p.pid not in before]
+    _, alive = psutil.wait_procs(left, timeout=10)
+    assert not alive, [p.name() for p in alive]
+    assert sorted(seen) == [(i, 4) for i in range(1, 5)]
+    assert [(r["case"], r["solver"]) for r in distributed] == [
+        ("none", "cj"), ("none", "qp"), (COMBINED, "cj"), (COMBINED, "qp"),
+    ]  # fmt: skip
+    assert _comparable(distributed) == _comparable(pool)
+    assert markdown(distributed) == markdown(pool)
+    assert distributed[3]["axis_distance_mm"] > distributed[1]["axis_distance_mm"]  # faults on
+
+
+def test_backend_options_are_checked():
+    with pytest.raises(cjik.CjikError, match="backend must be one of process, ray"):
+        run_stress("along_axis", [], [], backend="dask")
+    with pytest.raises(cjik.CjikError, match="address is for backend 'ray' only"):
+        run_stress("along_axis", [], [], address="auto")
+
+
+def test_a_runs_error_is_the_same_with_both_backends():
+    """A run that fails in its worker (an option the solver does not take) raises the
+    run's own cjik error, one line, with the pool and with Ray."""
+    errors = []
+    for backend in ("process", "ray"):
+        with pytest.raises(cjik.TaskFileError) as info, _deadline(120):
+            run_stress(
+                "along_axis",
+                [load_grid("faults")[0][0]],
+                [parse_solver("cj:bogus=1")],
+                duration=0.2,
+                mode="kinematic",
+                backend=backend,
+            )
+        errors.append(str(info.value))
+    assert errors[0] == errors[1] and "\n" not in errors[0]
+    assert "unexpected keyword argument 'bogus'" in errors[0]

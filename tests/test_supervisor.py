@@ -13,8 +13,9 @@ from cjik.experiments import metrics
 from cjik.experiments.taskfile import load_task
 from cjik.limits import step_bounds
 from cjik.safety.supervisor import STOP_STATUSES, Supervisor, SupervisorOptions
+from cjik.sim.disturbances import Disturbance
 from cjik.sim.faults import Faults, Stall
-from cjik.sim.loop import Disturbance, RunLog
+from cjik.sim.log import RunLog
 from cjik.solvers import Status
 
 

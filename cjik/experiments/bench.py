@@ -19,13 +19,14 @@ solves), "cj" and "qp" without their fast paths (``fast=False``: the readable pa
 the QP calls DAQP), "qp" with every available backend, and mink 1.3's ``solve_ik`` with
 ``cjik.integrations.mink.InsertionTask`` as a hard constraint, a ``FrameTask`` on the end effector (its
 target the desired pose), ``VelocityLimit``, ``ConfigurationLimit`` and
-``cjik.integrations.mink.FlipperSpeedLimit`` (the 45 °/s flipper bound at the current angle, which
+``cjik.integrations.mink.FlipperSpeedLimit`` (the 45 °/s flipper bound over the step, which
 makes it the same bounds), for every backend; the step includes
 ``Configuration.update(q)``.
 
 The floor is the Pinocchio kinematics update a step needs: ``computeJointJacobians``,
 the two frame Jacobians (end effector, F_a) and F_a's placement. Every entry's
-constraint residual (|A θ̇ − target|, computed here for mink) and bound violation
+residual against what it promises (velocity level: |A θ̇ + k c| [m/s], computed here for
+mink; the discrete-time form: |c(q + θ̇T) − g| [m]) and bound violation
 (against :func:`cjik.limits.step_bounds`, computed here for everyone) are reported
 beside its time, so speed is never bought with accuracy. The batch row is the cost per
 configuration of :func:`cjik.analysis.batch.evaluate` on N configurations at once.
@@ -70,6 +71,7 @@ class Row:
     residual: float = 0.0
     violation: float = 0.0
     failures: int = 0
+    promise: str = "velocity"  # what the residual measures: "velocity" or "discrete"
 
     def median(self, cold: bool = False) -> float:
         """Median step time [µs] of the warm (or cold) pass (NaN if it has none)."""
@@ -96,6 +98,7 @@ class Row:
             "cold_x_floor": cold / cold_floor if cold_floor else float("nan"),
             "split_us": {k: float(np.median(v)) * 1e6 for k, v in self.splits.items()},
             "constraint_residual": self.residual,
+            "promise": self.promise,
             "bound_violation": self.violation,
             "failed_steps": self.failures,
         }
@@ -163,11 +166,16 @@ class Bench:
         solver = make_solver(name, self.robot, self._constraint(), **options)
         twists = self.twists * twist_scale
 
+        discrete = solver.discrete and solver.drift_gain > 0.0
+
         def step(k: int) -> tuple[np.ndarray, dict[str, float], float]:
             sol = solver.solve(self.qs[k], twists[k], DT)
-            return sol.qdot, sol.timings, sol.constraint_residual
+            residual = sol.discrete_residual if discrete else sol.constraint_residual
+            return sol.qdot, sol.timings, residual
 
         self._add(label, step)
+        if discrete:
+            self.rows[-1].promise = "discrete"
 
     def add_mink(self, backend: str) -> None:
         from cjik.integrations import mink as cm

@@ -19,9 +19,15 @@ Per sample (the control instants):
   has slid along its axis, DESIGN trap 4);
 - distance of the opening's centre o from the link axis (F_r's z axis through p_r):
   |[e_x e_y]^T R_r^T (o − p_r)| [mm];
-- joint commands (paper Fig. 9) and the flipper command α̇ = −ḣ / (l_f sin α) (eq. 5,
-  Fig. 10) [°/s]; the use of each joint's speed bound, |θ̇_cmd,i| / θ̇_max,i (the
-  flipper height's bound is l_f sin α · α̇_max at the current α);
+- joint commands (paper Fig. 9) and the flipper command [°/s] (Fig. 10): the mean α̇ over
+  the control period T that the commanded ḣ asks for, [arccos((h + ḣ T)/l_f) − α] / T
+  (eq. 4; eq. 5's −ḣ / (l_f sin α) is its T → 0 limit, unbounded at α = 0); the use of
+  each joint's speed bound, θ̇_cmd,i / θ̇_max,i (the flipper height's bounds are those of
+  a step, :meth:`cjik.Flipper.height_step_bounds` at the logged h over T, so a command on
+  the bound reads 100 %);
+- the flipper's speed [°/s]: |Δα| / T over each control period of the simulated h
+  (α = arccos(h / l_f), :func:`cjik.limits.mean_flipper_speed`): what the drives did,
+  whatever was commanded; its maximum is checked against the flipper's limit (45 °/s);
 - the smallest distance of every ranged joint from its range ends, as a fraction of
   the range;
 - robot–structure contacts (``mj_collision``) and clearance (``mj_geomDistance``) [mm];
@@ -37,7 +43,6 @@ the supervisor kept from the solver) have NaN desired poses; summaries skip them
 
 from __future__ import annotations
 
-import contextlib
 import math
 from dataclasses import dataclass
 
@@ -45,9 +50,9 @@ import mujoco
 import numpy as np
 
 from cjik.control.pose import rotation_angle
-from cjik.exceptions import FlipperSingularityError
+from cjik.limits import mean_flipper_speed
 from cjik.model.flippers import Flipper
-from cjik.sim.loop import RunLog
+from cjik.sim.log import RunLog
 from cjik.sim.scene import ContactMonitor
 
 CONVERGED_AFTER = 2.0  # [s] the paper's numbers are "after convergence"
@@ -95,8 +100,9 @@ class Series:
     opening_lateral_velocity_mm_s: np.ndarray  # (N, 2) of the link's point in the opening, F_r axes
     axis_distance_mm: np.ndarray  # (N,)
     joint_command_deg_s: np.ndarray  # (N, nv) commands, °/s (flipper height column: mm/s)
-    flipper_command_deg_s: np.ndarray  # (N,) α̇ commanded
-    speed_use: np.ndarray  # (N, nv) |θ̇_cmd| / bound
+    flipper_command_deg_s: np.ndarray  # (N,) α̇ commanded: the mean over the period
+    flipper_speed_deg_s: np.ndarray  # (N,) |mean α̇| of the simulated h over the period after k
+    speed_use: np.ndarray  # (N, nv) θ̇_cmd / its bound (upper or lower), ≥ 0
     range_margin: np.ndarray  # (N, nv) distance to the nearer range end / range (NaN: unbounded)
     contacts: np.ndarray  # (N,) robot–structure contacts at the sample
     clearance_mm: np.ndarray  # (N,)
@@ -166,6 +172,7 @@ def series(log: RunLog, model: mujoco.MjModel | None = None) -> Series:
         axis_distance_mm=1e3 * axis,
         joint_command_deg_s=deg_s,
         flipper_command_deg_s=flipper_cmd,
+        flipper_speed_deg_s=_flipper_speed(log),
         speed_use=use,
         range_margin=_range_margin(model, idx, log.q),
         contacts=contacts,
@@ -174,22 +181,41 @@ def series(log: RunLog, model: mujoco.MjModel | None = None) -> Series:
     )
 
 
+def _log_flipper(log: RunLog) -> Flipper:
+    """The controller's flipper, as logged (l_f and α̇_max; the angle range [0°, 90°])."""
+    return Flipper(length=log.flipper_length, speed_limit=log.flipper_speed_limit)
+
+
 def _speed_use(log: RunLog) -> tuple[np.ndarray, np.ndarray]:
-    """|θ̇_cmd| / bound per joint, and the commanded flipper speed α̇ [°/s] (eq. 5)."""
-    bound = np.tile(np.asarray(log.velocity_limits, dtype=float), (len(log.t), 1))
+    """θ̇_cmd / its bound per joint (upper for θ̇_cmd > 0, lower for θ̇_cmd < 0; inf past a
+    zero bound), and the flipper command: the mean α̇ [°/s] over a control period that
+    ḣ_cmd asks for (signed; a command past a range end reads the speed to the end)."""
+    cmd = np.asarray(log.qdot_cmd, dtype=float)
+    upper = np.tile(np.asarray(log.velocity_limits, dtype=float), (len(log.t), 1))
+    lower = -upper
     flipper_rate = np.full(len(log.t), np.nan)
     i = log.flipper_index
     if i >= 0:
-        flipper = Flipper(length=log.flipper_length, speed_limit=log.flipper_speed_limit)
-        lo, hi = flipper.height_range
-        heights = np.clip(log.q[:, i], lo, hi)  # a servo overshoot past a range end: the end
-        for k, (h, h_dot) in enumerate(zip(heights, log.qdot_cmd[:, i], strict=True)):
-            bound[k, i] = flipper.height_rate_bound(h)
-            with contextlib.suppress(FlipperSingularityError):  # α = 0: no finite α̇ (NaN)
-                flipper_rate[k] = flipper.alpha_rate(flipper.alpha(h), h_dot)
+        flipper, period = _log_flipper(log), 1.0 / log.rate
+        for k, (h, h_dot) in enumerate(zip(log.q[:, i], cmd[:, i], strict=True)):
+            # the bounds the command had over the step (a height past a range end: the end's)
+            lower[k, i], upper[k, i] = flipper.height_step_bounds(h, period)
+            step = mean_flipper_speed(flipper, np.array([h, h + h_dot * period]), period)
+            flipper_rate[k] = -math.copysign(step[0], h_dot)  # α grows as h falls
     with np.errstate(divide="ignore", invalid="ignore"):
-        use = np.abs(log.qdot_cmd) / bound
+        use = np.abs(cmd) / np.where(cmd >= 0, upper, -lower)
+    use[cmd == 0] = 0.0  # no command uses no speed, even where its bound is zero
     return use, np.degrees(flipper_rate)
+
+
+def _flipper_speed(log: RunLog) -> np.ndarray:
+    """|mean α̇| [°/s] of the simulated flipper over the period after each sample, from the
+    logged true (MuJoCo) heights (NaN at the last sample, and without a flipper)."""
+    speed = np.full(len(log.t), np.nan)
+    i = log.flipper_index
+    if i >= 0 and len(log.t) > 1:
+        speed[:-1] = mean_flipper_speed(_log_flipper(log), log.q[:, i], 1.0 / log.rate)
+    return np.degrees(speed)
 
 
 def _range_margin(model: mujoco.MjModel, idx: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -262,7 +288,7 @@ def summarise(s: Series, log: RunLog, start: float = 0.0) -> dict[str, object]:
             "max_use_joint": names[int(np.nanargmax(np.nanmax(use, axis=0)))] if use.size else "",
             "max_use_each": {n: _max(use[:, i]) for i, n in enumerate(names)},
             "samples_over_limit": int(np.count_nonzero(np.any(over, axis=1))),
-            "max_flipper_deg_s": _max(np.abs(s.flipper_command_deg_s[m])),
+            "max_flipper_deg_s": _max(s.flipper_speed_deg_s[m]),  # of the simulated h
             "max_joint_deg_s": _max(
                 np.abs(np.delete(s.joint_command_deg_s[m], log.flipper_index, axis=1))
             )
@@ -302,14 +328,19 @@ def _blank(value: object) -> object:
     return ""
 
 
-def checks(after: dict, whole: dict) -> dict[str, dict[str, object]]:
+def checks(
+    after: dict, whole: dict, flipper_limit_deg_s: float = PAPER["flipper_speed_deg_s"]
+) -> dict[str, dict[str, object]]:
     """The paper's figures (after convergence) and our bar (whole run): value, bound, ok.
 
-    ``ok`` is None where the window has no samples (a run shorter than 2 s).
+    The flipper's speed (of the simulated h) is checked against ``flipper_limit_deg_s``
+    (its α̇_max, 45 °/s on ROSI) up to rounding (a relative 1e-9). ``ok`` is None where the
+    window has no samples (a run shorter than 2 s).
     """
 
-    def row(value: float, bound: float) -> dict[str, object]:
-        ok = None if math.isnan(value) else bool(value <= bound)  # None: no samples to judge
+    def row(value: float, bound: float, rtol: float = 0.0) -> dict[str, object]:
+        # None: no samples to judge
+        ok = None if math.isnan(value) else bool(value <= bound * (1.0 + rtol))
         return {"value": value, "bound": bound, "ok": ok}
 
     return {
@@ -325,7 +356,7 @@ def checks(after: dict, whole: dict) -> dict[str, dict[str, object]]:
             after["lateral_speed_mm_s"]["max_abs"], PAPER["lateral_speed_mm_s"]
         ),
         "flipper_speed_deg_s": row(
-            whole["speed_limits"]["max_flipper_deg_s"], PAPER["flipper_speed_deg_s"]
+            whole["speed_limits"]["max_flipper_deg_s"], flipper_limit_deg_s, rtol=1e-9
         ),
         "speed_limits_use": row(whole["speed_limits"]["max_use"], 1.0 + 1e-9),
         "axis_distance_mm": row(whole["axis_distance_mm"]["max"], OUR_BAR["axis_distance_mm"]),
@@ -351,12 +382,18 @@ def compute(log: RunLog, model: mujoco.MjModel | None = None) -> tuple[dict[str,
         "duration_s": float(log.t[-1]),
         "after_2s": after,
         "whole_run": whole,
-        "checks": checks(after, whole),
+        "checks": checks(after, whole, _flipper_limit_deg_s(log)),
         "paper": dict(PAPER),
         "faults": log.faults,
         "supervisor": supervisor_summary(log, s),
     }
     return metrics, s
+
+
+def _flipper_limit_deg_s(log: RunLog) -> float:
+    """The flipper's speed limit [°/s] (the paper's 45 °/s for a log without a flipper)."""
+    limit = float(log.flipper_speed_limit)
+    return math.degrees(limit) if math.isfinite(limit) else PAPER["flipper_speed_deg_s"]
 
 
 def first_contact(s: Series, log: RunLog) -> float:

@@ -88,7 +88,7 @@ def plot_run(
     ax.legend(loc="upper right", fontsize=7, ncol=4)
     paths.append(_save(fig, out / FIGURES[3]))
 
-    fig, ax = _figure(prefix + "flipper speed command α̇ = −ḣ/(l_f sin α) (Fig. 10)")
+    fig, ax = _figure(prefix + "flipper speed command α̇, mean over the period (Fig. 10)")
     ax.plot(s.t, s.flipper_command_deg_s, label="α̇")
     _bound(ax, PAPER["flipper_speed_deg_s"], "limit: ±45°/s")
     ax.set_ylabel("[deg/s]")

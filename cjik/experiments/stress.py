@@ -42,19 +42,25 @@ verdict:
 
 Runs go to a :class:`concurrent.futures.ProcessPoolExecutor` (``spawn`` start method:
 no state inherited from the parent), one job per (case, solver); ``workers=1`` runs
-them in this process.
+them in this process. With ``backend="ray"`` the same jobs are Ray tasks (the
+``[distributed]`` extra): on a Ray instance cjik starts on this machine (``workers``
+CPUs, no dashboard, every server on 127.0.0.1, no usage statistics; shut down at the
+end) or, given ``address``, on an existing cluster (whose nodes need cjik installed).
+The rows, their order, the progress calls and the errors are the same with both.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
-import json
+import logging
 import math
 import multiprocessing
+import os
 import random
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_EXCEPTION, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,6 +69,7 @@ from typing import Any
 import numpy as np
 
 from cjik.exceptions import CjikError, TaskFileError
+from cjik.experiments.jsonio import dumps
 from cjik.experiments.metrics import compute
 from cjik.experiments.taskfile import (
     _Reader,
@@ -74,6 +81,7 @@ from cjik.experiments.taskfile import (
     read_toml,
 )
 from cjik.model.robot import data_dir, load_robot
+from cjik.optional import require
 from cjik.sim.faults import Faults
 from cjik.solvers import available_solvers
 
@@ -85,6 +93,8 @@ else:  # pragma: no cover - Python 3.10
 BAR_MM = 0.5  #: the opening's distance from the axis a run must stay within [mm]
 DEFAULT_GRID = "faults"  #: the shipped grid (tasks/stress/faults.toml)
 DEFAULT_SOLVERS = ("cj", "qp")
+DEFAULT_WORKERS = 2  #: processes of the local pool
+BACKENDS = ("process", "ray")
 VERDICTS = ("ok", "safe stop", "DRIFT", "LIMITS", "CONTACT")
 
 
@@ -342,9 +352,11 @@ def run_stress(
     *,
     duration: float | None = None,
     mode: str | None = None,
-    workers: int = 2,
+    workers: int | None = None,
     supervisor: bool = True,
     on_result: Callable[[int, int, dict[str, Any]], None] | None = None,
+    backend: str = "process",
+    address: str | None = None,
 ) -> list[dict[str, Any]]:
     """Run every (case, solver) and return the rows in grid order (cases, then solvers).
 
@@ -352,15 +364,29 @@ def run_stress(
         task: a task file or a shipped task's name.
         cases, solvers: the grid.
         duration, mode: override the task's.
-        workers: processes (1: in this process).
+        workers: with ``"process"``, processes (default 2; 1: in this process); with
+            ``"ray"``, the CPUs of the local Ray instance (default: Ray's, all cores);
+            unused on an existing cluster, whose CPUs bound the parallel runs.
         supervisor: run with the supervisor.
         on_result: called as ``on_result(done, total, row)`` as each run finishes.
+        backend: ``"process"`` (a local process pool) or ``"ray"`` (Ray tasks).
+        address: with ``"ray"``, the cluster to join (``ray.init(address=...)``:
+            ``"auto"``, ``"HOST:PORT"``, ``"ray://HOST:PORT"``); none starts a local
+            instance and shuts it down at the end. A Ray session this process
+            already has is used as it is.
 
     Raises:
-        CjikError: a bad task, case or solver (before anything runs), or a run's error.
+        CjikError: a bad task, case, solver or option (before anything runs), or a
+            run's error (the one the run raised, with either backend).
+        MissingExtraError: ``"ray"`` without the ``[distributed]`` extra.
     """
-    if not isinstance(workers, int) or workers < 1:
+    if backend not in BACKENDS:
+        raise CjikError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if address is not None and backend != "ray":
+        raise CjikError(f"address is for backend 'ray' only, got backend {backend!r}")
+    if workers is not None and (not isinstance(workers, int) or workers < 1):
         raise CjikError(f"workers must be an integer >= 1, got {workers!r}")
+    ray = require("ray", "distributed", "cjik stress --backend ray") if backend == "ray" else None
     task_path = str(load_task(task).path)
     check_cases(task_path, cases)
     jobs = [Job(task_path, c, s, duration, mode, supervisor) for c in cases for s in solvers]
@@ -371,10 +397,20 @@ def run_stress(
         if on_result is not None:
             on_result(sum(r is not None for r in rows), len(jobs), result)
 
-    if workers == 1:
+    if ray is not None:
+        with _ray_session(ray, workers, address):
+            _run_ray(ray, jobs, done)
+    elif workers == 1:
         for i, job in enumerate(jobs):
             done(i, run_job(job))
-        return [r for r in rows if r is not None]
+    else:
+        _run_pool(jobs, workers or DEFAULT_WORKERS, done)
+    return [r for r in rows if r is not None]
+
+
+def _run_pool(
+    jobs: Sequence[Job], workers: int, done: Callable[[int, dict[str, Any]], None]
+) -> None:
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
         futures: dict[Future[dict[str, Any]], int] = {
@@ -389,7 +425,101 @@ def run_stress(
                         other.cancel()
                     raise future.exception()  # type: ignore[misc]
                 done(futures[future], future.result())
-    return [r for r in rows if r is not None]
+
+
+#: The environment of a local Ray instance's processes. Usage statistics off (ray.init
+#: turns them off for a local instance too, except in nightly wheels). "Clusters off" (a
+#: switch meant for Windows and macOS): Ray then takes the loopback address as the node's,
+#: so every server it starts listens on 127.0.0.1 only; otherwise Ray 2.x replaces
+#: ``_node_ip_address="127.0.0.1"`` with the host's outward address and listens there.
+_LOCAL_RAY_ENV = {
+    "RAY_USAGE_STATS_ENABLED": "0",
+    "RAY_USAGE_STATS_PROMPT_ENABLED": "0",
+    "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
+}
+_LOOPBACK = ("127.0.0.1", "::1")
+_RAY_POLL_S = 1.0
+
+
+@contextlib.contextmanager
+def _patched(env: dict[str, str], module: Any = None, **attributes: Any) -> Iterator[None]:
+    """``os.environ`` and the attributes of ``module`` (those it has) set for the block."""
+    saved_env = {key: os.environ.get(key) for key in env}
+    present = {k: v for k, v in attributes.items() if hasattr(module, k)}
+    saved = {key: getattr(module, key) for key in present}
+    os.environ.update(env)
+    for key, value in present.items():
+        setattr(module, key, value)
+    try:
+        yield
+    finally:
+        for key, value in saved.items():
+            setattr(module, key, value)
+        for key, old in saved_env.items():
+            if old is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = old
+
+
+@contextlib.contextmanager
+def _ray_session(ray: Any, workers: int | None, address: str | None) -> Iterator[None]:
+    """A Ray session for the block: this process's own if it has one, else a cluster
+    joined at ``address``, else a local instance on 127.0.0.1 (shut down afterwards)."""
+    if ray.is_initialized():
+        yield
+        return
+    quiet = logging.WARNING  # not Ray's "Started a local Ray instance" on stderr
+    try:  # a failed start is shut down too
+        if address is not None:
+            ray.init(address=address, logging_level=quiet)  # the cluster's own settings
+        else:
+            # the switch is read when ray is imported: set its constant too, for a ray
+            # imported before (ip is checked below should a later Ray lack it)
+            constants = getattr(getattr(ray, "_private", None), "ray_constants", None)
+            with _patched(_LOCAL_RAY_ENV, constants, ENABLE_RAY_CLUSTER=False):
+                ip = ray.util.get_node_ip_address()  # the address ray.init would listen on
+                if ip not in _LOOPBACK:
+                    raise CjikError(
+                        f"a local Ray instance would listen on {ip}, not 127.0.0.1 "
+                        f"(Ray {ray.__version__}); start one with `ray start --head "
+                        "--node-ip-address 127.0.0.1` and give its address"
+                    )
+                ray.init(
+                    address="local",
+                    num_cpus=workers,
+                    include_dashboard=False,
+                    _node_ip_address=ip,
+                    logging_level=quiet,
+                )
+        yield
+    finally:
+        ray.shutdown()
+
+
+def _run_ray(ray: Any, jobs: Sequence[Job], done: Callable[[int, dict[str, Any]], None]) -> None:
+    """The jobs as Ray tasks (one CPU each, no retries: a crash fails the sweep as in the
+    pool); the first error raised as the run raised it, the other tasks cancelled."""
+    remote = ray.remote(num_cpus=1, max_retries=0)(run_job)
+    refs = {remote.remote(job): i for i, job in enumerate(jobs)}
+    pending = list(refs)
+    try:
+        while pending:
+            # a bounded wait: back in Python each second, where Ctrl-C and signals act
+            finished, pending = ray.wait(pending, num_returns=1, timeout=_RAY_POLL_S)
+            for ref in finished:
+                try:
+                    result = ray.get(ref)
+                except ray.exceptions.RayTaskError as exc:
+                    cause = getattr(exc, "cause", None)
+                    if isinstance(cause, BaseException):
+                        raise cause from exc
+                    raise
+                done(refs[ref], result)
+    finally:
+        for ref in pending:
+            with contextlib.suppress(Exception):  # cleaning up: never hide the error
+                ray.cancel(ref)
 
 
 # -- the table ------------------------------------------------------------------------------------
@@ -444,18 +574,6 @@ def markdown(rows: Sequence[dict[str, Any]], title: str = "") -> str:
     return f"{title}\n\n{table}\n" if title else table + "\n"
 
 
-def _json_ready(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _json_ready(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_ready(v) for v in value]
-    if hasattr(value, "item"):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def write_results(
     rows: Sequence[dict[str, Any]], out: Path, meta: dict[str, Any]
 ) -> tuple[Path, Path]:
@@ -469,9 +587,7 @@ def write_results(
         )
         md.write_text(markdown(rows, title))
         js = out / "stress.json"
-        js.write_text(
-            json.dumps(_json_ready({**meta, "rows": list(rows)}), indent=2, allow_nan=False) + "\n"
-        )
+        js.write_text(dumps({**meta, "rows": list(rows)}) + "\n")
     except OSError as exc:
         raise CjikError(f"cannot write results to {out}: {exc.strerror or exc}") from exc
     return md, js

@@ -4,7 +4,8 @@
 with a one-line message ``<file>: <key>: <problem>`` for a missing file, a file that is
 not TOML, an unknown key, a wrong type or a bad value. :meth:`Task.build` turns a task
 into a ready :class:`cjik.sim.loop.ClosedLoop` (robot, constraint, scene, solver, pose law,
-and the faults and supervisor of the ``[faults]`` and ``[supervisor]`` tables).
+and the faults and supervisor of the ``[faults]`` and ``[supervisor]`` tables): the
+builder is :mod:`cjik.experiments.build`, imported on first use.
 """
 
 from __future__ import annotations
@@ -14,28 +15,24 @@ import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-from cjik.analysis.jacobians import constrained_jacobian
-from cjik.constraints.insertion import InsertionConstraint
-from cjik.constraints.opening import OpeningConstraint
-from cjik.control.objectives import JointLimitAvoidance, Manipulability, Objective, PreferredPosture
-from cjik.control.pose import PoseLaw
 from cjik.control.trajectories import TRAJECTORIES, Trajectory
 from cjik.exceptions import CjikError, TaskFileError
-from cjik.model.robot import Robot, data_dir, load_robot
-from cjik.safety.supervisor import Supervisor, SupervisorOptions
-from cjik.sim.faults import Faults, Stall, describe_sim
-from cjik.sim.loop import ClosedLoop, SimOptions
-from cjik.sim.scene import ConveyorSpec, build_scene
-from cjik.solvers import available_solvers, make_solver
+from cjik.model.robot import data_dir
+from cjik.safety.supervisor import SupervisorOptions
+from cjik.sim.faults import Faults, Stall
+from cjik.sim.options import SimOptions
+from cjik.sim.scene import ConveyorSpec
+from cjik.solvers import available_solvers
+
+if TYPE_CHECKING:
+    from cjik.sim.loop import ClosedLoop
 
 #: keys of [solver.secondary] (each a gain >= 0 [1/s]; 0 or absent: off)
 SECONDARY_OBJECTIVES = ("joint_limits", "posture", "manipulability")
@@ -156,7 +153,8 @@ class Task:
             "joint_limits", "posture" (towards the start posture), "manipulability".
         kp, ko: pose-law gains [1/s] (eq. 21-22).
         rate: control rate [Hz]; duration: run length [s].
-        sim: :class:`cjik.sim.loop.SimOptions`; conveyor: :class:`cjik.sim.scene.ConveyorSpec`.
+        sim: :class:`cjik.sim.options.SimOptions`;
+        conveyor: :class:`cjik.sim.scene.ConveyorSpec`.
         faults: :class:`cjik.sim.faults.Faults` (``[faults]``: none by default).
         supervisor: :class:`cjik.safety.supervisor.SupervisorOptions` (``[supervisor]``), or
             None: no supervisor.
@@ -186,139 +184,19 @@ class Task:
 
     secondary: tuple[tuple[str, float], ...] = ()  # [solver.secondary]: (objective, gain)
 
-    def _objectives(
-        self, robot: Robot, constraint: InsertionConstraint, q0: np.ndarray
-    ) -> list[Objective]:
-        """The [solver.secondary] objectives (cjik.control.objectives) for this robot and constraint."""
-        made: list[Objective] = []
-        for name, gain in self.secondary:
-            if name == "joint_limits":
-                made.append(JointLimitAvoidance(gain))
-            elif name == "posture":
-                made.append(PreferredPosture(q0, gain))
-            else:  # manipulability of J_r
-                made.append(
-                    Manipulability(lambda q: constrained_jacobian(robot, constraint, q), gain)
-                )
-        return made
-
     def options_for(self, solver: str) -> dict[str, Any]:
         """Keyword options of ``solver``: drift_gain plus its [solver.options.<name>] table."""
         return {"drift_gain": self.drift_gain, **self.solver_options.get(solver, {})}
 
-    def build(
-        self,
-        solver: str | None = None,
-        *,
-        duration: float | None = None,
-        mode: str | None = None,
-        sim: SimOptions | None = None,
-        faults: Faults | None = None,
-        supervisor: SupervisorOptions | bool | None = None,
-        solver_options: dict[str, Any] | None = None,
-    ) -> ClosedLoop:
-        """The closed loop of this task; the arguments override the file's settings.
+    def build(self, solver: str | None = None, **overrides: Any) -> ClosedLoop:
+        """The closed loop of this task with ``solver`` (default: the file's).
 
-        Args:
-            solver: solver name; duration [s]; mode: "physics" or "kinematic".
-            sim: :class:`SimOptions` instead of the file's (``mode`` still applies).
-            faults: :class:`Faults` instead of the file's.
-            supervisor: options, True (the file's, or the defaults), False (none) or
-                None (as the file says).
-            solver_options: extra keyword options of the solver (over the file's).
-
-        With model error the scene keeps the true robot and the controller (constraint,
-        solver, loop) gets the perturbed one (:meth:`Faults.controller_robot`).
-
-        Raises:
-            TaskFileError: an entry the loader could not check alone is rejected by the
-                robot, the constraint, the scene, the solver or the loop (unknown body,
-                bad option, a stalled joint that does not exist...).
+        ``overrides`` (duration, mode, sim, faults, supervisor, solver_options) replace the
+        file's settings: :func:`cjik.experiments.build.build_loop` documents them.
         """
-        name = self.solver if solver is None else solver
-        faults = self.faults if faults is None else faults
-        try:
-            robot = load_robot(self.robot)
-        except CjikError as exc:
-            raise TaskFileError(f"{self.path}: robot.name: {_one_line(exc)}") from exc
-        q0 = self._start(robot)
-        try:
-            controller = faults.controller_robot(robot)
-        except CjikError as exc:
-            raise TaskFileError(f"{self.path}: faults: {_one_line(exc)}") from exc
-        try:
-            # the material point F_r places the opening at t = 0; "opening" then slides
-            constraint = InsertionConstraint(robot, self.body, self.point, self.axes)
-            scene = build_scene(robot, q0, constraint, self.conveyor)
-            if self.kind == "opening":
-                constraint = OpeningConstraint(
-                    controller, self.body, centre=scene.opening_centre, axes=self.axes
-                )
-            elif controller is not robot:
-                constraint = InsertionConstraint(controller, self.body, self.point, self.axes)
-        except CjikError as exc:
-            raise TaskFileError(f"{self.path}: insertion: {_one_line(exc)}") from exc
-        options = {**self.options_for(name), **(solver_options or {})}
-        if self.secondary and "secondary" not in options:
-            options["secondary"] = self._objectives(controller, constraint, q0)
-        try:
-            solver_obj = make_solver(name, controller, constraint, **options)
-        except CjikError as exc:
-            raise TaskFileError(f"{self.path}: solver: {_one_line(exc)}") from exc
-        sim = self.sim if sim is None else sim
-        options_sim = sim if mode is None else dataclasses.replace(sim, mode=mode)
-        chosen = self._supervisor_options(supervisor)
-        try:
-            disturbances = faults.disturbances(controller, scene.plate_axes)
-        except CjikError as exc:
-            raise TaskFileError(f"{self.path}: faults: {_one_line(exc)}") from exc
-        described = ", ".join(
-            x for x in (describe_sim(sim.noise, sim.delay, sim.lag), faults.describe()) if x
-        )
-        try:
-            return ClosedLoop(
-                controller,
-                scene,
-                solver_obj,
-                self.trajectory,
-                PoseLaw(self.kp, self.ko),
-                rate=self.rate if faults.rate is None else faults.rate,
-                planned_rate=self.rate,
-                duration=self.duration if duration is None else duration,
-                options=options_sim,
-                disturbances=disturbances,
-                q0=q0,
-                task=self.name,
-                supervisor=None if chosen is None else Supervisor(chosen),
-                faults=described,
-            )
-        except CjikError as exc:
-            raise TaskFileError(f"{self.path}: {_one_line(exc)}") from exc
+        from cjik.experiments.build import build_loop
 
-    def _supervisor_options(
-        self, supervisor: SupervisorOptions | bool | None
-    ) -> SupervisorOptions | None:
-        """The supervisor's options for :meth:`build`'s ``supervisor`` argument."""
-        if supervisor is None:
-            return self.supervisor
-        if supervisor is True:
-            return self.supervisor or SupervisorOptions()
-        return supervisor or None
-
-    def _start(self, robot: Robot) -> np.ndarray:
-        if isinstance(self.start, str):
-            if self.start in robot.keyframes:
-                return robot.check_q(robot.keyframes[self.start])
-            keys = list(robot.keyframes)
-            raise TaskFileError(
-                f"{self.path}: robot.start: no keyframe {self.start!r} in {robot.mjcf_path.name} "
-                f"(keyframes: {', '.join(keys) or 'none'})"
-            )
-        if len(self.start) != robot.nv:
-            raise TaskFileError(
-                f"{self.path}: robot.start: needs {robot.nv} joint values, got {len(self.start)}"
-            )
-        return robot.check_q(self.start)
+        return build_loop(self, solver, **overrides)
 
 
 def shipped_tasks() -> list[str]:

@@ -19,9 +19,10 @@ mink 1.3 (``mink.solve_ik``) solves for the displacement Δq = θ̇ dt
   cost √w: ½‖√w ⊙ (J_e Δq − ū dt)‖² = dt² · ½‖W^{1/2}(J_e θ̇ − ū)‖², cjik's QP
   objective times dt², and ½ μ‖Δq‖² = dt² · ½ μ‖θ̇‖²: **mink's damping μ = cjik's λ**.
 - :class:`StepBoundsLimit`: cjik's step bounds (:func:`cjik.limits.step_bounds`) times
-  dt, including the flipper's speed bound at the current angle, which mink's
-  VelocityLimit (constant limits) cannot express; :class:`FlipperSpeedLimit` is that
-  bound alone, to combine with mink's VelocityLimit and ConfigurationLimit.
+  dt, including the flipper's bound (the height change 45 °/s can make over dt from the
+  current angle), which mink's VelocityLimit (constant limits) cannot express;
+  :class:`FlipperSpeedLimit` is that bound alone, to combine with mink's VelocityLimit
+  and ConfigurationLimit.
 
 So, with ``insertion = InsertionTask(c, gain=k * dt)``::
 
@@ -237,8 +238,8 @@ class StepBoundsLimit(mink.Limit):
     r"""cjik's bounds for one step as a mink limit: lower · dt ≤ Δq ≤ upper · dt.
 
     (lower, upper) = :func:`cjik.limits.step_bounds`: joint speed limits, the flipper's
-    l_f sin α α̇_max at the current α (eq. 5) and the joint ranges over the step; G is
-    (2 nv_robot, nv), h (2 nv_robot,).
+    height change at 45 °/s over the step (:meth:`cjik.Flipper.height_step_bounds`) and
+    the joint ranges over the step; G is (2 nv_robot, nv), h (2 nv_robot,).
     """
 
     def __init__(self, robot: Robot) -> None:
@@ -254,11 +255,14 @@ class StepBoundsLimit(mink.Limit):
 
 
 class FlipperSpeedLimit(mink.Limit):
-    r"""The flipper's speed limit as a height bound: |Δh| ≤ l_f sin α α̇_max dt (eq. 5).
+    r"""The flipper's speed limit as a height bound over the step: lower · dt ≤ Δh ≤ upper · dt
+    with (lower, upper) = :meth:`cjik.Flipper.height_step_bounds` (h, dt), the height
+    changes α can make at α̇_max in dt inside [α_min, α_max] (not the instantaneous
+    l_f sin α α̇_max of eq. 5, zero at α = 0).
 
     The bound depends on the current α = arccos(h / l_f), so mink's VelocityLimit
     (constant limits) cannot hold it; combine this with VelocityLimit for the arm
-    joints and ConfigurationLimit for the ranges.
+    joints and ConfigurationLimit for the ranges (together: :func:`cjik.limits.step_bounds`).
     """
 
     def __init__(self, robot: Robot) -> None:
@@ -268,7 +272,6 @@ class FlipperSpeedLimit(mink.Limit):
         self.index: int = robot.flipper_index
         self._map = _JointMap(robot)
         self._G: np.ndarray | None = None
-        self._lo, self._hi = robot.flipper.height_range
 
     def compute_qp_inequalities(
         self, configuration: mink.Configuration, dt: float
@@ -277,9 +280,9 @@ class FlipperSpeedLimit(mink.Limit):
         if self._G is None or self._G.shape[1] != configuration.model.nv:
             row = self._map.embed(np.eye(self.robot.nv)[[self.index]], configuration.model.nv)
             self._G = np.vstack([row, -row])
-        # Robot.bounds_at: beyond the range's ends the bound is the end's
-        bound = self.robot.flipper.height_rate_bound(min(max(h, self._lo), self._hi))  # type: ignore[union-attr]
-        return mink.Constraint(G=self._G, h=np.full(2, bound * dt))
+        # beyond the range's ends (servo overshoot) height_step_bounds takes the end's
+        lower, upper = self.robot.flipper.height_step_bounds(h, dt)  # type: ignore[union-attr]
+        return mink.Constraint(G=self._G, h=np.array([upper * dt, -lower * dt]))
 
 
 __all__ = ["FlipperSpeedLimit", "InsertionTask", "StepBoundsLimit", "TwistTask"]

@@ -7,8 +7,11 @@ raise the chassis by
 
 with :math:`\alpha \in [0°, 90°]` (so :math:`h \in [0, l_f]`). The kinematic model uses
 :math:`h` (the slide joint ``flipper_height``); the drives take :math:`\dot\alpha`, limited to
-45 °/s, which bounds :math:`|\dot h| \le l_f \sin\alpha\,\dot\alpha_{max}` at the current angle.
-The mapping assumes the tracks do not slip.
+45 °/s. At an instant that bounds :math:`|\dot h| \le l_f \sin\alpha\,\dot\alpha_{max}`, but
+over a control step of length T the height can change by as much as the angle can move in
+T inside its range (:meth:`Flipper.height_step_bounds`): the instantaneous bound is zero at
+α = 0 although the flippers can leave it, and it underestimates what 45 °/s allows near
+α = 0 over a step. The mapping assumes the tracks do not slip.
 """
 
 from __future__ import annotations
@@ -109,3 +112,26 @@ class Flipper:
         flipper speed, which a QP respects as a zero-width speed bound.
         """
         return self.length * math.sin(self.alpha(height)) * self.speed_limit
+
+    def height_step_bounds(self, height: float, dt: float) -> tuple[float, float]:
+        r"""(lower, upper) bounds [m/s] of the mean height speed over a step of dt [s] from h.
+
+        .. math::
+            \overline{\dot h} = l_f\,[\cos(\max(\alpha - \dot\alpha_{max} T, \alpha_{min}))
+                                 - \cos\alpha] / T \qquad
+            \underline{\dot h} = l_f\,[\cos(\min(\alpha + \dot\alpha_{max} T, \alpha_{max}))
+                                  - \cos\alpha] / T
+
+        the height changes the angle can make at ``speed_limit`` inside [α_min, α_max] (going
+        up, α decreases). A height beyond the range's ends (servo overshoot, a faulty
+        reading) is taken at the nearest end. Both bounds are 0 only where the range allows
+        no motion that way; there is no absorbing state at α = 0 or 90°.
+        """
+        lo, hi = self.height_range
+        h = min(max(float(height), lo), hi)
+        alpha = math.acos(min(max(h / self.length, -1.0), 1.0))
+        swing = self.speed_limit * dt
+        c = math.cos(alpha)
+        up = self.length * (math.cos(max(alpha - swing, self.alpha_min)) - c) / dt
+        down = self.length * (math.cos(min(alpha + swing, self.alpha_max)) - c) / dt
+        return min(down, 0.0), max(up, 0.0)

@@ -73,7 +73,7 @@ class Robot:
         ee_site: MuJoCo site name of the end effector (a Pinocchio frame of the same name).
         velocity_limits: nominal joint speed limits [rad/s or m/s], (nv,); the flipper
             height entry is its largest value l_f * alpha_dot_max (at alpha = 90 deg);
-            use :meth:`velocity_bounds` for the bound at a configuration.
+            :func:`cjik.limits.step_bounds` gives the bounds of a step from a configuration.
         position_limits: (lower, upper) joint ranges, ±inf for continuous joints.
         flipper: flipper parameters, or None for a robot without the flipper joint.
         flipper_index: velocity index of ``flipper_height`` (None without flippers).
@@ -238,24 +238,6 @@ class Robot:
         return pin.getFrameJacobian(
             self.model, data, self.ee_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
-
-    def velocity_bounds(self, q: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-        """Joint speed bounds (lower, upper) at q.
-
-        Every joint gets ±velocity_limits, except the flipper height, whose bound is
-        l_f sin(alpha) alpha_dot_max at the current alpha = arccos(h / l_f) (eq. 5).
-        """
-        return self.bounds_at(self.check_q(q))
-
-    def bounds_at(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`velocity_bounds` for a q already checked."""
-        upper = np.array(self.velocity_limits)
-        if self.flipper is not None and self.flipper_index is not None:
-            lo, hi = self.flipper.height_range
-            # beyond the range end (servo overshoot, a faulty reading) the bound is the end's
-            h = min(max(q[self.flipper_index], lo), hi)
-            upper[self.flipper_index] = self.flipper.height_rate_bound(h)
-        return -upper, upper
 
     def random_configuration(self, rng: np.random.Generator, margin: float = 0.0) -> np.ndarray:
         """Uniform sample inside the joint ranges shrunk by ``margin`` (fraction of range).

@@ -1,6 +1,6 @@
 r"""Disturbances of the simulated loop: hooks on what the controller reads, what leaves it
 and what the drives execute (:class:`Disturbance`), and the built-in ones of
-:class:`cjik.sim.loop.SimOptions`: sensor noise, command delay, drive saturation and
+:class:`cjik.sim.options.SimOptions`: sensor noise, command delay, drive saturation and
 tracking lag. More (dropped cycles, stalls, slip, model and opening errors) live in
 :mod:`cjik.sim.faults`.
 """
@@ -16,6 +16,7 @@ import numpy.typing as npt
 
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.exceptions import InvalidInputError
+from cjik.limits import step_bounds
 from cjik.model.robot import Robot
 from cjik.validation import as_positive
 
@@ -25,6 +26,7 @@ class Loop(Protocol):
 
     robot: Robot
     constraint: InsertionConstraint
+    period: float  #: the control period T [s] (the command is held over it)
 
 
 def per_joint(value: float | tuple[float, ...], robot: Robot, name: str) -> np.ndarray:
@@ -99,13 +101,29 @@ class CommandDelay(Disturbance):
 
 
 class Saturation(Disturbance):
-    """Drives that cannot exceed their rated speeds: θ̇ clipped to the bounds at the true q."""
+    """Drives that cannot exceed their rated speeds nor pass their range ends: θ̇ clipped
+    to :func:`cjik.limits.step_bounds` at the true q for the loop's control period T (the
+    command is held over T).
+
+    The range part is included: real drives stop at their range ends (the Gen3's joint
+    limits, the flippers' end stops). MuJoCo's joint limits stop the joints in physics
+    mode too, but not kinematic mode's q += θ̇ T, and without the clip the position
+    servos' reference would wind up past the end. The flipper height's bounds are the
+    height changes 45 °/s can make over T inside the angle range
+    (:meth:`cjik.Flipper.height_step_bounds`): the flippers can leave α = 0.
+    """
 
     def __init__(self, robot: Robot) -> None:
         self.robot = robot
+        self.period: float | None = None
+
+    def reset(self, loop: Loop) -> None:
+        self.period = as_positive(loop.period, "control period")
 
     def command(self, k: int, qdot: np.ndarray, q_true: np.ndarray) -> np.ndarray:
-        lower, upper = self.robot.velocity_bounds(q_true)
+        if self.period is None:
+            raise InvalidInputError("call Saturation.reset(loop) before command()")
+        lower, upper = step_bounds(self.robot, q_true, self.period)
         return np.clip(qdot, lower, upper)
 
 

@@ -4,7 +4,7 @@ Each fault is a :class:`cjik.sim.loop.Disturbance` (it acts on what the controll
 on what reaches the drives, or on what the drives execute) or a setting of the loop;
 :class:`Faults` gathers them as one validated record (the task file's ``[faults]``
 table) and :meth:`Faults.apply` turns it into the loop's pieces. The faults that
-already live in :class:`cjik.sim.loop.SimOptions` (the ``[sim]`` table) are encoder noise σ
+already live in :class:`cjik.sim.options.SimOptions` (the ``[sim]`` table) are encoder noise σ
 per joint, command delay in whole control periods and a first-order tracking lag
 (per joint allowed).
 
@@ -43,18 +43,14 @@ import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from cjik.exceptions import InvalidInputError, ModelError
 from cjik.model.robot import Robot
-from cjik.sim.loop import Disturbance
+from cjik.sim.disturbances import Disturbance, Loop
 from cjik.validation import as_positive, as_vector
-
-if TYPE_CHECKING:
-    from cjik.sim.loop import ClosedLoop
 
 #: Frames an opening error can be given in: world axes, or the plate's (u, v, n).
 OPENING_FRAMES = ("world", "plate")
@@ -80,7 +76,7 @@ class DroppedCycles(Disturbance):
         self.held: np.ndarray | None = None
         self.dropped: list[int] = []  # the control steps whose command was lost
 
-    def reset(self, loop: ClosedLoop) -> None:
+    def reset(self, loop: Loop) -> None:
         self.rng = np.random.default_rng(self.seed)
         self.held = np.zeros(loop.robot.nv)  # the drives start at rest
         self.dropped = []
@@ -111,7 +107,7 @@ class StalledJoint(Disturbance):
             raise InvalidInputError(f"stall fraction must be in [0, 1], got {fraction!r}")
         self.clock = 0.0
 
-    def reset(self, loop: ClosedLoop) -> None:
+    def reset(self, loop: Loop) -> None:
         if not 0 <= self.index < loop.robot.nv:
             raise InvalidInputError(f"stalled joint index {self.index} is not a joint")
         self.clock = 0.0
@@ -142,7 +138,7 @@ class FlipperSlip(Disturbance):
         self.index = -1
         self.lost = 0.0  # [m] s ∫ḣ_cmd dt: height the encoders report but the chassis lacks
 
-    def reset(self, loop: ClosedLoop) -> None:
+    def reset(self, loop: Loop) -> None:
         if loop.robot.flipper_index is None:
             raise InvalidInputError("flipper slip needs a robot with the flipper_height joint")
         self.index = int(loop.robot.flipper_index)
@@ -169,7 +165,7 @@ class FlipperLengthError(Disturbance):
         self.ratio = as_positive(ratio, "flipper scale")
         self.index = -1
 
-    def reset(self, loop: ClosedLoop) -> None:
+    def reset(self, loop: Loop) -> None:
         if loop.robot.flipper_index is None:
             raise InvalidInputError("a flipper length error needs the flipper_height joint")
         self.index = int(loop.robot.flipper_index)
@@ -206,9 +202,9 @@ class RegisterOpening(Disturbance):
     """
 
     def __init__(self) -> None:
-        self.loop: ClosedLoop | None = None
+        self.loop: Loop | None = None
 
-    def reset(self, loop: ClosedLoop) -> None:
+    def reset(self, loop: Loop) -> None:
         self.loop = loop
 
     def opening(self, centre: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -294,7 +290,7 @@ class Stall:
 
 @dataclass(frozen=True)
 class Faults:
-    """The faults of one run beyond :class:`cjik.sim.loop.SimOptions` (module docstring).
+    """The faults of one run beyond :class:`cjik.sim.options.SimOptions` (module docstring).
 
     Attributes:
         drop: probability p ∈ [0, 1) that a control cycle's command is lost.

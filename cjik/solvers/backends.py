@@ -1,7 +1,10 @@
 """QP backends of the QP solver: which are usable, and the settings cjik gives them.
 
-cjik reaches every backend through qpsolvers (``solve_problem(Problem(...), solver=name)``),
-and DAQP also directly (:class:`cjik.solvers.qp.QPSolver` ``direct=True``). Backend
+DAQP, the default, is a core dependency and is called directly
+(:class:`cjik.solvers.qp.QPSolver` ``direct=True``). Every other backend is reached through
+qpsolvers (``solve_problem(Problem(...), solver=name)``), which is imported only when such
+a backend is asked for (the ``[backends]`` extra installs qpsolvers, OSQP, ProxSuite and
+quadprog). Backend
 tolerances must not leak into the insertion constraint or the speed bounds
 (DESIGN.md, "QP tolerances leak into the constraint"): at their default settings
 ProxSuite and OSQP stop at 1e-3..1e-5 and DAQP accepts a bound violated by up to
@@ -29,10 +32,8 @@ then fastest.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from types import MappingProxyType
+from types import MappingProxyType, ModuleType
 from typing import NamedTuple
-
-import qpsolvers
 
 from cjik.exceptions import BackendNotFound
 
@@ -93,19 +94,30 @@ KNOWN_BACKENDS: Mapping[str, BackendSpec] = MappingProxyType(
 DEFAULT_BACKEND = "daqp"
 
 INSTALL_HINT = (
-    "Install a backend with `pip install qpsolvers[<name>]` "
-    "(see https://github.com/qpsolvers/qpsolvers#solvers)"
+    'Install the other backends with `pip install "cjik[backends]"` '
+    "(qpsolvers with OSQP, ProxSuite and quadprog), or one with `pip install qpsolvers[<name>]`"
 )
+
+
+def qpsolvers_module() -> ModuleType | None:
+    """The qpsolvers package, imported on first use; None when it is not installed."""
+    try:
+        import qpsolvers
+    except ImportError:
+        return None
+    return qpsolvers
 
 
 def available_backends() -> tuple[str, ...]:
     """Names of the usable QP backends: cjik's tuned ones first, then other installed ones.
 
-    A backend is usable when qpsolvers finds it installed. Those cjik has not tuned
-    (not in :data:`KNOWN_BACKENDS`) run with their own default settings; the QP
-    solver still checks and corrects their results.
+    DAQP (a core dependency) is always usable; another backend is usable when qpsolvers
+    is installed and finds it. Those cjik has not tuned (not in :data:`KNOWN_BACKENDS`)
+    run with their own default settings; the QP solver still checks and corrects their
+    results.
     """
-    installed = list(qpsolvers.available_solvers)
+    qpsolvers = qpsolvers_module()
+    installed = {DEFAULT_BACKEND} | set(() if qpsolvers is None else qpsolvers.available_solvers)
     known = [name for name in KNOWN_BACKENDS if name in installed]
     return tuple(known + sorted(name for name in installed if name not in KNOWN_BACKENDS))
 
@@ -115,6 +127,8 @@ def check_backend(name: object) -> str:
 
     The message lists the available backends and how to install another.
     """
+    if name == DEFAULT_BACKEND:  # called directly: no qpsolvers import on the default path
+        return name
     available = available_backends()
     if not isinstance(name, str) or name not in available:
         raise BackendNotFound("QP backend", name, available, hint=INSTALL_HINT)

@@ -1,24 +1,50 @@
-r"""The one solver interface: ``Solver.solve(q, twist, dt) -> Solution``.
+r"""The one solver interface: ``Solver.solve(q, twist, dt) -> Solution``, and the status
+rule every solver shares.
 
 Every solver computes joint speeds θ̇ that make the end effector move with the
-world-aligned twist ū = [v; ω] while the insertion constraint holds,
-A θ̇ = −k c(q) (H V_0r = 0 plus drift feedback, DESIGN trap 3). What it achieved is
-reported in a :class:`Solution`; a solver never raises for a configuration it cannot
+world-aligned twist ū = [v; ω] while the insertion constraint holds. What it achieved
+is reported in a :class:`Solution`; a solver never raises for a configuration it cannot
 handle (that is a status), only for misuse (bad input: :class:`cjik.CjikError`).
 
-Discrete-time form (default when drift_gain > 0). The velocity-level constraint holds
-at q, but over one control period the joints carry the insertion point along a
-curve, so the opening error grows with dt. Each solve therefore predicts
-q⁺ = q + θ̇ dt and corrects θ̇ with a few Gauss–Newton steps so that the position-level
-constraint holds at the next sample:
+**Velocity level** (``discrete=False``): A θ̇ = b = −k c(q), the paper's H V_0r = 0 (eq. 10)
+with drift feedback on the position-level error c (the opening's offset from the link
+axis, k = ``drift_gain``; k = 0 is the paper's velocity-only law).
 
-.. math::  c(q + \dot\theta\,dt) = (1 - \min(k\,dt, 1))\, c(q),
+**Discrete-time form** (default when k > 0). The velocity-level constraint holds at q, but
+over a control period T the joints carry the link along a curve, so the opening error
+grows with T. The solver therefore promises the position-level constraint at the next
+sample,
 
-moving the equality's target by A(q) δ, where δ is the Newton step that cancels the
-predicted residual r with the exact Jacobian of c at q⁺ while keeping J_e δ = 0, and
-solving again. ``discrete=False``, or drift_gain = 0 (the paper's velocity-only law),
-turns it off.
-"""
+.. math::  c(q + \dot\theta\,T) = g = (1 - \min(kT, 1))\, c(q),
+
+and meets it by sequential linearisation: each iterate solves the solver's own problem
+(the analytic law, or the QP with its bounds: one problem, not a correction on top of
+its answer) with the equality
+
+.. math::  J_c(q^+_j)\,\dot\theta = (g - c(q^+_j))/T + J_c(q^+_j)\,\dot\theta_j,
+           \qquad q^+_j = q + \dot\theta_j T,
+
+J_c the exact Jacobian of c, starting from standing still (θ̇_0 = 0, q⁺_0 = q: the
+first equality is J_c(q) θ̇ = (g − c(q))/T, the velocity-level one up to the difference
+between J_c and A, which vanishes with c). An iterate is accepted only if its predicted residual
+|c(q + θ̇T) − g| falls, backtracking along it (θ̇_j + α(θ̇ − θ̇_j), α = 1, ½, ¼, ⅛: a blend of
+two speeds inside the bounds is inside them). If the promise is not reached within ``discrete_iterations`` and
+the predicted error ‖c(q⁺)‖ exceeds ‖c(q)‖ (standing still, always inside the bounds,
+would not increase it), θ̇ is scaled down until it does not: no step increases the
+opening error (within ``discrete_tol``).
+
+**Statuses** (one rule, :meth:`Solver._classify`, for every solver): a Solution lists every
+condition that applies in ``conditions`` (most severe first) and ``status`` is the first;
+``message`` joins their details. OK: tracked, constraint promise met, inside the bounds.
+LIMITED: a bound is active (tracking traded). CORRECTION_LIMITED: the bounds keep the
+step from the promised decay of c (the best the bounds allow is done; the predicted
+‖c(q⁺)‖ is in the message). SINGULAR: σ_min(J_r) below ``singular_threshold``, or the
+twist not tracked with no bound active (J_r rank-deficient or not square); or A singular
+(zero output). LIMITS_EXCEEDED: θ̇ leaves the step's bounds (only the literal laws,
+``on_limit="report"``). CONSTRAINT_VIOLATED: the output does not meet the constraint it
+could have met (``on_limit="clip"``, the paper's eq. 12 for m < 6). INFEASIBLE: the
+constraint cannot be held at q (zero output). FAILED: the backend failed (zero output).
+
 
 from __future__ import annotations
 
@@ -46,15 +72,63 @@ TASKS = ("full", "position", "pointing", "position+pointing")
 
 
 class Status(str, Enum):
-    """Outcome of one solve."""
+"""
 
-    OK = "ok"  #: command tracked, constraint met, bounds respected
-    LIMITED = "limited"  #: bounds active: tracking reduced, constraint and bounds kept
+from __future__ import annotations
+
+import math
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from enum import Enum
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from cjik.constraints.insertion import InsertionConstraint
+from cjik.control.objectives import Objective
+from cjik.exceptions import InvalidInputError
+from cjik.limits import active_bounds, bound_violation, step_bounds
+from cjik.model.robot import Robot
+from cjik.validation import as_matrix, as_positive, as_vector
+
+#: Named end-effector tasks: which components of the world-aligned twist [v; ω] to track.
+#: "pointing" tracks the angular rates about the tool's x and y axes (they turn its z
+#: axis, the pointing direction) and leaves the roll about z free.
+TASKS = ("full", "position", "pointing", "position+pointing")
+
+TRACKING_TOL = 1e-6  #: twist tracked when |S(J_e θ̇ − ū)| ≤ TRACKING_TOL · max(1, |ū|)
+SECONDARY_TRACKING_TOL = 1e-2  #: the same with a weighted secondary objective on
+BOUND_TOL = 1e-12  #: θ̇ leaves a bound when it is beyond it by more than this · max(1, |bound|)
+
+
+class Status(str, Enum):
+    """Outcome of one solve (module docstring: the status rule)."""
+
+    OK = "ok"  #: command tracked, constraint promise met, bounds respected
+    LIMITED = "limited"  #: a bound is active: tracking reduced, constraint and bounds kept
+    #: the bounds keep the step from the promised decay of the opening error (best done)
+    CORRECTION_LIMITED = "correction_limited"
+    SINGULAR = "singular"  #: J_r (or A) near singular: damped or least-squares or zero output
     LIMITS_EXCEEDED = "limits_exceeded"  #: the law's output leaves the speed/position bounds
     CONSTRAINT_VIOLATED = "constraint_violated"  #: the output does not meet the constraint
-    SINGULAR = "singular"  #: J_r (or A) near singular: damped or zero output
-    INFEASIBLE = "infeasible"  #: constraint and bounds cannot hold together: zero output
+    INFEASIBLE = "infeasible"  #: the constraint cannot be held here: zero output
     FAILED = "failed"  #: the backend failed: zero output
+
+
+#: Most severe first: a Solution's ``status`` is the most severe of its ``conditions``.
+SEVERITY: tuple[Status, ...] = (
+    Status.FAILED,
+    Status.INFEASIBLE,
+    Status.CONSTRAINT_VIOLATED,
+    Status.LIMITS_EXCEEDED,
+    Status.CORRECTION_LIMITED,
+    Status.SINGULAR,
+    Status.LIMITED,
+    Status.OK,
+)
 
 
 @dataclass
@@ -63,20 +137,25 @@ class Solution:
 
     Attributes:
         qdot: joint speeds θ̇ (nv,) [rad/s, m/s for the flipper height].
-        status: what was achieved (:class:`Status`).
-        constraint_velocity: achieved H V_0r = A θ̇ (r,) [m/s, rad/s].
-        constraint_target: what it should be, −k c (r,).
-        constraint_residual: max |A θ̇ − target|.
+        status: the most severe of ``conditions`` (:class:`Status`).
+        conditions: every status that applies, most severe first (``(OK,)`` when clean).
+        constraint_velocity: achieved H V_0r = A(q) θ̇ (r,) [m/s, rad/s].
+        constraint_target: the velocity-level target −k c(q) (r,).
+        constraint_residual: max |A(q) θ̇ + k c(q)|: the velocity-level promise. (The
+            discrete-time form promises c(q + θ̇T) = g instead: ``discrete_residual``; its
+            θ̇ differs from the velocity-level one by what the curvature over T costs.)
         twist_error: J_e θ̇ − ū (6,): end-effector twist missed.
         bound_violation: largest excess of θ̇ over the step's bounds (0 when inside).
         active_bounds: joints whose speed is on a bound.
-        rank: numerical rank of the task Jacobian used (J_r for CJ solvers).
-        sigma_min: smallest singular value of that Jacobian.
+        rank: numerical rank of J_r, the constrained Jacobian (eq. 17), for every solver.
+        sigma_min: smallest singular value of J_r.
+        constraint_rank, constraint_sigma_min: the same of A (r×nv).
         solve_time: wall time of the whole solve [s].
-        timings: split of solve_time [s] ("kinematics", "build", "solve").
-        discrete_residual: max |c(q + θ̇ dt) − goal| predicted by the discrete-time form
-            (NaN when it is off).
-        message: human-readable detail of the status.
+        timings: split of solve_time [s] ("kinematics", "build", "solve", ...).
+        discrete_residual: max |c(q + θ̇T) − g| predicted by the discrete-time form (NaN
+            when it is off).
+        predicted_error: ‖c(q + θ̇T)‖ predicted by the discrete-time form (NaN when off).
+        message: human-readable detail of the conditions.
     """
 
     qdot: np.ndarray
@@ -93,6 +172,10 @@ class Solution:
     timings: dict[str, float] = field(default_factory=dict)
     discrete_residual: float = float("nan")
     message: str = ""
+    conditions: tuple[Status, ...] = ()
+    constraint_rank: int = -1
+    constraint_sigma_min: float = float("nan")
+    predicted_error: float = float("nan")
 
     @property
     def ok(self) -> bool:
@@ -100,33 +183,49 @@ class Solution:
 
 
 class LazySolution(Solution):
-    """A Solution whose ``sigma_min`` is computed on first read (the fast paths: the
-    exact σ_min(J_r) costs an eigen-solve a control loop rarely reads). Give
-    ``sigma_min`` as a zero-argument callable; reading it calls it once."""
+    """A Solution whose ``sigma_min`` and ``constraint_sigma_min`` are computed on first read
+    (the fast paths: an exact σ_min costs an eigen-solve a control loop rarely reads). Give
+    them as zero-argument callables; reading one calls it once."""
 
     @property  # type: ignore[override]
     def sigma_min(self) -> float:
-        value = self.__dict__["_sigma_min"]
-        if callable(value):
-            value = self.__dict__["_sigma_min"] = float(value())
-        return value
+        return self._lazy("_sigma_min")
 
     @sigma_min.setter
     def sigma_min(self, value: float | Callable[[], float]) -> None:
         self.__dict__["_sigma_min"] = value
 
+    @property  # type: ignore[override]
+    def constraint_sigma_min(self) -> float:
+        return self._lazy("_constraint_sigma_min")
+
+    @constraint_sigma_min.setter
+    def constraint_sigma_min(self, value: float | Callable[[], float]) -> None:
+        self.__dict__["_constraint_sigma_min"] = value
+
+    def _lazy(self, key: str) -> float:
+        value = self.__dict__[key]
+        if callable(value):
+            value = self.__dict__[key] = float(value())
+        return value
+
 
 @dataclass
 class Step:
-    """Everything one solve needs at q (computed once per step)."""
+    """Everything one solve needs at q (computed once per step).
+
+    ``A`` and ``target`` are the equality the solver's problem holds, A θ̇ = target: the
+    velocity-level one (A(q), −k c) or, in the discrete-time form, an iterate's
+    linearisation of c(q + θ̇T) = g (:meth:`Solver._solve_discrete`).
+    """
 
     q: np.ndarray
     twist: np.ndarray
     dt: float
     data: pin.Data
     J_e: np.ndarray  # (6, nv) world-aligned end-effector Jacobian
-    A: np.ndarray  # (r, nv) constraint Jacobian
-    target: np.ndarray  # (r,) -k c
+    A: np.ndarray  # (r, nv) constraint Jacobian of the equality
+    target: np.ndarray  # (r,) its right-hand side
     lower: np.ndarray  # (nv,) step speed bounds
     upper: np.ndarray
     problem: str | None = None  # why the constraint cannot be held here (solvers stop)
@@ -145,7 +244,41 @@ class Step:
         return self.twist if self.S is None else self.S @ self.twist
 
 
-_CORRECTABLE = (Status.OK, Status.LIMITED, Status.SINGULAR)
+@dataclass
+class Attempt:
+    """What a solver's problem gave for one :class:`Step` (before the status rule).
+
+    Attributes:
+        qdot: joint speeds (nv,).
+        notes: conditions the solver itself found, with their details (damping at a
+            singularity, a relaxed equality, a backend failure...).
+        relaxed: the equality could not hold inside the bounds; the solver met the
+            closest target the bounds allow instead (CORRECTION_LIMITED).
+        zero: the safe zero output of a failure.
+        rank, sigma_min: of J_r (σ_min may be a callable, read lazily).
+        constraint_rank, constraint_sigma_min: of A.
+        timings: the solver's own split [s].
+        info: details that are no condition (a backend result corrected...), for the message.
+    """
+
+    qdot: np.ndarray
+    notes: dict[Status, list[str]] = field(default_factory=dict)
+    relaxed: bool = False
+    zero: bool = False
+    rank: int = -1
+    sigma_min: float | Callable[[], float] = float("nan")
+    constraint_rank: int = -1
+    constraint_sigma_min: float = float("nan")
+    timings: dict[str, float] = field(default_factory=dict)
+    info: list[str] = field(default_factory=list)
+
+    def note(self, status: Status, detail: str = "") -> None:
+        self.notes.setdefault(status, [])
+        if detail:
+            self.notes[status].append(detail)
+
+
+_LINE_SEARCH = (1.0, 0.5, 0.25, 0.125)
 
 
 class Solver(ABC):
@@ -154,28 +287,34 @@ class Solver(ABC):
     Args:
         robot: the robot.
         constraint: the insertion constraint (engaged at the first solve if needed).
-        drift_gain: k [1/s] of the drift feedback A θ̇ = −k c (DESIGN trap 3);
-            0 gives the paper's velocity-only law.
-        constraint_tol: residual above which the constraint counts as not met,
-            relative to max(1, |ū|) [m/s].
+        drift_gain: k [1/s] of the drift feedback A θ̇ = −k c; 0 gives the paper's
+            velocity-only law.
+        constraint_tol: residual above which an equality counts as not met, relative to
+            max(1, |ū|) [m/s].
         discrete: use the discrete-time form (module docstring) when drift_gain > 0.
-        discrete_iterations: most Newton corrections per solve.
+        discrete_iterations: most linearisations per solve.
         discrete_tol: predicted position-level residual that ends them [m, rad]
-            (5e-8: 50 nm; one Newton step gets there from the tens of µm of a 40 Hz
-            step). The opening error then stays under discrete_tol / min(k dt, 1):
-            0.2 µm at 40 Hz, 50 times under the 0.01 mm the opening is held to.
+            (5e-8: 50 nm; one iterate gets there from the tens of µm of a 40 Hz step).
+            The opening error then stays under discrete_tol / min(k dt, 1): 0.2 µm at
+            40 Hz, 50 times under the 0.01 mm the opening is held to.
         task: which twist components to track: one of :data:`TASKS` ("full" default;
             "position+pointing" leaves the tool's roll free), or a (k, 6) selection
             matrix in world axes.
-        secondary: secondary objective(s) (:mod:`cjik.control.objectives`) for the redundancy
-            left by the task and the constraint; none by default.
+        secondary: secondary objective(s) (:mod:`cjik.control.objectives`) for the
+            redundancy left by the task and the constraint; none by default.
         secondary_ramp: time [s] over which the secondary objective fades in after the
             first solve or :meth:`reset` (0: at once).
+        singular_threshold: σ_min(J_r) below which the step is SINGULAR (the analytic law
+            also starts damping there).
         fast: use the solver's fast path (:mod:`cjik.solvers.fast`) where it applies; it
             gives the readable path's numbers and hands every other case back to it.
     """
 
     name = "solver"
+    #: the solver keeps its bounds and its constraint (the literal and the clipping laws do
+    #: not): standing still is then always an option, and the discrete-time form makes
+    #: sure no step increases the opening error
+    guards_opening = True
 
     def __init__(
         self,
@@ -185,11 +324,12 @@ class Solver(ABC):
         drift_gain: float = 10.0,
         constraint_tol: float = 1e-9,
         discrete: bool = True,
-        discrete_iterations: int = 3,
+        discrete_iterations: int = 4,
         discrete_tol: float = 5e-8,
         task: str | npt.ArrayLike = "full",
         secondary: Objective | Sequence[Objective] | None = None,
         secondary_ramp: float = 1.0,
+        singular_threshold: float = 1e-3,
         fast: bool = True,
     ) -> None:
         if not isinstance(robot, Robot):
@@ -224,6 +364,7 @@ class Solver(ABC):
                 "secondary must be cjik.control.objectives.Objective instance(s)"
             )
         self.secondary_ramp = as_positive(secondary_ramp, "secondary_ramp", allow_zero=True)
+        self.singular_threshold = as_positive(singular_threshold, "singular_threshold")
         self._secondary_time = 0.0
         if not isinstance(fast, bool):
             raise InvalidInputError(f"fast must be True or False, got {fast!r}")
@@ -260,28 +401,6 @@ class Solver(ABC):
     def reset(self) -> None:
         """Forget the state kept between solves (the secondary objective's fade-in)."""
         self._secondary_time = 0.0
-
-    # -- template --------------------------------------------------------------
-    def solve(self, q: npt.ArrayLike, twist: npt.ArrayLike, dt: float) -> Solution:
-        """Joint speeds for the end-effector twist ū (6,) at q, for a step of dt [s]."""
-        if self._fast is not None:
-            solution = self._fast.solve(q, twist, dt)
-            if solution is not None:
-                return solution
-        t0 = time.perf_counter()
-        step = self.prepare(q, twist, dt)
-        t1 = time.perf_counter()
-        if step.problem is not None:
-            solution = self._zero(step, Status.INFEASIBLE, step.problem)
-        else:
-            solution = self._solve(step)
-            if self.discrete and self.drift_gain > 0.0 and solution.status in _CORRECTABLE:
-                solution = self._correct_discrete(step, solution)
-        t2 = time.perf_counter()
-        solution.timings.setdefault("kinematics", t1 - t0)
-        solution.timings.setdefault("solve", t2 - t1)
-        solution.solve_time = t2 - t0
-        return solution
 
     def prepare(self, q: npt.ArrayLike, twist: npt.ArrayLike, dt: float) -> Step:
         """Validate inputs, engage the constraint, and compute the step's kinematics."""
@@ -326,76 +445,204 @@ class Solver(ABC):
             qdot0,
         )
 
-    def _correct_discrete(self, step: Step, solution: Solution) -> Solution:
-        """Newton steps on c(q + θ̇ dt) = (1 − min(k dt, 1)) c(q) (module docstring).
-
-        Each step finds the smallest δ with J_e δ = 0 and J_c(q⁺) δ dt = −r (J_c the exact
-        Jacobian of c at the predicted q⁺, r the predicted residual) and moves the
-        equality's target by A(q) δ, so every solver keeps its own A θ̇ = target form.
-        """
-        c = self.constraint
-        goal = (1.0 - min(self.drift_gain * step.dt, 1.0)) * step.error
-        for _ in range(self.discrete_iterations):
-            data = self.robot.update(step.q + solution.qdot * step.dt, self._next_data)
-            residual = c.error(data=data) - goal
-            solution.discrete_residual = float(np.max(np.abs(residual)))
-            if solution.discrete_residual <= self.discrete_tol:
+    # -- template --------------------------------------------------------------
+    def solve(self, q: npt.ArrayLike, twist: npt.ArrayLike, dt: float) -> Solution:
+        """Joint speeds for the end-effector twist ū (6,) at q, for a step of dt [s]."""
+        if self._fast is not None:
+            solution = self._fast.solve(q, twist, dt)
+            if solution is not None:
                 return solution
-            M = np.vstack([step.J_task, c.error_jacobian(data=data)])
-            rhs = np.concatenate([np.zeros(M.shape[0] - residual.size), -residual / step.dt])
-            delta = np.linalg.lstsq(M, rhs, rcond=None)[0]
-            step.target = step.target + step.A @ delta
-            corrected = self._solve(step)
-            if corrected.status not in _CORRECTABLE:
-                return solution  # keep the last usable solution
-            solution = corrected
-        data = self.robot.placements(step.q + solution.qdot * step.dt, self._next_data)
-        solution.discrete_residual = float(np.max(np.abs(c.error(data=data) - goal)))
+        t0 = time.perf_counter()
+        step = self.prepare(q, twist, dt)
+        t1 = time.perf_counter()
+        residual = predicted = math.nan
+        if step.problem is not None:
+            attempt = self._zero(Status.INFEASIBLE, step.problem)
+        elif self.discrete and self.drift_gain > 0.0:
+            attempt, residual, predicted = self._solve_discrete(step)
+        else:
+            attempt = self._attempt(step)
+        t2 = time.perf_counter()
+        solution = self._solution(step, attempt, residual, predicted)
+        solution.timings = {"kinematics": t1 - t0, **attempt.timings, "solve": t2 - t1}
+        solution.solve_time = time.perf_counter() - t0
         return solution
 
     @abstractmethod
-    def _solve(self, step: Step) -> Solution:
-        """Compute the Solution for a prepared step."""
+    def _solve(self, step: Step) -> Attempt:
+        """The solver's problem for a prepared step: θ̇ with step.A θ̇ = step.target."""
 
-    # -- helpers ---------------------------------------------------------------
-    def _solution(self, step: Step, qdot: np.ndarray, status: Status, **fields: object) -> Solution:
-        """Fill the residuals of θ̇ and upgrade the status if the constraint is not met."""
-        achieved = step.A @ qdot
-        residual = float(np.max(np.abs(achieved - step.target))) if achieved.size else 0.0
-        violation = bound_violation(qdot, step.lower, step.upper)
-        message = str(fields.pop("message", ""))
+    def _attempt(self, step: Step) -> Attempt:
+        """:meth:`_solve`, with the equality it was given checked: CORRECTION_LIMITED when the
+        solver relaxed it (the bounds), CONSTRAINT_VIOLATED when it broke it."""
+        attempt = self._solve(step)
+        if attempt.zero:
+            return attempt
+        residual = _max_abs(step.A @ attempt.qdot - step.target)
         tol = self.constraint_tol * max(1.0, float(np.linalg.norm(step.twist)))
-        if residual > tol and status in (Status.OK, Status.LIMITED, Status.LIMITS_EXCEEDED):
-            status = Status.CONSTRAINT_VIOLATED
-            message = (message + "; " if message else "") + (
-                f"constraint residual {residual:.3g} exceeds {tol:.3g}"
+        if attempt.relaxed:
+            attempt.notes.setdefault(Status.CORRECTION_LIMITED, []).insert(
+                0, f"the bounds allow the drift correction only to within {residual:.3g}"
             )
-        return Solution(
-            qdot=qdot,
-            status=status,
-            constraint_velocity=achieved,
-            constraint_target=step.target.copy(),
-            constraint_residual=residual,
-            twist_error=step.J_e @ qdot - step.twist,
-            bound_violation=violation,
-            message=message,
-            **fields,  # type: ignore[arg-type]
-        )
+        elif residual > tol:
+            attempt.note(
+                Status.CONSTRAINT_VIOLATED, f"constraint residual {residual:.3g} exceeds {tol:.3g}"
+            )
+        return attempt
 
-    def _zero(self, step: Step, status: Status, message: str, **fields: object) -> Solution:
-        """The safe output: zero joint speeds, with the reason."""
-        qdot = np.zeros(self.robot.nv)
+    # -- the discrete-time form ---------------------------------------------------
+    def _solve_discrete(self, step: Step) -> tuple[Attempt, float, float]:
+        """Sequential linearisation of c(q + θ̇T) = g (module docstring).
+
+        Returns (attempt, |c(q⁺) − g|∞, ‖c(q⁺)‖).
+        """
+        c, T = self.constraint, step.dt
+        assert step.error is not None
+        goal = (1.0 - min(self.drift_gain * T, 1.0)) * step.error
+        # the first linearisation is at q itself (θ̇_0 = 0: standing still)
+        first = replace(step, A=c.error_jacobian(data=step.data), target=(goal - step.error) / T)
+        attempt = self._attempt(first)
+        if attempt.zero:
+            return attempt, math.nan, math.nan
+        data = self.robot.update(step.q + attempt.qdot * T, self._next_data)
+        c_next = c.error(data=data)
+        residual = _max_abs(c_next - goal)
+        for _ in range(self.discrete_iterations):
+            if residual <= self.discrete_tol:
+                break
+            J_c = c.error_jacobian(data=data)
+            trial_step = replace(step, A=J_c, target=(goal - c_next) / T + J_c @ attempt.qdot)
+            trial = self._attempt(trial_step)
+            if trial.zero:
+                break
+            # backtracking: θ̇_j + α(θ̇_trial − θ̇_j), α = 1, 1/2, 1/4, 1/8, the first whose
+            # predicted residual falls (a blend of two speeds inside the bounds is inside)
+            direction = trial.qdot - attempt.qdot
+            for alpha in _LINE_SEARCH:
+                qdot = attempt.qdot + alpha * direction if alpha < 1.0 else trial.qdot
+                trial_data = self.robot.update(step.q + qdot * T, self._next_data)
+                trial_c = c.error(data=trial_data)
+                trial_residual = _max_abs(trial_c - goal)
+                if trial_residual < residual:
+                    break
+            else:
+                break  # no step along the iterate gets closer: keep θ̇_j
+            if alpha < 1.0:  # a blend: the iterate's conditions, θ̇ between the two
+                trial = replace(trial, qdot=qdot)
+            attempt, data, c_next, residual = trial, trial_data, trial_c, trial_residual
+        predicted = float(np.linalg.norm(c_next))
+        if residual > self.discrete_tol:
+            standing = float(np.linalg.norm(step.error))
+            # no growth beyond |c(q)|, or beyond the form's own steady-state accuracy
+            ceiling = max(standing, self.discrete_tol / min(self.drift_gain * T, 1.0))
+            if self.guards_opening and predicted > ceiling:
+                attempt, predicted, residual = self._no_growth(step, attempt, goal, ceiling)
+            attempt.note(
+                Status.CORRECTION_LIMITED,
+                f"the bounds keep the opening error from its promised decay: predicted "
+                f"|c(q⁺)| = {predicted:.3g} (|c(q)| = {standing:.3g}, promised "
+                f"{float(np.linalg.norm(goal)):.3g})",
+            )
+        return attempt, residual, predicted
+
+    def _no_growth(
+        self, step: Step, attempt: Attempt, goal: np.ndarray, ceiling: float
+    ) -> tuple[Attempt, float, float]:
+        """θ̇ scaled by the largest s = 2⁻ʲ (j ≤ 20, else 0) with ‖c(q + sθ̇T)‖ ≤ ``ceiling``
+        (‖c(q)‖, or the form's steady-state accuracy discrete_tol / min(kT, 1) if larger):
+        standing still never increases the opening error, so no step may."""
+        c, T = self.constraint, step.dt
+        s = 1.0
+        for _ in range(20):
+            s *= 0.5
+            data = self.robot.placements(step.q + s * attempt.qdot * T, self._next_data)
+            c_next = c.error(data=data)
+            if float(np.linalg.norm(c_next)) <= ceiling:
+                break
+        else:
+            s, c_next = 0.0, step.error
+        attempt = replace(attempt, qdot=s * attempt.qdot, relaxed=True, notes=dict(attempt.notes))
+        attempt.note(
+            Status.CORRECTION_LIMITED,
+            f"speeds scaled by {s:.4g} so the opening error does not grow",
+        )
+        return attempt, float(np.linalg.norm(c_next)), _max_abs(c_next - goal)
+
+    # -- the status rule ---------------------------------------------------------------
+    def _classify(self, step: Step, attempt: Attempt) -> dict[Status, list[str]]:
+        """Every condition of ``attempt`` (module docstring), from its notes (the solver's and
+        :meth:`_attempt`'s: damping, the equality relaxed or broken) and what θ̇ does at q:
+        bounds left or active, the twist tracked."""
+        notes = {status: list(details) for status, details in attempt.notes.items()}
+        if attempt.zero:
+            return notes
+        qdot = attempt.qdot
+        twist_norm = float(np.linalg.norm(step.twist))
+        excess = np.maximum(qdot - step.upper, step.lower - qdot)
+        scale = np.maximum(1.0, np.maximum(np.abs(step.lower), np.abs(step.upper)))
+        if np.any(excess > BOUND_TOL * scale):
+            worst = int(np.argmax(excess / scale))
+            notes.setdefault(Status.LIMITS_EXCEEDED, []).append(
+                f"joint {self.robot.joint_names[worst]} speed {qdot[worst]:.4g} leaves "
+                f"[{step.lower[worst]:.4g}, {step.upper[worst]:.4g}]"
+            )
+        active = active_bounds(qdot, step.lower, step.upper, self.robot.joint_names)
+        if active and Status.LIMITS_EXCEEDED not in notes:
+            notes.setdefault(Status.LIMITED, []).insert(
+                0, f"on a bound: {', '.join(active)} (tracking reduced)"
+            )
+        if not active and Status.LIMITS_EXCEEDED not in notes:
+            miss = float(np.linalg.norm(step.J_task @ qdot - step.twist_task))
+            tracking = TRACKING_TOL if step.qdot0 is None else SECONDARY_TRACKING_TOL
+            if miss > tracking * max(1.0, twist_norm) and Status.SINGULAR not in notes:
+                notes[Status.SINGULAR] = [
+                    f"twist missed by {miss:.3g} with no bound active: J_r "
+                    f"(rank {attempt.rank}) cannot track it (least squares)"
+                ]
+        return notes
+
+    def _solution(
+        self, step: Step, attempt: Attempt, residual: float, predicted: float
+    ) -> Solution:
+        """The Solution of ``attempt``, reported against the velocity-level promise at q
+        (``step``) and the discrete one."""
+        notes = self._classify(step, attempt)
+        conditions = tuple(s for s in SEVERITY if s in notes) or (Status.OK,)
+        details = [d for s in SEVERITY if s in notes for d in notes[s]] + attempt.info
+        message = "; ".join(details)
+        qdot = attempt.qdot
         achieved = step.A @ qdot
         return Solution(
             qdot=qdot,
-            status=status,
+            status=conditions[0],
             constraint_velocity=achieved,
             constraint_target=step.target.copy(),
-            constraint_residual=float(np.max(np.abs(step.target))) if step.target.size else 0.0,
-            twist_error=-step.twist,
+            constraint_residual=_max_abs(achieved - step.target),
+            twist_error=step.J_e @ qdot - step.twist,
+            bound_violation=bound_violation(qdot, step.lower, step.upper),
+            active_bounds=active_bounds(qdot, step.lower, step.upper, self.robot.joint_names),
+            rank=attempt.rank,
+            sigma_min=float(
+                attempt.sigma_min() if callable(attempt.sigma_min) else attempt.sigma_min
+            ),
+            discrete_residual=residual,
+            predicted_error=predicted,
             message=message,
-            **fields,  # type: ignore[arg-type]
+            conditions=conditions,
+            constraint_rank=attempt.constraint_rank,
+            constraint_sigma_min=attempt.constraint_sigma_min,
         )
+
+    def _zero(self, status: Status, message: str, **fields: object) -> Attempt:
+        """The safe output: zero joint speeds, with the reason."""
+        attempt = Attempt(np.zeros(self.robot.nv), zero=True, **fields)  # type: ignore[arg-type]
+        attempt.note(status, message)
+        return attempt
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r}, constraint={self.constraint!r})"
+
+
+def _max_abs(x: np.ndarray) -> float:
+    """max |x_i| (0 for an empty vector)."""
+    return float(np.max(np.abs(x))) if x.size else 0.0

@@ -12,7 +12,10 @@ Two variants of θ̇_1a (the m joints before the insertion point):
     \nu = [\bar v; \dot\theta_{bn}] = J_r^\dagger (\bar u - J_{e1} J_{0a}^{B\dagger}\Lambda^\dagger b) \quad (18, 20)
 
 Exact only when range(Λ^#) ⊆ range(J_0a^B), i.e. J_0a^B (6×m) has rank 6 (m ≥ 6);
-for m < 6 it leaks constraint motion (DESIGN trap 1) and says so in its status.
+for m < 6 it leaks constraint motion and says so in its status (CONSTRAINT_VIOLATED).
+It is the velocity-level law (``discrete=False``): its θ̇ is not parameterised by A, so
+the discrete-time form, which re-solves with the linearised position-level equality,
+needs the ``nullspace`` variant.
 
 ``nullspace`` — θ̇_1a in the joint-space null space N_A of A_1 = H Ad_{g_ra} J_0a^B (r×m),
 exact for any split:
@@ -22,15 +25,17 @@ exact for any split:
     [w; \dot\theta_{bn}] = J_r^\dagger(\bar u - J_{e1} A_1^\dagger b)
 
 J_r is 6 × ((m − r) + (n − m)) for ``nullspace`` and 6 × ((6 − r) + (n − m)) for
-``paper`` (the paper's "(n−r)×6" is a slip, DESIGN trap 2); J_r^† is a damped
-pseudo-inverse that is exact where σ_min(J_r) ≥ ``singular_threshold``.
+``paper`` (the paper's "(n−r)×6" is a slip); J_r^† is a damped pseudo-inverse that is
+exact where σ_min(J_r) ≥ ``singular_threshold``.
 
 The law knows no limits. ``on_limit`` says what to do when θ̇ leaves the step's
-speed/position bounds: ``"report"`` (default; the paper's law, status
-LIMITS_EXCEEDED, θ̇ unchanged), ``"scale"`` (shrink the homogeneous part — the part
-with A θ̇ = 0 — uniformly until every bound holds: the constraint is linear in θ̇,
-so it still holds; status LIMITED), or ``"clip"`` (clip joint by joint, which breaks
-the constraint; for demonstration, status CONSTRAINT_VIOLATED).
+speed/position bounds: ``"scale"`` (default of ``"cj"``: shrink the homogeneous part —
+the part with A θ̇ = 0 — uniformly until every bound holds; the constraint is linear in
+θ̇, so it still holds, status LIMITED; when the drift correction alone leaves a bound,
+all of θ̇ is scaled, A θ̇ = s b, status CORRECTION_LIMITED), ``"report"`` (default of
+``"cj-paper"``: the paper's law, θ̇ unchanged, status LIMITS_EXCEEDED), or ``"clip"``
+(clip joint by joint, which breaks the constraint; for demonstration, status
+CONSTRAINT_VIOLATED).
 """
 
 from __future__ import annotations
@@ -42,8 +47,9 @@ from cjik.exceptions import InvalidInputError
 from cjik.limits import largest_feasible_scale
 from cjik.linalg import damped_least_squares
 from cjik.model.robot import Robot
-from cjik.solvers.base import Solution, Solver, Status, Step
+from cjik.solvers.base import Attempt, Solver, Status, Step
 from cjik.solvers.fast import FastCJ, eligible
+from cjik.validation import as_positive
 
 VARIANTS = ("nullspace", "paper")
 LIMIT_MODES = ("report", "scale", "clip")
@@ -54,11 +60,13 @@ class ConstrainedJacobianSolver(Solver):
 
     Args:
         robot, constraint: as :class:`Solver`; further options (drift_gain,
-            constraint_tol, discrete, ...) go to :class:`Solver`.
+            constraint_tol, discrete, singular_threshold, ...) go to :class:`Solver`.
         variant: ``"nullspace"`` (exact for any split) or ``"paper"`` (eq. 12 literally).
-        on_limit: ``"report"``, ``"scale"`` or ``"clip"`` (see module docstring).
-        singular_threshold: σ_min(J_r) below which damping starts (and status SINGULAR).
-        max_damping: damping λ reached at σ_min = 0.
+        on_limit: ``"scale"``, ``"report"`` or ``"clip"`` (module docstring); default
+            ``"scale"`` for ``"nullspace"``, ``"report"`` for ``"paper"``.
+        max_damping: damping λ reached at σ_min(J_r) = 0.
+        discrete: default True for ``"nullspace"``; the ``"paper"`` variant is
+            velocity-level only (module docstring).
     """
 
     def __init__(
@@ -67,43 +75,57 @@ class ConstrainedJacobianSolver(Solver):
         constraint: InsertionConstraint,
         *,
         variant: str = "nullspace",
-        on_limit: str = "report",
-        singular_threshold: float = 1e-3,
+        on_limit: str | None = None,
         max_damping: float = 1e-2,
+        discrete: bool | None = None,
         **options: object,
     ) -> None:
-        super().__init__(robot, constraint, **options)  # type: ignore[arg-type]
         if variant not in VARIANTS:
             raise InvalidInputError(f"unknown variant {variant!r}; valid: {', '.join(VARIANTS)}")
+        if discrete is None:
+            discrete = variant == "nullspace"
+        if variant == "paper" and discrete is True:
+            raise InvalidInputError(
+                "the paper's variant is velocity-level only (discrete=False); the discrete-time "
+                "form needs variant='nullspace' (solver 'cj')"
+            )
+        super().__init__(robot, constraint, discrete=discrete, **options)  # type: ignore[arg-type]
+        if on_limit is None:
+            on_limit = "scale" if variant == "nullspace" else "report"
         if on_limit not in LIMIT_MODES:
             raise InvalidInputError(
                 f"unknown on_limit {on_limit!r}; valid: {', '.join(LIMIT_MODES)}"
             )
         self.variant = variant
         self.on_limit = on_limit
-        self.singular_threshold = float(singular_threshold)
-        self.max_damping = float(max_damping)
+        self.guards_opening = on_limit == "scale"  # "report" leaves bounds, "clip" the constraint
+        self.max_damping = as_positive(max_damping, "max_damping", allow_zero=True)
         self.name = "cj" if variant == "nullspace" else "cj-paper"
-        if self.fast and variant == "nullspace" and eligible(self):
+        if self.fast and variant == "nullspace" and on_limit == "scale" and eligible(self):
             self._fast = FastCJ(self)
 
-    def _split_parameterisation(self, step: Step) -> tuple[np.ndarray, np.ndarray] | str:
-        """(particular θ̇_1a with A θ̇ = b, basis of θ̇_1a that keeps A θ̇ = 0), or a reason."""
+    def _split_parameterisation(
+        self, step: Step
+    ) -> tuple[np.ndarray, np.ndarray, int, float] | str:
+        """(particular θ̇_1a with A θ̇ = b, basis of θ̇_1a that keeps A θ̇ = 0, rank and
+        σ_min of A), or the reason A cannot be held."""
         c = self.constraint
         ia = c.joints_before
+        A1 = step.A[:, ia]
+        U, s, Vt = np.linalg.svd(A1)
+        rank = int(np.sum(s > 1e-9 * max(1.0, float(s[0])))) if s.size else 0
+        sigma = float(s[-1]) if s.size == c.r else 0.0
         if self.variant == "nullspace":
-            A1 = step.A[:, ia]
-            U, s, Vt = np.linalg.svd(A1)
-            if s.size < c.r or s[-1] < 1e-9 * max(1.0, s[0]):
+            if rank < c.r:
                 return (
-                    f"constraint Jacobian A is singular (σ_min = {s[-1] if s.size else 0:.3g}, "
-                    f"r = {c.r}, m = {c.m}): the insertion point cannot be held"
+                    f"constraint Jacobian A is singular (σ_min = {sigma:.3g}, rank {rank} < "
+                    f"r = {c.r}): the insertion point cannot be held"
                 )
             particular = Vt[: c.r].T @ ((U.T @ step.target) / s[: c.r])
-            return particular, Vt[c.r :].T
+            return particular, Vt[c.r :].T, rank, sigma
         _, Lambda_null, Lambda_pinv = c.lambda_matrices(step.data)
         Ja_pinv = np.linalg.pinv(c.body_jacobian(data=step.data)[:, ia])
-        return Ja_pinv @ (Lambda_pinv @ step.target), Ja_pinv @ Lambda_null
+        return Ja_pinv @ (Lambda_pinv @ step.target), Ja_pinv @ Lambda_null, rank, sigma
 
     @staticmethod
     def _secondary(Jr: np.ndarray, T: np.ndarray, wanted: np.ndarray) -> np.ndarray:
@@ -120,13 +142,13 @@ class ConstrainedJacobianSolver(Solver):
         nu0 = np.linalg.lstsq(T, wanted, rcond=None)[0]
         return null.T @ (null @ nu0)
 
-    def _solve(self, step: Step) -> Solution:
+    def _solve(self, step: Step) -> Attempt:
         c = self.constraint
         ia, ib = c.joints_before, c.joints_after
         parts = self._split_parameterisation(step)
         if isinstance(parts, str):
-            return self._zero(step, Status.SINGULAR, parts)
-        particular, basis = parts
+            return self._zero(Status.SINGULAR, parts)
+        particular, basis, a_rank, a_sigma = parts
         J_task = step.J_task  # S J_e: all of J_e unless a reduced task is chosen
         J1 = J_task[:, ia]
         Jr = np.hstack([J1 @ basis, J_task[:, ib]])  # eq. 17
@@ -144,38 +166,37 @@ class ConstrainedJacobianSolver(Solver):
             nu = nu + self._secondary(Jr, T, step.qdot0 - base)
         homogeneous = T @ nu
 
-        status, message = Status.OK, ""
-        if ls.damping > 0.0:
-            status = Status.SINGULAR
-            message = f"J_r near singular (σ_min = {ls.sigma_min:.3g}): damped λ = {ls.damping:.3g}"
-        qdot = base + homogeneous
-        inside = np.all(qdot <= step.upper) and np.all(qdot >= step.lower)
-        if not inside:
-            if self.on_limit == "scale":
-                s = largest_feasible_scale(base, homogeneous, step.lower, step.upper)
-                if np.any(base > step.upper) or np.any(base < step.lower):
-                    # the drift correction alone leaves a bound: scale all of θ̇
-                    # (A θ̇ = s b then: the drift is corrected more slowly)
-                    s = largest_feasible_scale(np.zeros_like(qdot), qdot, step.lower, step.upper)
-                    qdot = s * qdot
-                    message = (
-                        f"speeds scaled by {s:.4g} (drift correction included) to meet the bounds"
-                    )
-                else:
-                    qdot = base + s * homogeneous
-                    message = f"speeds scaled by {s:.4g} to meet the bounds"
-                status = Status.LIMITED
-            elif self.on_limit == "clip":
-                qdot = np.clip(qdot, step.lower, step.upper)
-                status, message = Status.LIMITED, "speeds clipped joint by joint"
-            else:
-                status = Status.LIMITS_EXCEEDED
-                excess = np.maximum(qdot - step.upper, step.lower - qdot)
-                worst = int(np.argmax(excess))
-                message = (
-                    f"joint {self.robot.joint_names[worst]} speed {qdot[worst]:.4g} leaves "
-                    f"[{step.lower[worst]:.4g}, {step.upper[worst]:.4g}] (law ignores limits)"
-                )
-        return self._solution(
-            step, qdot, status, rank=ls.rank, sigma_min=ls.sigma_min, message=message
+        attempt = Attempt(
+            base + homogeneous,
+            rank=ls.rank,
+            sigma_min=ls.sigma_min,
+            constraint_rank=a_rank,
+            constraint_sigma_min=a_sigma,
         )
+        if ls.damping > 0.0:
+            attempt.note(
+                Status.SINGULAR,
+                f"J_r near singular (σ_min = {ls.sigma_min:.3g}): damped λ = {ls.damping:.3g}",
+            )
+        qdot = attempt.qdot
+        if np.all(qdot <= step.upper) and np.all(qdot >= step.lower):
+            return attempt
+        if self.on_limit == "scale":
+            if np.any(base > step.upper) or np.any(base < step.lower):
+                # the drift correction alone leaves a bound: scale all of θ̇
+                # (A θ̇ = s b then: the drift is corrected more slowly)
+                s = largest_feasible_scale(np.zeros_like(qdot), qdot, step.lower, step.upper)
+                attempt.qdot, attempt.relaxed = s * qdot, True
+                attempt.note(
+                    Status.CORRECTION_LIMITED,
+                    f"speeds scaled by {s:.4g} (drift correction included) to meet the bounds",
+                )
+            else:
+                s = largest_feasible_scale(base, homogeneous, step.lower, step.upper)
+                attempt.qdot = base + s * homogeneous
+                attempt.note(Status.LIMITED, f"speeds scaled by {s:.4g} to meet the bounds")
+        elif self.on_limit == "clip":
+            attempt.qdot = np.clip(qdot, step.lower, step.upper)
+            attempt.note(Status.LIMITED, "speeds clipped joint by joint")
+        # "report": θ̇ unchanged; the status rule reports LIMITS_EXCEEDED
+        return attempt

@@ -1,0 +1,131 @@
+"""The tables of the command line: numbers, the metric rows and the run / compare layouts.
+
+:func:`format_run` shows one run (after 2 s and whole run, with the paper's figures),
+:func:`format_compare` solvers side by side; both read the summaries of
+:func:`cjik.experiments.metrics.compute`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+
+def _f(value: Any, digits: int = 4) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    if isinstance(value, int) and not isinstance(value, bool):
+        return str(value)
+    return f"{value:.{digits}g}"
+
+
+def _pair(values: Sequence[float], digits: int = 2) -> str:
+    return "/".join(_f(v, digits) for v in values)
+
+
+def _with_joint(value: float, joint: str, digits: int = 4) -> str:
+    return f"{_f(value, digits)} {joint}"
+
+
+def _contacts(c: dict[str, Any]) -> str:
+    return f"{c['samples_with_contact']} / {c['physics_steps_with_contact']}"
+
+
+def _statuses(summary: dict[str, Any]) -> str:
+    return ", ".join(f"{k} {v}" for k, v in summary["solver"]["statuses"].items())
+
+
+@dataclass(frozen=True)
+class _Row:
+    """One metric of the tables: a label, how to read it from a summary, the paper's figure.
+
+    ``window`` is the summary ``cjik compare`` shows (the paper reports tracking after
+    convergence, so those rows use ``after_2s``); ``cjik run`` shows both.
+    """
+
+    label: str
+    read: Callable[[dict[str, Any]], str]
+    paper: str = ""
+    window: str = "whole_run"
+
+
+_ROWS = (
+    _Row("position error max [mm]", lambda s: _f(s["position_error_mm"]["max_abs"]),
+         "≤ 0.4 (paper)", "after_2s"),
+    _Row("orientation error ZYZ max [deg]", lambda s: _f(s["orientation_error_deg"]["max_abs_zyz"]),
+         "< 0.01 (paper)", "after_2s"),
+    _Row("orientation error angle max [deg]", lambda s: _f(s["orientation_error_deg"]["max_angle"]),
+         "", "after_2s"),
+    _Row("lateral speed at F_r max [mm/s]", lambda s: _f(s["lateral_speed_mm_s"]["max_abs"]),
+         "≤ 4 (paper)", "after_2s"),
+    _Row("  of the link's point in the opening",
+         lambda s: _f(s["lateral_speed_mm_s"]["max_abs_at_opening"]), "", "after_2s"),
+    _Row("lateral speed mean V_x/V_y [mm/s]", lambda s: _pair(s["lateral_speed_mm_s"]["mean_xy"]),
+         "≈ 0 (paper)", "after_2s"),
+    _Row("axis distance max [mm]", lambda s: _f(s["axis_distance_mm"]["max"]), "≤ 0.1 (our bar)"),
+    _Row("flipper speed max [deg/s]", lambda s: _f(s["speed_limits"]["max_flipper_deg_s"]),
+         "≤ 45 (limit)"),
+    _Row("arm joint speed max [deg/s]", lambda s: _f(s["speed_limits"]["max_joint_deg_s"])),
+    _Row("speed-limit use max [%]", lambda s: _with_joint(
+        100 * s["speed_limits"]["max_use"], s["speed_limits"]["max_use_joint"]), "≤ 100"),
+    _Row("samples over a speed limit", lambda s: _f(s["speed_limits"]["samples_over_limit"]), "0"),
+    _Row("range margin min [% of range]",
+         lambda s: _with_joint(100 * s["range_margin"]["min"], s["range_margin"]["min_joint"], 3),
+         "> 0"),
+    _Row("contacts (samples / physics steps)", lambda s: _contacts(s["contacts"]), "0 (our bar)"),
+    _Row("clearance min [mm]", lambda s: _f(s["contacts"]["min_clearance_mm"], 3), "> 0"),
+    _Row("solver's constraint residual max",
+         lambda s: _f(s["solver"]["max_constraint_residual"], 3)),
+    _Row("solve time mean / max [ms]",
+         lambda s: f"{_f(s['solve_time_ms']['mean'], 3)} / {_f(s['solve_time_ms']['max'], 3)}"),
+    _Row("solver statuses", _statuses),
+)  # fmt: skip
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    widths = [max(len(str(r[i])) for r in [header, *rows]) for i in range(len(header))]
+
+    def line(r: Sequence[str]) -> str:
+        return "  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)).rstrip()
+
+    return "\n".join([line(header), "  ".join("-" * w for w in widths), *(line(r) for r in rows)])
+
+
+_VERDICT = {True: "ok", False: "FAIL", None: "n/a"}
+
+
+def _checks_line(m: dict[str, Any]) -> str:
+    return "checks: " + ", ".join(
+        f"{name} {_VERDICT[row['ok']]}" for name, row in m["checks"].items()
+    )
+
+
+def format_run(m: dict[str, Any]) -> str:
+    """One run's metrics: after 2 s and whole run, with the paper's figures."""
+    head = (
+        f"{m['task']} — solver {m['solver']}, {m['mode']}, {m['rate_hz']:g} Hz, "
+        f"{m['duration_s']:g} s ({m['whole_run']['samples']} samples)"
+    )
+    rows = [(r.label, r.read(m["after_2s"]), r.read(m["whole_run"]), r.paper) for r in _ROWS]
+    table = _table(("metric", "after 2 s", "whole run", "paper / bar"), rows)
+    return f"{head}\n{table}\n{_checks_line(m)}"
+
+
+def format_compare(task: str, results: dict[str, dict[str, Any]]) -> str:
+    """Solvers side by side: tracking after 2 s (the paper's window), the rest whole run."""
+    names = list(results)
+    rows = [
+        (
+            r.label
+            + (" (t ≥ 2 s)" if r.window == "after_2s" and not r.label.startswith(" ") else ""),
+            *(r.read(results[n][r.window]) for n in names),
+            r.paper,
+        )
+        for r in _ROWS
+    ]
+    first = results[names[0]]
+    head = f"{task} — {first['mode']}, {first['rate_hz']:g} Hz, {first['duration_s']:g} s"
+    checks = "\n".join(f"{n}: {_checks_line(results[n])}" for n in names)
+    return f"{head}\n{_table(('metric', *names, 'paper / bar'), rows)}\n{checks}"

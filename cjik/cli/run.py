@@ -1,0 +1,103 @@
+"""``cjik run TASK``: simulate one task file (a path, or the name of a shipped task such as
+``paper_sine_x``), write ``metrics.json``, ``trajectory.npz`` and the PNG figures (the
+paper's Figs 6-10 and the axis distance) into DIR (default ``runs/<task>/``), print the
+metrics and say where the figures are.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from cjik.cli.format import format_run
+from cjik.exceptions import CjikError
+
+if TYPE_CHECKING:
+    from cjik.experiments.metrics import Series
+    from cjik.experiments.taskfile import Task
+    from cjik.sim.log import RunLog
+
+NAME = "run"
+HELP = "simulate a task file, write metrics/trajectory/figures"
+
+
+def task_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of a command that simulates one task (``run``, ``compare``)."""
+    from cjik.sim.options import MODES
+
+    p.add_argument("task", help="task file, or the name of a shipped task (e.g. paper_sine_x)")
+    p.add_argument("--out", type=Path, help="output folder (default: runs/<task>/)")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    p.add_argument("--duration", type=float, help="override the task's duration [s]")
+    p.add_argument("--mode", choices=MODES, help="override the simulation mode")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from cjik.solvers import available_solvers
+
+    task_arguments(p)
+    p.add_argument("--solver", help=f"solver name (registered: {', '.join(available_solvers())})")
+
+
+@dataclass
+class Result:
+    """One solver's run of a task: its log, metrics, per-sample series and figure files."""
+
+    log: RunLog
+    metrics: dict[str, Any]
+    series: Series
+    figures: list[Path]
+
+
+def run_task(
+    task: Task,
+    solver: str | None,
+    out: Path,
+    *,
+    duration: float | None = None,
+    mode: str | None = None,
+    progress: bool = True,
+) -> Result:
+    """Simulate ``task`` with ``solver`` and write metrics.json, trajectory.npz, PNGs to ``out``."""
+    from cjik.experiments.jsonio import dumps
+    from cjik.experiments.metrics import compute
+    from cjik.experiments.plots import plot_run
+
+    loop = task.build(solver, duration=duration, mode=mode)
+    log = loop.run(progress=progress)
+    metrics, series = compute(log, loop.scene.model)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        log.save(out / "trajectory.npz")
+        (out / "metrics.json").write_text(dumps(metrics) + "\n")
+        title = f"{task.name} [{log.solver}]"
+        paths = plot_run(series, log.joint_names, log.flipper_index, out, title=title)
+    except OSError as exc:
+        raise CjikError(f"cannot write results to {out}: {exc.strerror or exc}") from exc
+    return Result(log, metrics, series, paths)
+
+
+def execute(args: argparse.Namespace) -> int:
+    from cjik.experiments.jsonio import dumps
+    from cjik.experiments.taskfile import load_task
+
+    task = load_task(args.task)
+    out = args.out or Path("runs") / task.name
+    result = run_task(
+        task,
+        args.solver,
+        out,
+        duration=args.duration,
+        mode=args.mode,
+        progress=not args.no_progress,
+    )
+    if args.json:
+        print(dumps(result.metrics))
+    else:
+        print(format_run(result.metrics))
+        print(f"figures: {out}/ ({', '.join(p.name for p in result.figures)})")
+        print(f"metrics: {out / 'metrics.json'}; trajectory: {out / 'trajectory.npz'}")
+    return 0

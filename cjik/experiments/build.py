@@ -1,0 +1,164 @@
+"""A task's run: the objects a validated :class:`cjik.experiments.taskfile.Task` describes.
+
+:func:`build_loop` (behind :meth:`Task.build`) loads the robot, places the constraint and
+the scene, makes the solver (with the ``[solver.secondary]`` objectives), the pose law, the
+faults and the supervisor, and wires them into a ready :class:`cjik.sim.loop.ClosedLoop`.
+The reader (:mod:`cjik.experiments.taskfile`) checks what a file can say alone; what needs
+the robot (a body, a keyframe, a joint, a solver option) is checked here, with the same
+one-line ``<file>: <key>: <problem>`` :class:`cjik.TaskFileError`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from cjik.analysis.jacobians import constrained_jacobian
+from cjik.constraints.insertion import InsertionConstraint
+from cjik.constraints.opening import OpeningConstraint
+from cjik.control.objectives import JointLimitAvoidance, Manipulability, Objective, PreferredPosture
+from cjik.control.pose import PoseLaw
+from cjik.exceptions import CjikError, TaskFileError
+from cjik.experiments.taskfile import Task, _one_line
+from cjik.model.robot import Robot, load_robot
+from cjik.safety.supervisor import Supervisor, SupervisorOptions
+from cjik.sim.faults import Faults, describe_sim
+from cjik.sim.loop import ClosedLoop
+from cjik.sim.options import SimOptions
+from cjik.sim.scene import build_scene
+from cjik.solvers import make_solver
+
+
+def build_loop(
+    task: Task,
+    solver: str | None = None,
+    *,
+    duration: float | None = None,
+    mode: str | None = None,
+    sim: SimOptions | None = None,
+    faults: Faults | None = None,
+    supervisor: SupervisorOptions | bool | None = None,
+    solver_options: dict[str, Any] | None = None,
+) -> ClosedLoop:
+    """The closed loop of ``task``; the arguments override the file's settings.
+
+    Args:
+        solver: solver name; duration [s]; mode: "physics" or "kinematic".
+        sim: :class:`SimOptions` instead of the file's (``mode`` still applies).
+        faults: :class:`Faults` instead of the file's.
+        supervisor: options, True (the file's, or the defaults), False (none) or
+            None (as the file says).
+        solver_options: extra keyword options of the solver (over the file's).
+
+    With model error the scene keeps the true robot and the controller (constraint,
+    solver, loop) gets the perturbed one (:meth:`Faults.controller_robot`).
+
+    Raises:
+        TaskFileError: an entry the loader could not check alone is rejected by the
+            robot, the constraint, the scene, the solver or the loop (unknown body,
+            bad option, a stalled joint that does not exist...).
+    """
+    name = task.solver if solver is None else solver
+    faults = task.faults if faults is None else faults
+    try:
+        robot = load_robot(task.robot)
+    except CjikError as exc:
+        raise TaskFileError(f"{task.path}: robot.name: {_one_line(exc)}") from exc
+    q0 = _start(task, robot)
+    try:
+        controller = faults.controller_robot(robot)
+    except CjikError as exc:
+        raise TaskFileError(f"{task.path}: faults: {_one_line(exc)}") from exc
+    try:
+        # the material point F_r places the opening at t = 0; "opening" then slides
+        constraint = InsertionConstraint(robot, task.body, task.point, task.axes)
+        scene = build_scene(robot, q0, constraint, task.conveyor)
+        if task.kind == "opening":
+            constraint = OpeningConstraint(
+                controller, task.body, centre=scene.opening_centre, axes=task.axes
+            )
+        elif controller is not robot:
+            constraint = InsertionConstraint(controller, task.body, task.point, task.axes)
+    except CjikError as exc:
+        raise TaskFileError(f"{task.path}: insertion: {_one_line(exc)}") from exc
+    options = {**task.options_for(name), **(solver_options or {})}
+    if task.secondary and "secondary" not in options:
+        options["secondary"] = _objectives(task, controller, constraint, q0)
+    try:
+        solver_obj = make_solver(name, controller, constraint, **options)
+    except CjikError as exc:
+        raise TaskFileError(f"{task.path}: solver: {_one_line(exc)}") from exc
+    sim = task.sim if sim is None else sim
+    options_sim = sim if mode is None else dataclasses.replace(sim, mode=mode)
+    chosen = _supervisor_options(task, supervisor)
+    try:
+        disturbances = faults.disturbances(controller, scene.plate_axes)
+    except CjikError as exc:
+        raise TaskFileError(f"{task.path}: faults: {_one_line(exc)}") from exc
+    described = ", ".join(
+        x for x in (describe_sim(sim.noise, sim.delay, sim.lag), faults.describe()) if x
+    )
+    try:
+        return ClosedLoop(
+            controller,
+            scene,
+            solver_obj,
+            task.trajectory,
+            PoseLaw(task.kp, task.ko),
+            rate=task.rate if faults.rate is None else faults.rate,
+            planned_rate=task.rate,
+            duration=task.duration if duration is None else duration,
+            options=options_sim,
+            disturbances=disturbances,
+            q0=q0,
+            task=task.name,
+            supervisor=None if chosen is None else Supervisor(chosen),
+            faults=described,
+        )
+    except CjikError as exc:
+        raise TaskFileError(f"{task.path}: {_one_line(exc)}") from exc
+
+
+def _objectives(
+    task: Task, robot: Robot, constraint: InsertionConstraint, q0: np.ndarray
+) -> list[Objective]:
+    """The [solver.secondary] objectives (cjik.control.objectives) for this robot and constraint."""
+    made: list[Objective] = []
+    for name, gain in task.secondary:
+        if name == "joint_limits":
+            made.append(JointLimitAvoidance(gain))
+        elif name == "posture":
+            made.append(PreferredPosture(q0, gain))
+        else:  # manipulability of J_r
+            made.append(Manipulability(lambda q: constrained_jacobian(robot, constraint, q), gain))
+    return made
+
+
+def _supervisor_options(
+    task: Task, supervisor: SupervisorOptions | bool | None
+) -> SupervisorOptions | None:
+    """The supervisor's options for :func:`build_loop`'s ``supervisor`` argument."""
+    if supervisor is None:
+        return task.supervisor
+    if supervisor is True:
+        return task.supervisor or SupervisorOptions()
+    return supervisor or None
+
+
+def _start(task: Task, robot: Robot) -> np.ndarray:
+    """The start posture: the ``robot.start`` keyframe, or its joint values, checked."""
+    if isinstance(task.start, str):
+        if task.start in robot.keyframes:
+            return robot.check_q(robot.keyframes[task.start])
+        keys = list(robot.keyframes)
+        raise TaskFileError(
+            f"{task.path}: robot.start: no keyframe {task.start!r} in {robot.mjcf_path.name} "
+            f"(keyframes: {', '.join(keys) or 'none'})"
+        )
+    if len(task.start) != robot.nv:
+        raise TaskFileError(
+            f"{task.path}: robot.start: needs {robot.nv} joint values, got {len(task.start)}"
+        )
+    return robot.check_q(task.start)
