@@ -160,22 +160,23 @@ def test_compare_speed_limit(tmp_path, capsys):
     assert set(results) == set(BUILTIN_SOLVERS)
     assert (tmp_path / "compare.png").is_file() and (tmp_path / "qp" / "trajectory.npz").is_file()
 
-    qp = results["qp"]["whole_run"]
-    assert qp["speed_limits"]["max_use"] <= 1.0 + 1e-9
-    assert qp["speed_limits"]["samples_over_limit"] == 0
-    assert qp["range_margin"]["min"] > 0
-    assert qp["axis_distance_mm"]["max"] <= 0.1
-    assert qp["solver"]["max_constraint_residual"] <= 1e-9
-    assert qp["contacts"]["samples_with_contact"] == 0
-    assert qp["solver"]["statuses"].get("limited", 0) > 0  # the bounds were really active
+    for name in ("qp", "cj"):  # both keep every bound and the opening
+        run = results[name]["whole_run"]
+        assert run["speed_limits"]["max_use"] <= 1.0 + 1e-9, name
+        assert run["speed_limits"]["samples_over_limit"] == 0, name
+        assert run["range_margin"]["min"] > 0, name
+        assert run["axis_distance_mm"]["max"] <= 0.1, name
+        assert run["solver"]["max_discrete_residual"] <= 5e-8, name  # c(q + θ̇T) = g
+        assert run["contacts"]["samples_with_contact"] == 0, name
+        assert run["solver"]["statuses"].get("limited", 0) > 0, name  # bounds really active
 
-    cj = results["cj"]["whole_run"]
-    assert cj["speed_limits"]["max_use"] > 1.2  # commands beyond the limits ...
-    assert cj["speed_limits"]["samples_over_limit"] > 10
-    assert cj["solver"]["statuses"]["limits_exceeded"] > 10  # ... reported by the solver ...
-    assert cj["axis_distance_mm"]["max"] > 1.0  # ... and, clipped by the drives, off the opening
+    paper = results["cj-paper"]["whole_run"]
+    assert paper["speed_limits"]["max_use"] > 1.2  # commands beyond the limits ...
+    assert paper["speed_limits"]["samples_over_limit"] > 10
+    assert paper["solver"]["statuses"]["limits_exceeded"] > 10  # ... reported by the solver ...
+    assert paper["axis_distance_mm"]["max"] > 1.0  # ... and, clipped by the drives, off the opening
     for value in (
-        f"{100 * cj['speed_limits']['max_use']:.4g}",
-        f"{cj['axis_distance_mm']['max']:.4g}",
+        f"{100 * paper['speed_limits']['max_use']:.4g}",
+        f"{paper['axis_distance_mm']['max']:.4g}",
     ):
         assert value in table

@@ -2,13 +2,18 @@
 
 Random configurations (joint range ends included), commands, insertion points, axis
 subsets, opening offsets, drift gains and step lengths (hence position and flipper
-speed bounds) → every solver returns finite speeds and a clear status; the QP always
-meets its bounds, and meets the constraint whenever it can be met (decided
-independently with an LP) and says INFEASIBLE when it cannot. Randomly corrupted task
-files → only cjik's one-line errors.
+speed bounds) → every solver returns finite speeds and a clear status, and every solver
+that keeps its bounds does; the QP meets the constraint whenever it can be met (decided
+independently with an LP) and otherwise reaches the smallest residual the bounds allow
+(decided independently with SciPy's bounded least squares). Saturated teleoperation
+steps near the start posture (openings up to 2 mm off, commands up to 0.3 m/s and
+1 rad/s) → no speed, range or 45 °/s flipper bound left over the step, no growth of the
+opening error at q + θ̇T, and OK/LIMITED only where the promised decay was reached, all
+measured here with Pinocchio. Randomly corrupted task files → only cjik's one-line errors.
 
 CI profile: derandomised (a fixed seed per test), bounded examples, no deadline and
-no example database, so the run is repeatable and takes seconds.
+no example database, so the run is repeatable and takes seconds; the saturated steps
+also run once with four times the examples.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
-from scipy.optimize import linprog
+from scipy.optimize import linprog, lsq_linear
 
 import cjik
 from cjik.experiments.taskfile import load_task
@@ -48,12 +53,16 @@ BODIES = (
 )
 AXES = ("x", "y", "z", "rx", "ry", "rz")
 SOLVERS = (
-    ("cj", {}),
-    ("cj", {"on_limit": "scale"}),
+    ("cj", {}),  # on_limit="scale", the discrete-time form
+    ("cj", {"on_limit": "report"}),
     ("cj", {"on_limit": "clip"}),
+    ("cj", {"discrete": False}),
     ("cj-paper", {}),
     ("qp", {}),
+    ("qp", {"discrete": False}),
 )
+#: the solvers that keep their bounds (the literal laws do not)
+KEEPS_BOUNDS = {0, 2, 3, 5, 6}
 SANE_STATUSES = set(Status)
 
 
@@ -114,6 +123,11 @@ def _feasible(A: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray
     return result.status == 0
 
 
+def _inside(qdot: np.ndarray, q: np.ndarray, dt: float) -> bool:
+    lower, upper = step_bounds(ROBOT, q, dt)
+    return bool(np.all(qdot <= upper + _tol(upper)) and np.all(qdot >= lower - _tol(lower)))
+
+
 @CI
 @given(p=problems(), which=st.sampled_from(range(len(SOLVERS))))
 def test_every_solver_returns_finite_speeds_and_a_clear_status(p, which):
@@ -122,24 +136,42 @@ def test_every_solver_returns_finite_speeds_and_a_clear_status(p, which):
     solver = cjik.make_solver(name, ROBOT, c, drift_gain=p["gain"], **options)
     sol = solver.solve(p["q"], p["twist"], p["dt"])
     assert sol.qdot.shape == (ROBOT.nv,) and np.all(np.isfinite(sol.qdot))
-    assert sol.status in SANE_STATUSES
+    assert sol.status in SANE_STATUSES and sol.status is sol.conditions[0]
     assert np.isfinite(sol.constraint_residual)
     if sol.status is not Status.OK:
         assert sol.message, f"{name} {options}: status {sol.status} without a message"
-    lower, upper = step_bounds(ROBOT, p["q"], p["dt"])
-    inside = np.all(sol.qdot <= upper + _tol(upper)) and np.all(sol.qdot >= lower - _tol(lower))
-    # the reported residual is the true one, and OK means everything was kept
+    if which in KEEPS_BOUNDS:
+        assert _inside(sol.qdot, p["q"], p["dt"]), sol.message
+    # the reported residuals are the true ones, computed here with Pinocchio
     A = c.jacobian(p["q"])
-    assert np.max(np.abs(A @ sol.qdot - sol.constraint_target), initial=0.0) == pytest.approx(
+    target = -p["gain"] * c.error(p["q"])
+    assert np.allclose(sol.constraint_target, target, rtol=1e-12, atol=1e-15)
+    assert np.max(np.abs(A @ sol.qdot - target), initial=0.0) == pytest.approx(
         sol.constraint_residual, abs=1e-12
     )
+    discrete = solver.discrete and p["gain"] > 0.0
+    if discrete and not np.isnan(sol.discrete_residual):
+        goal = (1.0 - min(p["gain"] * p["dt"], 1.0)) * c.error(p["q"])
+        after = c.error(p["q"] + sol.qdot * p["dt"])
+        assert np.max(np.abs(after - goal)) == pytest.approx(sol.discrete_residual, abs=1e-12)
+    # OK and LIMITED mean the promise was kept (and OK: inside the bounds, twist tracked)
     tol = solver.constraint_tol * max(1.0, float(np.linalg.norm(p["twist"])))
     if sol.status in (Status.OK, Status.LIMITED):
-        assert sol.constraint_residual <= tol
+        if discrete:
+            assert sol.discrete_residual <= solver.discrete_tol
+        else:
+            assert sol.constraint_residual <= tol
     if sol.status is Status.OK:
-        assert inside
+        assert _inside(sol.qdot, p["q"], p["dt"])
+        assert np.linalg.norm(sol.twist_error) <= 1e-6 * max(1.0, np.linalg.norm(p["twist"]))
     if sol.status in (Status.INFEASIBLE, Status.FAILED):
         assert not np.any(sol.qdot)  # the safe output
+
+
+def _best_residual(A: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
+    """min |A x − b|∞ over lower <= x <= upper, bounded least squares (SciPy, independent)."""
+    result = lsq_linear(A, b, bounds=(lower, upper + 1e-300), tol=1e-13, lsmr_tol="auto")
+    return float(np.max(np.abs(A @ result.x - b)))
 
 
 @CI
@@ -149,36 +181,110 @@ def test_qp_meets_its_bounds_and_the_constraint_whenever_it_can(p):
     solver = cjik.make_solver("qp", ROBOT, c, drift_gain=p["gain"], discrete=False)
     sol = solver.solve(p["q"], p["twist"], p["dt"])
     lower, upper = step_bounds(ROBOT, p["q"], p["dt"])
-    assert np.all(sol.qdot <= upper + _tol(upper)) and np.all(sol.qdot >= lower - _tol(lower))
+    assert _inside(sol.qdot, p["q"], p["dt"])
 
     A = c.jacobian(p["q"])
     b = -p["gain"] * c.error(p["q"])
     s = np.linalg.svd(A, compute_uv=False)
-    regular = s[-1] > 1e-6 * max(1.0, s[0])
+    assume(s[-1] > 1e-6 * max(1.0, s[0]))  # (A singular: SINGULAR with a zero output)
     tol = solver.constraint_tol * max(1.0, float(np.linalg.norm(p["twist"])))
     margin = 1e-7
-    if regular and _feasible(A, b, lower, upper, margin):  # feasible with room to spare
+    if _feasible(A, b, lower, upper, margin):  # feasible with room to spare
         assert sol.status in (Status.OK, Status.LIMITED, Status.SINGULAR), sol.message
         assert sol.constraint_residual <= tol
     elif not _feasible(A, b, lower, upper, -margin):  # infeasible even with the bounds widened
-        assert sol.status in (Status.INFEASIBLE, Status.SINGULAR), sol.message
-        assert not np.any(sol.qdot)
+        assert sol.status is Status.CORRECTION_LIMITED, sol.message
+        # the smallest residual the bounds allow, as an independent solver finds it
+        best = _best_residual(A, b, lower, upper)
+        assert sol.constraint_residual <= best * (1.0 + 1e-3) + 1e-9, (sol.message, best)
     else:
         assume(False)  # on the edge: either answer is right
 
 
 @CI
 @given(p=problems())
-def test_cj_scaling_keeps_the_constraint(p):
-    """on_limit="scale" shrinks only the part with A θ̇ = 0, so LIMITED keeps the constraint."""
+def test_cj_scaling_keeps_the_constraint_and_the_bounds(p):
+    """on_limit="scale" shrinks only the part with A θ̇ = 0 (LIMITED: the constraint kept),
+    or all of θ̇ when the drift correction alone leaves a bound (CORRECTION_LIMITED:
+    A θ̇ = s b with s in [0, 1)); either way inside the bounds."""
     c = _constraint(p)
-    scaled = cjik.make_solver(
-        "cj", ROBOT, c, drift_gain=p["gain"], on_limit="scale", discrete=False
-    )
+    scaled = cjik.make_solver("cj", ROBOT, c, drift_gain=p["gain"], discrete=False)
     sol = scaled.solve(p["q"], p["twist"], p["dt"])
-    assume(sol.status is Status.LIMITED)
+    assume(sol.status in (Status.LIMITED, Status.CORRECTION_LIMITED))
+    assert _inside(sol.qdot, p["q"], p["dt"])
     tol = scaled.constraint_tol * max(1.0, float(np.linalg.norm(p["twist"])))
-    assert sol.constraint_residual <= tol
+    if sol.status is Status.LIMITED:
+        assert sol.constraint_residual <= tol
+    else:
+        b, achieved = sol.constraint_target, sol.constraint_velocity
+        s = float(achieved @ b / (b @ b)) if b @ b > 1e-200 else 0.0
+        assert 0.0 <= s < 1.0 and np.allclose(achieved, s * b, atol=tol)
+
+
+# -- saturated teleoperation steps ------------------------------------------------------------
+@st.composite
+def saturated(draw: st.DrawFn) -> dict:
+    """A step near the start posture: the opening 0-2 mm off the link axis, an operator's
+    command up to 0.3 m/s and 1 rad/s (bounds active on about half of them), 25 ms."""
+    # ±0.3 rad on the arm's joints, ±3 cm on the flipper height (range ends included)
+    spread = np.where(np.arange(ROBOT.nv) == ROBOT.flipper_index, 0.03, 0.3)
+    q = ROBOT.q_home + spread * np.array(
+        draw(st.lists(st.floats(-1.0, 1.0), min_size=ROBOT.nv, max_size=ROBOT.nv))
+    )
+    lo, hi = ROBOT.position_limits
+    q = np.clip(q, lo, hi)
+    direction = np.array(draw(st.lists(st.floats(-1, 1), min_size=2, max_size=2)))
+    offset = draw(st.floats(0.0, 2e-3)) * direction / max(np.linalg.norm(direction), 1e-9)
+    v = np.array(draw(st.lists(st.floats(-1, 1), min_size=3, max_size=3)))
+    w = np.array(draw(st.lists(st.floats(-1, 1), min_size=3, max_size=3)))
+    speed, rate = draw(st.floats(0.0, 0.3)), draw(st.floats(0.0, 1.0))
+    twist = np.concatenate(
+        [speed * v / max(np.linalg.norm(v), 1e-9), rate * w / max(np.linalg.norm(w), 1e-9)]
+    )
+    return {"q": q, "twist": twist, "offset": offset}
+
+
+def _saturated_step(p: dict, name: str) -> None:
+    dt, q = 0.025, p["q"]
+    c = cjik.InsertionConstraint(ROBOT)
+    oMr = c.pose(q)
+    c.engage(q, opening=oMr.translation - oMr.rotation @ np.array([*p["offset"], 0.0]))
+    solver = cjik.make_solver(name, ROBOT, c)
+    sol = solver.solve(q, p["twist"], dt)
+    # bounds: speed, range (q + θ̇T inside) and the flipper's 45 °/s over the step
+    lower, upper = ROBOT.position_limits
+    assert np.all(np.abs(sol.qdot) <= ROBOT.velocity_limits * (1 + 1e-12) + 1e-15)
+    after = q + sol.qdot * dt
+    assert np.all(after >= lower - 1e-12) and np.all(after <= upper + 1e-12)
+    f, flipper = ROBOT.flipper_index, ROBOT.flipper
+    alpha, alpha_next = (np.arccos(np.clip(h / flipper.length, -1, 1)) for h in (q[f], after[f]))
+    assert abs(alpha_next - alpha) <= flipper.speed_limit * dt * (1 + 1e-9) + 1e-9
+    # the opening error at q + θ̇T, measured here: never above |c(q)| (or the form's
+    # steady-state accuracy discrete_tol / min(kT, 1) = 0.2 µm, if larger)
+    before, error_after = c.error(q), c.error(after)
+    ceiling = max(np.linalg.norm(before), solver.discrete_tol / min(solver.drift_gain * dt, 1))
+    assert np.linalg.norm(error_after) <= ceiling * (1 + 1e-9) + 1e-12, sol.message
+    assert np.linalg.norm(error_after) == pytest.approx(sol.predicted_error, abs=1e-12)
+    # OK / LIMITED only where the promised decay was reached
+    goal = (1.0 - min(solver.drift_gain * dt, 1.0)) * before
+    reached = np.max(np.abs(error_after - goal)) <= solver.discrete_tol
+    if sol.status in (Status.OK, Status.LIMITED):
+        assert reached, sol.message
+    else:
+        assert sol.status in (Status.CORRECTION_LIMITED, Status.SINGULAR), sol.message
+
+
+@settings(CI, max_examples=150)
+@given(p=saturated(), name=st.sampled_from(["cj", "qp"]))
+def test_saturated_steps_keep_every_bound_and_never_grow_the_opening_error(p, name):
+    _saturated_step(p, name)
+
+
+@settings(CI, max_examples=600)
+@given(p=saturated(), name=st.sampled_from(["cj", "qp"]))
+def test_saturated_steps_more_examples(p, name):
+    """The same property with four times the examples (another fixed seed: the test name)."""
+    _saturated_step(p, name)
 
 
 @CI
@@ -207,13 +313,7 @@ def test_fast_paths_give_the_readable_paths_numbers(p, axes, which, discrete):
     assert a.discrete_residual == pytest.approx(b.discrete_residual, abs=1e-10, nan_ok=True)
 
 
-# -- known solver issues, pinned (found by the properties above; cjik/solvers is not ours) -----
-#: joint_2 at its lower range end, an opening 7.8 mm off a point on half_arm_1_link
-PINNED_SCALE = {
-    "q": np.array([0.0, -np.pi, -2.2497, -np.pi, -2.5796, -np.pi, -2.0996, -np.pi]),
-    "twist": np.zeros(6), "dt": 0.0625, "body": "half_arm_1_link", "point": [0.125, 0.0, 0.0],
-    "axes": ("x", "y", "z"), "offset": np.array([0.0, 0.0078125, 0.0]), "gain": 1.0,
-}  # fmt: skip
+# -- pinned cases (found by the properties above) ----------------------------------------
 #: flipper at α = 0 (a zero-width height-speed bound) and a point on joint_2's axis
 PINNED_QP = {
     "q": np.array([0.3, -np.pi, -2.2497, -np.pi, -2.5796, -np.pi, -2.0996, -np.pi]),
@@ -243,24 +343,19 @@ def test_qp_does_not_call_a_feasible_problem_infeasible():
     assert sol.status in (Status.OK, Status.LIMITED, Status.SINGULAR), sol.message
 
 
-def test_cj_scale_limited_meets_the_bounds():
-    c = _constraint(PINNED_SCALE)
-    solver = cjik.make_solver("cj", ROBOT, c, drift_gain=1.0, on_limit="scale", discrete=False)
-    sol = solver.solve(PINNED_SCALE["q"], PINNED_SCALE["twist"], PINNED_SCALE["dt"])
-    lower, upper = step_bounds(ROBOT, PINNED_SCALE["q"], PINNED_SCALE["dt"])
-    inside = np.all(sol.qdot <= upper + _tol(upper)) and np.all(sol.qdot >= lower - _tol(lower))
-    assert sol.status is not Status.LIMITED or inside
-
-
-def test_qp_calls_an_infeasible_problem_infeasible():
+def test_qp_reaches_the_best_residual_of_an_infeasible_problem():
+    """A point on joint_2's axis, the opening 7.8 mm off it: no θ̇ inside the bounds meets
+    A θ̇ = b; the QP meets the smallest residual the bounds allow and says so."""
     c = _constraint(PINNED_QP)
     A, b = c.jacobian(PINNED_QP["q"]), -1.0 * c.error(PINNED_QP["q"])
     lower, upper = step_bounds(ROBOT, PINNED_QP["q"], PINNED_QP["dt"])
     assert not _feasible(A, b, lower, upper, -1e-7)  # the LP agrees: no θ̇ can do it
     solver = cjik.make_solver("qp", ROBOT, c, drift_gain=1.0, discrete=False)
     sol = solver.solve(PINNED_QP["q"], PINNED_QP["twist"], PINNED_QP["dt"])
-    assert not np.any(sol.qdot)  # safe already ...
-    assert sol.status is Status.INFEASIBLE, sol.message  # ... but not clear
+    assert sol.status is Status.CORRECTION_LIMITED, sol.message
+    assert sol.constraint_residual <= _best_residual(A, b, lower, upper) * (1 + 1e-3) + 1e-9
+    assert sol.constraint_residual <= np.max(np.abs(b)) * (1 + 1e-12)  # never worse than rest
+    assert _inside(sol.qdot, PINNED_QP["q"], PINNED_QP["dt"])
 
 
 # -- corrupted task files ----------------------------------------------------------------------

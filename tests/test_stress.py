@@ -39,7 +39,7 @@ def test_shipped_grid():
     assert combined.sim == {"noise": 1e-4, "delay": 1} and combined.faults.drop == 0.05
     stall = next(c for c in cases if c.name == "joint_3 stalls at 5 s").faults.stall
     assert stall is not None and stall.joint == "joint_3" and stall.time == 5.0
-    assert solvers == ("cj", "cj:on_limit=scale", "qp")
+    assert solvers == ("cj", "cj-paper", "qp")
 
 
 def test_grid_product_and_sampling(tmp_path):

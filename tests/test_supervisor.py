@@ -174,7 +174,7 @@ def test_the_stop_ramps_the_last_command_and_keeps_its_direction(paper):
         lo, hi = step_bounds(loop.robot, log.q_measured[ks - 1 + j], loop.period)
         assert np.all(cmd <= hi + 1e-12) and np.all(cmd >= lo - 1e-12)
     assert np.allclose(scales, [max(0.0, 1 - j / 8) for j in range(1, 12)])
-    assert log.constraint_residual[ks - 1] < 1e-9  # θ̇_ref met A θ̇_ref = b (the solver's claim)
+    assert log.discrete_residual[ks - 1] <= 5e-8  # θ̇_ref kept the solver's promise
     A = loop.constraint.jacobian(log.q_measured[ks - 1])
     b = A @ ref
     for j, s in enumerate(scales, start=1):

@@ -304,6 +304,9 @@ def summarise(s: Series, log: RunLog, start: float = 0.0) -> dict[str, object]:
         "solver": {
             "statuses": {str(k): int(v) for k, v in zip(statuses, counts, strict=True)},
             "max_constraint_residual": _max(np.asarray(log.constraint_residual)[m]),
+            "max_discrete_residual": _max(np.asarray(log.discrete_residual)[m])
+            if len(log.discrete_residual)
+            else float("nan"),
         },
         "solve_time_ms": {
             "mean": float(np.mean(s.solve_time_ms[m])),

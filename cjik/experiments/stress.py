@@ -21,7 +21,7 @@ a bad entry is a one-line :class:`cjik.TaskFileError`::
 
 Each case replaces the task's own faults (the task's mode, limits and seed stay). A
 solver is a registered name with optional options, ``NAME[:key=value,...]`` (e.g.
-``cj:on_limit=scale``: the analytic law scaling its homogeneous part to the limits).
+``cj:on_limit=report``: the analytic law leaving its bounds).
 Every run has the supervisor (:mod:`cjik.safety.supervisor`, the task's ``[supervisor]``
 thresholds or the defaults) unless ``supervisor=False``.
 

@@ -24,7 +24,9 @@ class RunLog:
         p_des (N, 3), R_des (N, 3, 3), twist_des (N, 6): the desired pose and twist
         (NaN where no solve ran); twist_cmd (N, 6): the pose law's ū; solve_time (N,)
         [s]; status (N,) str (a :class:`cjik.Status` value, "skipped" where no solve ran);
-        constraint_residual (N,): the solver's |A θ̇ − target|; contact_steps (N,):
+        constraint_residual (N,): the solver's velocity-level |A θ̇ + k c| [m/s];
+        discrete_residual (N,): its predicted |c(q + θ̇T) − g| [m] (NaN where the
+        discrete-time form is off or no solve ran); contact_steps (N,):
         physics steps with a robot–structure contact in the period after sample k;
         qdot_solver (N, nv): the solver's own output (qdot_cmd is what the controller
         sent: the same, unless the supervisor replaced it; NaN where no solve ran);
@@ -75,6 +77,7 @@ class RunLog:
     timestep: float
     qdot_solver: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     believed_axis_distance: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    discrete_residual: np.ndarray = field(default_factory=lambda: np.zeros(0))
     supervisor: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
     events: tuple[str, ...] = ()
     stop_rule: str = ""

@@ -185,6 +185,7 @@ class ClosedLoop:
             p_des=np.full((n, 3), np.nan), R_des=np.full((n, 3, 3), np.nan),
             twist_des=np.full((n, 6), np.nan), twist_cmd=np.full((n, 6), np.nan),
             solve_time=np.zeros(n), constraint_residual=np.full(n, np.nan),
+            discrete_residual=np.full(n, np.nan),
             contact_steps=np.zeros(n, dtype=int), believed_axis_distance=np.full(n, np.nan),
         )  # fmt: skip
         status = np.empty(n, dtype=object)
@@ -214,6 +215,7 @@ class ClosedLoop:
                         p_des=target.translation, R_des=target.rotation, twist_des=twist_des,
                         twist_cmd=u, solve_time=sol.solve_time, qdot_solver=sol.qdot,
                         constraint_residual=sol.constraint_residual,
+                        discrete_residual=sol.discrete_residual,
                     )  # fmt: skip
                     for name, value in values.items():
                         log[name][k] = value

@@ -47,7 +47,7 @@ from cjik.exceptions import InvalidInputError
 from cjik.limits import largest_feasible_scale
 from cjik.linalg import damped_least_squares
 from cjik.model.robot import Robot
-from cjik.solvers.base import Attempt, Solver, Status, Step
+from cjik.solvers.base import BOUND_TOL, Attempt, Solver, Status, Step
 from cjik.solvers.fast import FastCJ, eligible
 from cjik.validation import as_positive
 
@@ -182,7 +182,9 @@ class ConstrainedJacobianSolver(Solver):
         if np.all(qdot <= step.upper) and np.all(qdot >= step.lower):
             return attempt
         if self.on_limit == "scale":
-            if np.any(base > step.upper) or np.any(base < step.lower):
+            # (the drift part a round-off beyond a bound that is zero, at a range end: inside)
+            slack = BOUND_TOL * np.maximum(1.0, np.maximum(np.abs(step.lower), np.abs(step.upper)))
+            if np.any(base > step.upper + slack) or np.any(base < step.lower - slack):
                 # the drift correction alone leaves a bound: scale all of θ̇
                 # (A θ̇ = s b then: the drift is corrected more slowly)
                 s = largest_feasible_scale(np.zeros_like(qdot), qdot, step.lower, step.upper)
@@ -192,6 +194,7 @@ class ConstrainedJacobianSolver(Solver):
                     f"speeds scaled by {s:.4g} (drift correction included) to meet the bounds",
                 )
             else:
+                base = np.clip(base, step.lower, step.upper)
                 s = largest_feasible_scale(base, homogeneous, step.lower, step.upper)
                 attempt.qdot = base + s * homogeneous
                 attempt.note(Status.LIMITED, f"speeds scaled by {s:.4g} to meet the bounds")

@@ -394,11 +394,17 @@ def _sigma_min_A(la: SimpleNamespace, A: np.ndarray) -> float:
     return math.sqrt(max(float(la.eigvals(A @ A.T)[0]), 0.0))
 
 
+def _margin(solver) -> float:  # type: ignore[no-untyped-def]
+    """How far inside its bounds a clean θ̇ must be: more than the status rule's "on a bound"
+    tolerance (:func:`cjik.limits.active_bounds`, 1e-9 · max(1, |bound|))."""
+    return 2e-9 * max(1.0, *solver.robot.velocity_limits)
+
+
 class FastCJ:
     """Fast path of the null-space constrained-Jacobian solver (square case)."""
 
     def __init__(self, solver) -> None:  # type: ignore[no-untyped-def]
-        self.kernel = Kernel(solver, lambda X: X[:, 0])
+        self.kernel = Kernel(solver, lambda X: X[:, 0], margin=_margin(solver))
 
     def solve(self, q: object, twist: object, dt: object) -> Solution | None:
         return self.kernel.solve(q, twist, dt)
@@ -411,11 +417,10 @@ class FastQP:
 
     def __init__(self, solver) -> None:  # type: ignore[no-untyped-def]
         self.solver = solver
-        vmax = max(1.0, *solver.robot.velocity_limits)
         self.kernel = Kernel(
             solver,
             self._closed_form,
-            margin=2e-9 * vmax,  # > active_bounds' 1e-9 max(1, |bound|)
+            margin=_margin(solver),
             tracking_tol=TRACKING_TOL,  # else the readable status rule says SINGULAR
         )
         self.W = np.diag(solver.weights)
