@@ -70,6 +70,7 @@ _LAZY: dict[str, str] = {
     # experiments ([sim] extra)
     "Task": "cjik.experiments.taskfile",
     "load_task": "cjik.experiments.taskfile",
+    "build_loop": "cjik.experiments.build",
 }
 
 __all__ = [
@@ -108,6 +109,7 @@ __all__ = [
     "UnknownNameError",
     "available_backends",
     "available_solvers",
+    "build_loop",
     "build_scene",
     "load_robot",
     "load_task",
@@ -135,6 +137,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see
     from cjik.constraints.insertion import InsertionConstraint, selection_matrix
     from cjik.constraints.opening import OpeningConstraint
     from cjik.control.pose import PoseLaw, quaternion_error
+    from cjik.experiments.build import build_loop
     from cjik.experiments.taskfile import Task, load_task
     from cjik.model.flippers import Flipper
     from cjik.model.robot import Robot, load_robot

@@ -113,11 +113,50 @@ def test_error_is_lateral_offset_from_link_axis(robot):
     assert c.axis_distance(q) == pytest.approx(np.hypot(0.002, 0.001))
 
 
-def test_velocity_is_A_qdot(robot, rng):
-    c = cjik.InsertionConstraint(robot)
-    q = robot.q_home
-    qdot = rng.normal(size=robot.nv)
-    assert np.allclose(c.velocity(q, qdot), c.jacobian(q) @ qdot)
+def _body_twist_fd(c, q, qdot, eps=1e-6):
+    """F_r's body-frame twist V_0r^B = [v; ω] for θ̇ from central differences of its pose:
+    log6(oMr(q − εθ̇)⁻¹ oMr(q + εθ̇)) / 2ε (error O(ε²) plus rounding ~1e-16/ε)."""
+    return pin.log6(c.pose(q - eps * qdot).inverse() * c.pose(q + eps * qdot)).vector / (2 * eps)
+
+
+@pytest.mark.parametrize(
+    "kind",
+    ["xy", "x+rz", "all-rotated"],
+)
+def test_velocity_matches_finite_differences_of_the_pose(robot, rng, kind):
+    """H V_0r^B (``velocity``, i.e. A θ̇ = H Ad_{g_ra} J_0a^B θ̇) against F_r's pose moved
+    along q ± εθ̇: the paper's hole, a rotation row, and all six rows of an F_r rotated
+    and off the link axis (which tells Ad_{g_ra} from Ad_{g_ar}, [v; ω] from [ω; v]).
+
+    Measured (these 20 configurations, θ̇ ~ N(0, 1), ε = 1e-6): worst |error| / max(1, |V|)
+    1.3e-10 ("xy"), 6.2e-10 ("x", "rz"), 8.6e-10 (all rows); the bar is 1e-8. Mutants
+    (Ad_{g_ar} for Ad_{g_ra}, [ω; v] order, the world-aligned Jacobian) miss by ≥ 3e-3.
+    """
+    if kind == "xy":
+        c = cjik.InsertionConstraint(robot)
+    elif kind == "x+rz":
+        c = cjik.InsertionConstraint(robot, axes=("x", "rz"))
+    else:
+        c = cjik.InsertionConstraint(
+            robot,
+            point=(0.01, -0.02, -0.03),
+            axes=("x", "y", "z", "rx", "ry", "rz"),
+            rotation=pin.exp3(np.array([0.3, -0.5, 0.7])),
+        )
+    eps = 1e-6
+    for q in random_configurations(robot, rng, 20):
+        qdot = rng.normal(size=robot.nv)
+        V = _body_twist_fd(c, q, qdot, eps)
+        got = c.velocity(q, qdot)
+        assert got.shape == (c.r,)
+        tol = 1e-8 * max(1.0, np.max(np.abs(V)))
+        assert np.max(np.abs(got - c.H @ V)) <= tol
+        if kind == "xy":
+            # the same lateral speed from F_r's translation alone, in F_r's axes at q
+            oMr = c.pose(q)
+            dp = c.pose(q + eps * qdot).translation - c.pose(q - eps * qdot).translation
+            v = oMr.rotation.T @ dp / (2 * eps)
+            assert np.max(np.abs(got - v[:2])) <= tol
 
 
 def test_null_space_helper():

@@ -11,6 +11,7 @@ import pytest
 
 import cjik
 from cjik.experiments import metrics
+from cjik.experiments.build import build_loop
 from cjik.experiments.taskfile import load_task
 from cjik.sim.disturbances import TrackingLag
 from cjik.sim.faults import (
@@ -36,7 +37,7 @@ def paper():
 
 def _run(task, duration=1.0, faults=None, solver="qp", **sim):
     options = dataclasses.replace(task.sim, mode="kinematic", **sim)
-    loop = task.build(solver, duration=duration, sim=options, faults=faults or Faults())
+    loop = build_loop(task, solver, duration=duration, sim=options, faults=faults or Faults())
     return loop, loop.run()
 
 
@@ -239,7 +240,7 @@ def test_task_file_fault_settings(tmp_path):
     s = task.supervisor
     assert (s.stop_distance, s.warn_distance, s.stop_time) == (0.001, 0.0005, 0.2)
     assert s.stop_on == ("infeasible", "singular")
-    loop = task.build(duration=0.5, mode="kinematic")
+    loop = build_loop(task, duration=0.5, mode="kinematic")
     assert loop.supervisor is not None and loop.period == pytest.approx(0.05)
     assert "drop 5 %" in loop.faults and "noise σ 0.1 mrad" in loop.faults
 
@@ -285,12 +286,12 @@ def test_malformed_fault_settings(tmp_path, text, key, problem):
 def test_fault_settings_checked_at_build(tmp_path, text, problem):
     task = load_task(_write(tmp_path, text))
     with pytest.raises(cjik.TaskFileError) as info:
-        task.build(duration=0.1, mode="kinematic")
+        build_loop(task, duration=0.1, mode="kinematic")
     assert "\n" not in str(info.value) and problem in str(info.value)
 
 
 def test_supervisor_can_be_disabled(tmp_path):
     task = load_task(_write(tmp_path, "[supervisor]\nenabled = false\n"))
     assert task.supervisor is None
-    assert task.build(duration=0.1, mode="kinematic").supervisor is None
-    assert task.build(duration=0.1, mode="kinematic", supervisor=True).supervisor is not None
+    assert build_loop(task, duration=0.1, mode="kinematic").supervisor is None
+    assert build_loop(task, duration=0.1, mode="kinematic", supervisor=True).supervisor is not None

@@ -12,6 +12,8 @@ import pytest
 
 import cjik
 from cjik.experiments import metrics
+from cjik.experiments.build import build_loop
+from cjik.experiments.taskfile import load_task
 from cjik.sim.log import RunLog
 from cjik.sim.scene import build_scene
 
@@ -208,19 +210,43 @@ def test_contacts_counted_when_the_wrist_hits_the_plate(robot, scene):
     assert not metrics.compute(log)[0]["checks"]["contacts"]["ok"]
 
 
-def test_metrics_use_mujoco_not_pinocchio(robot, scene):
-    """The position error comes from the compiled scene's site, which matches Pinocchio to 1e-9."""
-    model = scene.model
-    data = mujoco.MjData(model)
-    rng = np.random.default_rng(3)
-    sid = model.site(robot.ee_site).id
-    for _ in range(20):
-        q = robot.random_configuration(rng, margin=0.05)
-        data.qpos[scene.qpos_index] = q
-        mujoco.mj_kinematics(model, data)
-        X = robot.ee_pose(q)
-        assert np.allclose(data.site_xpos[sid], X.translation, atol=1e-9)
-        assert np.allclose(data.site_xmat[sid].reshape(3, 3), X.rotation, atol=1e-9)
+def test_metrics_use_mujoco_not_pinocchio(robot):
+    """The metrics recompile ``log.scene`` and read MuJoCo's site: moving the end-effector
+    site 1 mm along its own x in that MJCF text (Pinocchio's model unchanged) moves the
+    reported position error by exactly −1 mm · x̂_site, while Pinocchio's error of the
+    same logged states stays where it was. Measured: the unedited metrics match Pinocchio
+    to 2.8e-12 mm, the edited ones the shifted Pinocchio error to 2.7e-12 mm; bar 1e-6 mm.
+    """
+    loop = build_loop(load_task("paper_sine_x"), "cj", mode="kinematic", duration=0.5)
+    log = loop.run()
+    assert log.mode == "kinematic" and len(log.t) == 21
+
+    def pinocchio_error_mm() -> np.ndarray:
+        return 1e3 * np.array(
+            [p_d - robot.ee_pose(q).translation for p_d, q in zip(log.p_des, log.q, strict=True)]
+        )
+
+    before = pinocchio_error_mm()
+    m0, s0 = metrics.compute(log)
+    assert np.max(np.abs(s0.position_error_mm - before)) <= 1e-6  # they agree unedited
+    assert m0["whole_run"]["position_error_mm"]["max_norm"] < 0.1  # a small tracking error
+
+    spec = mujoco.MjSpec.from_string(log.scene)
+    site = spec.site(log.ee_site)
+    R_site = np.zeros(9)
+    mujoco.mju_quat2Mat(R_site, site.quat)
+    site.pos = site.pos + R_site.reshape(3, 3) @ np.array([1e-3, 0.0, 0.0])  # 1 mm along its x
+    moved = dataclasses.replace(log, scene=spec.to_xml())
+    assert moved.scene != log.scene
+    m1, s1 = metrics.compute(moved)  # no model given: compiled from moved.scene
+
+    x_site = np.array([robot.ee_pose(q).rotation[:, 0] for q in log.q])  # Pinocchio's x̂_site
+    assert np.max(np.abs(s1.position_error_mm - (before - 1.0 * x_site))) <= 1e-6
+    assert np.allclose(np.linalg.norm(s1.position_error_mm - s0.position_error_mm, axis=1), 1.0)
+    assert m1["whole_run"]["position_error_mm"]["max_norm"] > 0.9  # the summary sees it too
+    assert np.array_equal(pinocchio_error_mm(), before)  # Pinocchio's own error: as before
+    # the site moved, not turned: the orientation error is unchanged
+    assert np.allclose(s1.orientation_angle_deg, s0.orientation_angle_deg, atol=1e-12)
 
 
 def _flipper_run(robot, scene, deg_s: float, n: int = 41) -> RunLog:

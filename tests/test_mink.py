@@ -67,6 +67,11 @@ def sample(robot, rng, i):
 
 @pytest.mark.parametrize("solver", list(EXACT))
 def test_mink_gives_cjik_qp_speeds(solver, robot, mj_model, rng):
+    """mink solves the velocity-level problem (A θ̇ = −k c, no discrete-time correction):
+    cjik's QP with ``discrete=False`` is the same problem. Measured over these 120 samples:
+    worst gap 1.2e-11 relative to max(1, |θ̇|) with daqp and with quadprog (median ~1e-14);
+    the bar is 1e-10.
+    """
     c = cjik.InsertionConstraint(robot)
     weights = np.array([1.0, 2.0, 0.5, 0.1, 0.3, 1.5])  # mink cost = √w
     plain = cjik.make_solver("qp", robot, c, drift_gain=K, damping=LAMBDA, discrete=False)
@@ -74,6 +79,7 @@ def test_mink_gives_cjik_qp_speeds(solver, robot, mj_model, rng):
         "qp", robot, c, drift_gain=K, damping=LAMBDA, discrete=False, weights=weights
     )
     limited = flipper_limited = 0
+    worst = 0.0  # max |v − θ̇| / max(1, |θ̇|) over the samples
     for i in range(120):
         q, twist, offset = sample(robot, rng, i)
         engage_displaced(c, q, offset)
@@ -81,12 +87,15 @@ def test_mink_gives_cjik_qp_speeds(solver, robot, mj_model, rng):
         sol = (plain if w is None else weighted).solve(q, twist, DT)
         assert sol.status in (Status.OK, Status.LIMITED, Status.SINGULAR), sol.message
         v = mink_qdot(mj_model, robot, c, q, twist, solver, weights=w, **EXACT[solver])
-        assert np.max(np.abs(v - sol.qdot)) <= 1e-6 * max(1.0, np.max(np.abs(sol.qdot)))
+        gap = np.max(np.abs(v - sol.qdot)) / max(1.0, np.max(np.abs(sol.qdot)))
+        worst = max(worst, gap)
+        assert gap <= 1e-10, (i, gap)
         lower, upper = step_bounds(robot, q, DT)
         assert np.all(v <= upper + 1e-12) and np.all(v >= lower - 1e-12)  # mink: no clipping
         assert np.all(sol.qdot <= upper) and np.all(sol.qdot >= lower)
         limited += sol.status is Status.LIMITED
         flipper_limited += "flipper_height" in sol.active_bounds
+    print(f"mink [{solver}] vs cjik qp (discrete=False): worst relative gap {worst:.2e}")
     assert limited > 40 and flipper_limited > 5
 
 

@@ -29,6 +29,7 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog, lsq_linear
 
 import cjik
+from cjik.experiments.build import build_loop
 from cjik.experiments.taskfile import load_task
 from cjik.limits import step_bounds
 from cjik.solvers import Status
@@ -424,7 +425,7 @@ def test_corrupted_task_files_give_one_line_cjik_errors(text):
     path.write_bytes(text)
     try:
         task = load_task(path)
-        loop = task.build(mode="kinematic", duration=0.05)  # a few steps, not a full run
+        loop = build_loop(task, mode="kinematic", duration=0.05)  # a few steps, not a full run
         loop.run()
     except cjik.TaskFileError as exc:
         message = str(exc)

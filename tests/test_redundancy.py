@@ -9,6 +9,7 @@ import pytest
 import cjik
 from cjik.analysis.jacobians import task_space
 from cjik.control.objectives import JointLimitAvoidance, Manipulability, PreferredPosture
+from cjik.experiments.build import build_loop
 from cjik.solvers import Status
 
 #: a start posture from which the 8-DOF law uses up most of the flipper's range on the
@@ -155,7 +156,7 @@ def test_10dof_task_file_keeps_joints_from_their_limits():
 
     task = load_task("paper_sine_x_10dof")
     assert task.secondary == (("joint_limits", 1.0),)
-    loop = task.build("cj", mode="kinematic")
+    loop = build_loop(task, "cj", mode="kinematic")
     assert loop.solver.secondary and loop.robot.nv == 10
     log = loop.run()
     lo, hi = loop.robot.position_limits

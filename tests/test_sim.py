@@ -12,6 +12,7 @@ import cjik
 from cjik.control.trajectories import Hold, Sine
 from cjik.exceptions import InvalidInputError
 from cjik.experiments import metrics
+from cjik.experiments.build import build_loop
 from cjik.experiments.taskfile import load_task
 from cjik.limits import step_bounds
 from cjik.sim.disturbances import Disturbance, Saturation
@@ -287,20 +288,52 @@ def test_log_round_trip(robot, scene, tmp_path):
 
 
 # -- acceptance: the paper's experiment ---------------------------------------------------------
+#: What ``paper_sine_x`` measures (cj and qp alike, to 4 digits): after 2 s, position error
+#: 0.02962 mm, orientation 0.003658° (ZYZ) and 0.005183° (angle), lateral speed at F_r
+#: 0.8475 mm/s and of the link's point in the opening 0.01269 mm/s; over the whole run,
+#: axis distance 0.02443 mm, flipper 1.949 °/s, clearance 6.48 mm. The bars are about
+#: twice these (half the clearance); the paper's own figures are far looser. (For scale:
+#: "cj-paper", the literal eq. 12, reaches 0.085 mm axis distance and 0.032 mm/s in the
+#: opening, inside the paper's and our 0.1 mm bar but outside these.)
+MEASURED_BARS = {
+    "position_error_mm": 0.06,
+    "orientation_zyz_deg": 0.0075,
+    "orientation_angle_deg": 0.0105,
+    "lateral_speed_mm_s": 1.7,
+    "lateral_speed_at_opening_mm_s": 0.025,
+    "axis_distance_mm": 0.05,
+    "flipper_deg_s": 4.0,
+    "min_clearance_mm": 3.2,
+}
+
+
 @pytest.mark.parametrize("solver", ACCEPTANCE_SOLVERS)
 def test_paper_sine_x(solver):
     """§4 with MuJoCo physics at 40 Hz, one full 40 s period, per solver.
 
-    The paper's figures after convergence (t ≥ 2 s): position error ≤ 0.4 mm, orientation
-    error ≤ 0.01°, lateral speed at the insertion point ≤ 4 mm/s; our bar for the whole
-    run: the opening's centre within 0.1 mm of the link axis and no contact.
+    Tight bars at about twice what the run measures (``MEASURED_BARS``), then the paper's
+    figures after convergence (t ≥ 2 s): position error ≤ 0.4 mm, orientation error
+    ≤ 0.01°, lateral speed at the insertion point ≤ 4 mm/s; our bar for the whole run:
+    the opening's centre within 0.1 mm of the link axis and no contact.
     """
     assert solver in cjik.available_solvers(), f"solver {solver!r} is not registered"
-    loop = load_task("paper_sine_x").build(solver)
+    loop = build_loop(load_task("paper_sine_x"), solver)
     assert loop.options.mode == "physics" and loop.rate == 40.0 and loop.duration >= 40.0
     log = loop.run()
+    assert log.solver == solver
     m, _ = metrics.compute(log, loop.scene.model)
     after, whole = m["after_2s"], m["whole_run"]
+    bar = MEASURED_BARS
+    # what the run measures (about twice it)
+    assert after["position_error_mm"]["max_abs"] <= bar["position_error_mm"]
+    assert after["orientation_error_deg"]["max_abs_zyz"] <= bar["orientation_zyz_deg"]
+    assert after["orientation_error_deg"]["max_angle"] <= bar["orientation_angle_deg"]
+    assert after["lateral_speed_mm_s"]["max_abs"] <= bar["lateral_speed_mm_s"]
+    assert after["lateral_speed_mm_s"]["max_abs_at_opening"] <= bar["lateral_speed_at_opening_mm_s"]
+    assert whole["axis_distance_mm"]["max"] <= bar["axis_distance_mm"]
+    assert whole["speed_limits"]["max_flipper_deg_s"] <= bar["flipper_deg_s"]
+    assert whole["contacts"]["min_clearance_mm"] >= bar["min_clearance_mm"]
+    # the paper's figures and our bar for the opening
     assert after["position_error_mm"]["max_abs"] <= 0.4
     assert after["orientation_error_deg"]["max_abs_zyz"] <= 0.01
     assert after["orientation_error_deg"]["max_angle"] <= 0.01

@@ -10,6 +10,7 @@ import pytest
 
 import cjik
 from cjik.experiments import metrics
+from cjik.experiments.build import build_loop
 from cjik.experiments.taskfile import load_task
 from cjik.limits import step_bounds
 from cjik.safety.supervisor import STOP_STATUSES, Supervisor, SupervisorOptions
@@ -34,11 +35,11 @@ def test_stalled_joint_stops_before_any_contact(paper, caplog):
     link drifts off the opening and hits the plate at about 10 s; with it the arm stops
     at 5.05 s (rule axis_distance) and never touches."""
     faults = Faults(stall=Stall("joint_3", 5.0))
-    bare = paper.build("qp", duration=12.0, faults=faults, supervisor=False)
+    bare = build_loop(paper, "qp", duration=12.0, faults=faults, supervisor=False)
     m_bare, _ = metrics.compute(bare.run(), bare.scene.model)
     assert m_bare["supervisor"]["first_contact_s"] < 12.0  # the fault is real: it touches
 
-    loop = paper.build("qp", duration=12.0, faults=faults, supervisor=True)
+    loop = build_loop(paper, "qp", duration=12.0, faults=faults, supervisor=True)
     with caplog.at_level(logging.WARNING, logger="cjik.safety.supervisor"):
         log = loop.run()
     m, _ = metrics.compute(log, loop.scene.model)
@@ -64,11 +65,13 @@ def test_opening_error_of_5_mm_stops_before_any_contact(paper):
     """The controller believes the opening 5 mm off (in the plate's plane): it would drive
     the link 5 mm off the true centre (kinematic check); the supervisor refuses at t = 0."""
     faults = Faults(opening_error=(0.005, 0.0, 0.0), opening_frame="plate")
-    bare = paper.build("qp", duration=2.0, faults=faults, sim=_kinematic(paper), supervisor=False)
+    bare = build_loop(
+        paper, "qp", duration=2.0, faults=faults, sim=_kinematic(paper), supervisor=False
+    )
     m_bare, _ = metrics.compute(bare.run(), bare.scene.model)
     assert m_bare["whole_run"]["axis_distance_mm"]["max"] > 4.9
 
-    loop = paper.build("cj", duration=3.0, faults=faults, supervisor=True)  # physics
+    loop = build_loop(paper, "cj", duration=3.0, faults=faults, supervisor=True)  # physics
     log = loop.run()
     m, _ = metrics.compute(log, loop.scene.model)
     assert log.stop_rule == "axis_distance" and log.stop_time == 0.0
@@ -99,14 +102,14 @@ class Glitch(Disturbance):
 
 def test_non_finite_measurement_stops_without_calling_the_solver(paper):
     glitch = Glitch(8)
-    loop = paper.build("qp", duration=1.0, sim=_kinematic(paper), supervisor=True)
+    loop = build_loop(paper, "qp", duration=1.0, sim=_kinematic(paper), supervisor=True)
     loop.disturbances.append(glitch)
     log = loop.run()
     assert log.stop_rule == "non_finite" and log.stop_time == pytest.approx(8 * 0.025)
     assert "measured q is not finite at joint_2" in log.events[0]
     assert log.status[8] == "skipped" and np.all(np.isnan(log.qdot_solver[8]))
     assert np.all(np.isfinite(log.qdot_cmd))
-    bare = paper.build("qp", duration=1.0, sim=_kinematic(paper), supervisor=False)
+    bare = build_loop(paper, "qp", duration=1.0, sim=_kinematic(paper), supervisor=False)
     bare.disturbances.append(Glitch(8))
     with pytest.raises(cjik.InvalidInputError, match="non-finite"):  # the solver refuses it
         bare.run()
@@ -129,7 +132,7 @@ class Sick:
 
 @pytest.mark.parametrize("status", [Status.SINGULAR, Status.INFEASIBLE])
 def test_solver_status_stops(paper, status):
-    loop = paper.build("cj", duration=1.0, sim=_kinematic(paper), supervisor=True)
+    loop = build_loop(paper, "cj", duration=1.0, sim=_kinematic(paper), supervisor=True)
     loop.solver = Sick(loop.solver, 10, status)
     log = loop.run()
     assert log.stop_rule == "solver_status" and log.stop_time == pytest.approx(10 * 0.025)
@@ -137,7 +140,7 @@ def test_solver_status_stops(paper, status):
 
 
 def test_limited_is_not_a_reason_to_stop(paper):
-    loop = paper.build("qp", duration=0.5, sim=_kinematic(paper), supervisor=True)
+    loop = build_loop(paper, "qp", duration=0.5, sim=_kinematic(paper), supervisor=True)
     loop.solver = Sick(loop.solver, 2, Status.LIMITED)
     log = loop.run()
     assert log.stop_rule == "" and np.isnan(log.stop_time) and set(log.supervisor) == {"ok"}
@@ -145,7 +148,9 @@ def test_limited_is_not_a_reason_to_stop(paper):
 
 def test_warning_level_records_without_stopping(paper):
     faults = Faults(opening_error=(0.0003, 0.0, 0.0), opening_frame="plate")
-    loop = paper.build("qp", duration=1.0, sim=_kinematic(paper), faults=faults, supervisor=True)
+    loop = build_loop(
+        paper, "qp", duration=1.0, sim=_kinematic(paper), faults=faults, supervisor=True
+    )
     log = loop.run()
     assert log.stop_rule == "" and len(log.events) == 1
     assert "warn axis_distance: opening 0.3 mm from the link axis > 0.25 mm" in log.events[0]
@@ -159,7 +164,7 @@ def test_the_stop_ramps_the_last_command_and_keeps_its_direction(paper):
     """θ̇_k = s_k θ̇_ref with s_k = 1 − j/N: monotone to zero, inside the bounds, and
     A θ̇_k = s_k A θ̇_ref = s_k b (the analytic law's constraint scales with it)."""
     options = SupervisorOptions(stop_time=0.2)  # N = 8 periods at 40 Hz
-    loop = paper.build("cj", duration=2.0, sim=_kinematic(paper), supervisor=options)
+    loop = build_loop(paper, "cj", duration=2.0, sim=_kinematic(paper), supervisor=options)
     loop.solver = Sick(loop.solver, 30, Status.SINGULAR)
     log = loop.run()
     ks = 30
@@ -193,7 +198,7 @@ def test_supervisor_options_are_checked():
 
 
 def test_the_log_keeps_the_events(paper, tmp_path):
-    loop = paper.build("qp", duration=0.5, sim=_kinematic(paper), supervisor=True)
+    loop = build_loop(paper, "qp", duration=0.5, sim=_kinematic(paper), supervisor=True)
     loop.solver = Sick(loop.solver, 5, Status.FAILED)
     log = loop.run()
     again = RunLog.load(log.save(tmp_path / "trajectory.npz"))

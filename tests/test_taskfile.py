@@ -11,6 +11,7 @@ import pytest
 
 import cjik
 from cjik.control.trajectories import Bump, Circle, Hold, Sine, TwistStream
+from cjik.experiments.build import build_loop
 from cjik.experiments.taskfile import load_task, shipped_tasks
 
 SHIPPED = ("paper_sine_x", "circle_yz", "speed_limit", "along_axis", "operator_stream")
@@ -37,7 +38,7 @@ def test_paper_task_is_the_papers_experiment():
 
 
 def test_build_gives_a_ready_loop():
-    loop = load_task("along_axis").build("cj", duration=0.5, mode="kinematic")
+    loop = build_loop(load_task("along_axis"), "cj", duration=0.5, mode="kinematic")
     assert loop.solver.name == "cj" and loop.samples == 21
     assert loop.options.mode == "kinematic"
 
@@ -141,7 +142,7 @@ def test_entries_checked_when_built(tmp_path, text, problem):
     path = _write(tmp_path, text)
     task = load_task(path)
     with pytest.raises(cjik.TaskFileError) as info:
-        task.build(duration=0.1, mode="kinematic")
+        build_loop(task, duration=0.1, mode="kinematic")
     assert str(info.value).startswith(f"{path}: {problem}")
 
 
@@ -239,7 +240,7 @@ def test_shipped_operator_stream_is_smooth_with_pauses():
 
 def test_opening_kind_builds_a_sliding_constraint(tmp_path):
     path = _write(tmp_path, GOOD + "[insertion]\nkind = 'opening'\n")
-    loop = load_task(path).build("cj", duration=0.25, mode="kinematic")
+    loop = build_loop(load_task(path), "cj", duration=0.25, mode="kinematic")
     assert isinstance(loop.constraint, cjik.OpeningConstraint)
     assert np.allclose(loop.constraint.opening, loop.scene.opening_centre)
     bad = _write(tmp_path, GOOD + "[insertion]\nkind = 'slot'\n", "bad.toml")

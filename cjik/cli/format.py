@@ -33,6 +33,16 @@ def _contacts(c: dict[str, Any]) -> str:
     return f"{c['samples_with_contact']} / {c['physics_steps_with_contact']}"
 
 
+def _promise(summary: dict[str, Any]) -> str:
+    """The residual of what the solver promised: c(q + θ̇T) = g [m] in the discrete-time
+    form, A θ̇ = −k c [m/s] at the velocity level."""
+    solver = summary["solver"]
+    discrete = solver.get("max_discrete_residual")
+    if discrete is not None and math.isfinite(discrete):
+        return f"{_f(discrete, 3)} m (c(q⁺))"
+    return f"{_f(solver['max_constraint_residual'], 3)} m/s (Aθ̇)"
+
+
 def _statuses(summary: dict[str, Any]) -> str:
     return ", ".join(f"{k} {v}" for k, v in summary["solver"]["statuses"].items())
 
@@ -76,10 +86,7 @@ _ROWS = (
          "> 0"),
     _Row("contacts (samples / physics steps)", lambda s: _contacts(s["contacts"]), "0 (our bar)"),
     _Row("clearance min [mm]", lambda s: _f(s["contacts"]["min_clearance_mm"], 3), "> 0"),
-    _Row("solver's constraint residual max [m/s]",
-         lambda s: _f(s["solver"]["max_constraint_residual"], 3)),
-    _Row("solver's discrete residual max [m]",
-         lambda s: _f(s["solver"].get("max_discrete_residual"), 3), "≤ 5e-08 (default tol)"),
+    _Row("solver's promise residual max", _promise, "c(q⁺): ≤ 5e-08 m (default tol)"),
     _Row("solve time mean / max [ms]",
          lambda s: f"{_f(s['solve_time_ms']['mean'], 3)} / {_f(s['solve_time_ms']['max'], 3)}"),
     _Row("solver statuses", _statuses),

@@ -62,11 +62,12 @@ def run_task(
     progress: bool = True,
 ) -> Result:
     """Simulate ``task`` with ``solver`` and write metrics.json, trajectory.npz, PNGs to ``out``."""
+    from cjik.experiments.build import build_loop
     from cjik.experiments.jsonio import dumps
     from cjik.experiments.metrics import compute
     from cjik.experiments.plots import plot_run
 
-    loop = task.build(solver, duration=duration, mode=mode)
+    loop = build_loop(task, solver, duration=duration, mode=mode)
     log = loop.run(progress=progress)
     metrics, series = compute(log, loop.scene.model)
     try:

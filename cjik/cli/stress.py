@@ -31,7 +31,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of --sample (default 0)")
     p.add_argument("--duration", type=float, help="override the task's duration [s]")
     p.add_argument("--mode", choices=MODES, help="override the simulation mode")
-    p.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        help="parallel runs: processes (default 2), or with --backend ray the CPUs of the "
+        "local Ray instance (default: all cores)",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("process", "ray"),
+        default="process",
+        help="run the jobs in local processes, or as Ray tasks (needs cjik[distributed]) "
+        "(default process)",
+    )
+    p.add_argument(
+        "--address",
+        metavar="ADDR",
+        help="with --backend ray: the Ray cluster to join (auto, HOST:PORT or ray://HOST:PORT); "
+        "default: a local instance on 127.0.0.1, stopped at the end",
+    )
     p.add_argument("--no-supervisor", action="store_true", help="run without the supervisor")
     p.add_argument("--out", type=Path, help="output folder (default: runs/<task>/stress/)")
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
@@ -59,8 +77,10 @@ def execute(args: argparse.Namespace) -> int:
         cases = sample_cases(cases, args.sample, args.seed)
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise InvalidInputError(f"--duration must be > 0, got {args.duration}")
-    if args.workers < 1:
+    if args.workers is not None and args.workers < 1:
         raise InvalidInputError(f"--workers must be >= 1, got {args.workers}")
+    if args.address is not None and args.backend != "ray":
+        raise InvalidInputError("--address needs --backend ray")
     names = (
         [s.strip().replace(";", ",") for s in args.solvers.split(",") if s.strip()]
         if args.solvers
@@ -88,6 +108,8 @@ def execute(args: argparse.Namespace) -> int:
         workers=args.workers,
         supervisor=not args.no_supervisor,
         on_result=progress,
+        backend=args.backend,
+        address=args.address,
     )
     out = args.out or Path("runs") / task.name / "stress"
     meta = {

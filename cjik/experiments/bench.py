@@ -355,7 +355,7 @@ def format_report(report: dict[str, object]) -> str:
         f"entry on each step): baseline {report['cold_baseline']} "
         f"{report['cold_baseline_us']:.1f} µs, floor {report['cold_floor_us']:.2f} µs.",
         "",
-        "| entry | median µs | p99 µs | max µs | × faster than mink | × floor | cold median µs | cold p99 µs | cold × faster than mink | kinematics / build / solve µs | constraint residual | bound violation |",
+        "| entry | median µs | p99 µs | max µs | × faster than mink | × floor | cold median µs | cold p99 µs | cold × faster than mink | kinematics / build / solve µs | promise residual | bound violation |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in report["rows"]:  # type: ignore[union-attr]
@@ -368,7 +368,8 @@ def format_report(report: dict[str, object]) -> str:
             f"| {r['name']}{failed} | {r['median_us']:.1f} | {r['p99_us']:.1f} | {r['max_us']:.1f} | "
             f"{r['x_mink']:.2f} | {r['x_floor']:.1f} | {r['cold_median_us']:.1f} | "
             f"{r['cold_p99_us']:.1f} | {r['cold_x_mink']:.2f} | {parts} | "
-            f"{r['constraint_residual']:.1e} | {r['bound_violation']:.1e} |"
+            f"{r['constraint_residual']:.1e} {'m' if r['promise'] == 'discrete' else 'm/s'} | "
+            f"{r['bound_violation']:.1e} |"
         )
     b = report.get("batch")
     if b:

@@ -69,6 +69,7 @@ from typing import Any
 import numpy as np
 
 from cjik.exceptions import CjikError, TaskFileError
+from cjik.experiments.build import build_loop
 from cjik.experiments.jsonio import dumps
 from cjik.experiments.metrics import compute
 from cjik.experiments.taskfile import (
@@ -268,7 +269,8 @@ def _base_sim(task_sim: Any, case: Case) -> Any:
 def run_job(job: Job) -> dict[str, Any]:
     """Simulate one (case, solver) and return its table row (a JSON-ready dict)."""
     task = load_task(job.task)
-    loop = task.build(
+    loop = build_loop(
+        task,
         job.solver.name,
         duration=job.duration,
         mode=job.mode,

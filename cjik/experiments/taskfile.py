@@ -2,10 +2,10 @@
 
 :func:`load_task` reads and validates every entry and raises :class:`cjik.TaskFileError`
 with a one-line message ``<file>: <key>: <problem>`` for a missing file, a file that is
-not TOML, an unknown key, a wrong type or a bad value. :meth:`Task.build` turns a task
-into a ready :class:`cjik.sim.loop.ClosedLoop` (robot, constraint, scene, solver, pose law,
-and the faults and supervisor of the ``[faults]`` and ``[supervisor]`` tables): the
-builder is :mod:`cjik.experiments.build`, imported on first use.
+not TOML, an unknown key, a wrong type or a bad value. The reader knows nothing of the
+simulator: :func:`cjik.experiments.build.build_loop` turns a :class:`Task` into a ready
+:class:`cjik.sim.loop.ClosedLoop` (robot, constraint, scene, solver, pose law, and the
+faults and supervisor of the ``[faults]`` and ``[supervisor]`` tables).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -30,9 +30,6 @@ from cjik.sim.faults import Faults, Stall
 from cjik.sim.options import SimOptions
 from cjik.sim.scene import ConveyorSpec
 from cjik.solvers import available_solvers
-
-if TYPE_CHECKING:
-    from cjik.sim.loop import ClosedLoop
 
 #: keys of [solver.secondary] (each a gain >= 0 [1/s]; 0 or absent: off)
 SECONDARY_OBJECTIVES = ("joint_limits", "posture", "manipulability")
@@ -187,16 +184,6 @@ class Task:
     def options_for(self, solver: str) -> dict[str, Any]:
         """Keyword options of ``solver``: drift_gain plus its [solver.options.<name>] table."""
         return {"drift_gain": self.drift_gain, **self.solver_options.get(solver, {})}
-
-    def build(self, solver: str | None = None, **overrides: Any) -> ClosedLoop:
-        """The closed loop of this task with ``solver`` (default: the file's).
-
-        ``overrides`` (duration, mode, sim, faults, supervisor, solver_options) replace the
-        file's settings: :func:`cjik.experiments.build.build_loop` documents them.
-        """
-        from cjik.experiments.build import build_loop
-
-        return build_loop(self, solver, **overrides)
 
 
 def shipped_tasks() -> list[str]:
