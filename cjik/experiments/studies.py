@@ -201,3 +201,37 @@ def sliding_table(solvers: tuple[str, ...] = ("cj", "qp")) -> str:
     return "\n".join(lines) + (
         "\n\nmax distance of the opening's centre from the link axis [mm] (40 Hz, kinematic)"
     )
+
+
+def saturation_sample(n: int = 160, seed: int = 7, dt: float = 0.025) -> dict[str, dict]:
+    """Saturated teleoperation steps near the start posture, one step each: postures within
+    ±0.3 rad (±3 cm of flipper height) of ``home``, the opening 0.2–2 mm off the link axis,
+    commands of 0.3 m/s and 1 rad/s in random directions, ``dt`` = 25 ms; both solvers at
+    their defaults. Per solver: the status counts, how many steps predicted a larger
+    opening error than standing still, and the largest ratio of the two (measured here
+    with Pinocchio at q + θ̇T)."""
+    robot = load_robot("rosi_gen3")
+    rng = np.random.default_rng(seed)
+    spread = np.where(np.arange(robot.nv) == robot.flipper_index, 0.03, 0.3)
+    out: dict[str, dict] = {
+        name: {"statuses": {}, "grew": 0, "max_ratio": 0.0} for name in ("cj", "qp")
+    }
+    for _ in range(n):
+        q = np.clip(
+            robot.q_home + rng.uniform(-1.0, 1.0, robot.nv) * spread, *robot.position_limits
+        )
+        direction = rng.normal(size=2)
+        offset = rng.uniform(0.2e-3, 2e-3) * direction / np.linalg.norm(direction)
+        v, w = rng.normal(size=3), rng.normal(size=3)
+        twist = np.r_[0.3 * v / np.linalg.norm(v), 1.0 * w / np.linalg.norm(w)]
+        for name, row in out.items():
+            c = InsertionConstraint(robot)
+            oMr = c.pose(q)
+            c.engage(q, opening=oMr.translation - oMr.rotation @ np.r_[offset, 0.0])
+            sol = make_solver(name, robot, c).solve(q, twist, dt)
+            row["statuses"][sol.status.value] = row["statuses"].get(sol.status.value, 0) + 1
+            before = float(np.linalg.norm(c.error(q)))
+            after = float(np.linalg.norm(c.error(q + sol.qdot * dt)))
+            row["grew"] += after > before + 1e-12
+            row["max_ratio"] = max(row["max_ratio"], after / before)
+    return out
