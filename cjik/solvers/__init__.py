@@ -13,7 +13,7 @@ from functools import partial
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.exceptions import InvalidInputError, SolverNotFound
 from cjik.model.robot import Robot
-from cjik.solvers.base import Solution, Solver, Status, Step
+from cjik.solvers.base import Attempt, Solution, Solver, Status, Step
 from cjik.solvers.cj import ConstrainedJacobianSolver
 from cjik.solvers.qp import QPSolver
 
@@ -58,6 +58,7 @@ register_solver("cj-paper", partial(ConstrainedJacobianSolver, variant="paper"))
 register_solver("qp", QPSolver)
 
 __all__ = [
+    "Attempt",
     "ConstrainedJacobianSolver",
     "QPSolver",
     "Solution",
