@@ -9,6 +9,7 @@ from conftest import random_configurations
 
 import cjik
 from cjik.constraints.insertion import null_space
+from cjik.testing import numerical_jacobian
 
 
 def test_paper_lambda_and_null_basis(robot):
@@ -60,15 +61,6 @@ def test_joint_split_from_tree(robot):
     assert f.m == 5 and f.joint_names_before[-1] == "joint_4"
 
 
-def _fd(fun, q, eps=1e-6):
-    cols = []
-    for i in range(len(q)):
-        e = np.zeros_like(q)
-        e[i] = eps
-        cols.append((fun(q + e) - fun(q - e)) / (2 * eps))
-    return np.array(cols).T
-
-
 def test_A_matches_finite_differences_of_the_insertion_point(robot, rng):
     """Rows of A = lateral velocity of F_r in F_r axes = R_rᵀ ∂p_r/∂q (selected by H)."""
     for body, point in [
@@ -78,7 +70,7 @@ def test_A_matches_finite_differences_of_the_insertion_point(robot, rng):
         c = cjik.InsertionConstraint(robot, body, point, "xyz")
         for q in random_configurations(robot, rng, 20):
             R = c.pose(q).rotation
-            fd = R.T @ _fd(lambda x, c=c: c.pose(x).translation, q)
+            fd = R.T @ numerical_jacobian(lambda x, c=c: c.pose(x).translation, q)
             assert np.allclose(c.jacobian(q), fd, atol=1e-8)
 
 
@@ -86,7 +78,7 @@ def test_rotational_rows_match_finite_differences(robot, rng):
     c = cjik.InsertionConstraint(robot, axes=("rx", "ry", "rz"))
     for q in random_configurations(robot, rng, 10):
         R0 = c.pose(q).rotation
-        fd = _fd(lambda x, R0=R0: pin.log3(R0.T @ c.pose(x).rotation), q)
+        fd = numerical_jacobian(lambda x, R0=R0: pin.log3(R0.T @ c.pose(x).rotation), q)
         assert np.allclose(c.jacobian(q), fd, atol=1e-8)
 
 
@@ -98,7 +90,7 @@ def test_error_jacobian_matches_finite_differences(robot, rng):
         # an opening a few cm off F_r and a reference orientation away from F_r's
         c.engage(q, opening=c.pose(q).translation + rng.normal(scale=0.03, size=3))
         c.reference_rotation = c.reference_rotation @ pin.exp3(rng.normal(scale=0.2, size=3))
-        fd = _fd(lambda x: c.error(x), q)
+        fd = numerical_jacobian(lambda x: c.error(x), q)
         assert np.allclose(c.error_jacobian(q), fd, atol=1e-7)
         assert not np.allclose(c.jacobian(q), fd, atol=1e-4)  # A is not the error's Jacobian off o
 
@@ -113,7 +105,7 @@ def test_error_is_lateral_offset_from_link_axis(robot):
     assert c.axis_distance(q) == pytest.approx(np.hypot(0.002, 0.001))
 
 
-def _body_twist_fd(c, q, qdot, eps=1e-6):
+def _body_twistnumerical_jacobian(c, q, qdot, eps=1e-6):
     """F_r's body-frame twist V_0r^B = [v; ω] for θ̇ from central differences of its pose:
     log6(oMr(q − εθ̇)⁻¹ oMr(q + εθ̇)) / 2ε (error O(ε²) plus rounding ~1e-16/ε)."""
     return pin.log6(c.pose(q - eps * qdot).inverse() * c.pose(q + eps * qdot)).vector / (2 * eps)
@@ -146,7 +138,7 @@ def test_velocity_matches_finite_differences_of_the_pose(robot, rng, kind):
     eps = 1e-6
     for q in random_configurations(robot, rng, 20):
         qdot = rng.normal(size=robot.nv)
-        V = _body_twist_fd(c, q, qdot, eps)
+        V = _body_twistnumerical_jacobian(c, q, qdot, eps)
         got = c.velocity(q, qdot)
         assert got.shape == (c.r,)
         tol = 1e-8 * max(1.0, np.max(np.abs(V)))

@@ -17,7 +17,7 @@ PACKAGE = Path(cjik.__file__).resolve().parent
 
 #: the layers, lowest first; a module may import its own layer's and lower layers' modules
 LAYERS = (
-    ("cjik.exceptions", "cjik.validation", "cjik.linalg", "cjik.optional"),
+    ("cjik.exceptions", "cjik.validation", "cjik.linalg", "cjik.optional", "cjik.testing"),
     ("cjik.model",),
     ("cjik.constraints", "cjik.control", "cjik.limits"),
     ("cjik.solvers",),

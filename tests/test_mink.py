@@ -12,6 +12,7 @@ import cjik.integrations.mink as cm
 from cjik.constraints.opening import OpeningConstraint
 from cjik.limits import step_bounds
 from cjik.solvers import Status
+from cjik.testing import numerical_jacobian
 
 DT = 0.025
 K = 10.0  # drift_gain [1/s]; mink gain = K * DT
@@ -23,10 +24,6 @@ EXACT = {"daqp": {"primal_tol": 1e-12}, "quadprog": {}}
 @pytest.fixture(scope="module")
 def mj_model(robot) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_path(str(robot.mjcf_path))
-
-
-def _fd(fun, q, eps=1e-6):
-    return np.array([(fun(q + e) - fun(q - e)) / (2 * eps) for e in np.eye(len(q)) * eps]).T
 
 
 def engage_displaced(c, q, offset):
@@ -132,7 +129,7 @@ def test_insertion_task_error_jacobian_and_gain(robot, mj_model, rng):
         J = task.compute_jacobian(configuration)  # engages at q: F_r at the opening
         assert np.allclose(task.compute_error(configuration), 0.0, atol=1e-15)
         assert np.allclose(J, c.jacobian(q), atol=1e-15)
-        assert np.allclose(J, _fd(c.error, q), atol=1e-7)  # A = ∂c/∂q while p_r = o
+        assert np.allclose(J, numerical_jacobian(c.error, q), atol=1e-7)  # A = ∂c/∂q while p_r = o
         engage_displaced(c, q, rng.normal(size=2) * 1e-3)
         assert np.allclose(task.compute_error(configuration), c.error(q), atol=1e-15)
         v = mink_qdot(mj_model, robot, c, q, np.zeros(6), "daqp", primal_tol=1e-12)
@@ -147,7 +144,9 @@ def test_opening_constraint_in_mink(robot, mj_model):
     c.engage(q, opening=oMr.translation + oMr.rotation @ np.array([0.003, -0.002, 0.04]))
     task = cm.InsertionTask(c, gain=K * DT)
     configuration = mink.Configuration(mj_model, q)
-    assert np.allclose(task.compute_jacobian(configuration), _fd(c.error, q), atol=1e-7)
+    assert np.allclose(
+        task.compute_jacobian(configuration), numerical_jacobian(c.error, q), atol=1e-7
+    )
     c.engage(q, opening=robot.forward(q).oMf[c.frame_id].act(np.array([0.0, 0.0, -0.2])))
     with pytest.raises(cjik.SolverError, match="beyond the end"):
         task.compute_error(configuration)

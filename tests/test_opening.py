@@ -10,10 +10,7 @@ from conftest import random_configurations
 import cjik
 from cjik.constraints.opening import OpeningConstraint, default_segment
 from cjik.solvers import Status
-
-
-def _fd(fun, q, eps=1e-6):
-    return np.array([(fun(q + e) - fun(q - e)) / (2 * eps) for e in np.eye(len(q)) * eps]).T
+from cjik.testing import numerical_jacobian
 
 
 def test_default_segment_covers_forearm_and_wrist(robot):
@@ -31,7 +28,7 @@ def test_jacobian_is_derivative_of_the_lateral_offset(robot, rng):
         # an opening near the link, at a depth different from F_r's default point
         c.engage(q, opening=oMr.translation + oMr.rotation @ np.array([0.003, -0.002, 0.04]))
         assert c.problem(q) is None
-        assert np.allclose(c.jacobian(q), _fd(c.error, q), atol=1e-7)
+        assert np.allclose(c.jacobian(q), numerical_jacobian(c.error, q), atol=1e-7)
 
 
 def test_point_slides_to_the_closest_point(robot):
