@@ -24,6 +24,7 @@ LAYERS = (
     ("cjik.analysis",),
     ("cjik.integrations",),
     ("cjik.safety",),
+    ("cjik.teleop",),
     ("cjik.sim",),
     ("cjik.experiments",),
     ("cjik.cli",),

@@ -32,7 +32,9 @@ class RunLog:
         sent: the same, unless the supervisor replaced it; NaN where no solve ran);
         believed_axis_distance (N,) [m]: the opening's distance from the link axis as
         the controller sees it (its measured q, its model, its believed opening);
-        supervisor (N,) str: "ok", "warn" or "stop" per sample ("" without one).
+        supervisor (N,) str: "ok", "warn" or "stop" per sample ("" without one);
+        controller_state (N,) str: a teleoperation controller's state per sample
+        (:class:`cjik.teleop.State` values; "" for a scripted run).
     Supervisor: events (str per event, "t=… s (k=…) stop axis_distance: …"),
         stop_rule ("" when it never stopped), stop_time [s] (NaN when it never stopped).
     Metadata: scene (the simulated MJCF text), ee_site, insertion_body,
@@ -78,6 +80,7 @@ class RunLog:
     qdot_solver: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     believed_axis_distance: np.ndarray = field(default_factory=lambda: np.zeros(0))
     discrete_residual: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    controller_state: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
     supervisor: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
     events: tuple[str, ...] = ()
     stop_rule: str = ""
@@ -110,7 +113,7 @@ class RunLog:
         for name, value in vars(self).items():
             if name in self._TUPLES:
                 arrays[name] = np.array(value, dtype=str)
-            elif name in self._STRINGS or name in ("status", "supervisor"):
+            elif name in self._STRINGS or name in ("status", "supervisor", "controller_state"):
                 arrays[name] = np.asarray(value, dtype=str)
             else:
                 arrays[name] = np.asarray(value)

@@ -48,11 +48,12 @@ from __future__ import annotations
 
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import mujoco
 import numpy as np
 import numpy.typing as npt
+import pinocchio as pin
 from tqdm import tqdm
 
 from cjik.constraints.insertion import InsertionConstraint
@@ -65,7 +66,7 @@ from cjik.sim.disturbances import Disturbance
 from cjik.sim.log import RunLog
 from cjik.sim.options import MAX_DELAY, MODES, SimOptions  # noqa: F401 (MAX_DELAY, MODES: re-exported)
 from cjik.sim.scene import Scene
-from cjik.solvers import Solver
+from cjik.solvers import Solution, Solver
 from cjik.validation import as_positive
 
 
@@ -156,8 +157,16 @@ class ClosedLoop:
         return np.array(pos), np.array(vel)
 
     # -- the loop ----------------------------------------------------------------
-    def run(self, progress: bool = False) -> RunLog:
-        """Run the loop from q0 and return the log (``progress``: a tqdm bar on stderr)."""
+    def run(
+        self,
+        progress: bool = False,
+        on_step: Callable[[int, float, mujoco.MjData], bool] | None = None,
+    ) -> RunLog:
+        """Run the loop from q0 and return the log (``progress``: a tqdm bar on stderr).
+
+        ``on_step(k, t, data)``, if given, is called after each control period (a viewer
+        syncs and paces itself there); returning False ends the run after sample k (the
+        log then holds samples 0 … k)."""
         robot, scene = self.robot, self.scene
         model = scene.model
         data = mujoco.MjData(model)
@@ -167,14 +176,8 @@ class ClosedLoop:
         q_ref = self.q0.copy()  # the position servos' reference, integrated from θ̇
         for d in self.disturbances:
             d.reset(self)
+        self._begin()
         c = self.constraint
-        c.reset()
-        reset = getattr(self.solver, "reset", None)  # cjik solvers keep a little state
-        if callable(reset):
-            reset()
-        supervisor = self.supervisor
-        if supervisor is not None:
-            supervisor.reset(robot, self.period)
 
         n, nv = self.samples, robot.nv
         log = {
@@ -190,8 +193,8 @@ class ClosedLoop:
         )  # fmt: skip
         status = np.empty(n, dtype=object)
         state = np.full(n, "", dtype=object)
-        reference: Reference | None = None
-        point0, rotation0 = c.point.copy(), c.rotation.copy()
+        log["controller_state"] = np.full(n, "", dtype=object)
+        self._point0, self._rotation0 = c.point.copy(), c.rotation.copy()
 
         with _progress(n, progress, f"{self.task or 'run'} [{self.solver.name}]") as bar:
             for k in range(n):
@@ -200,35 +203,7 @@ class ClosedLoop:
                 q_meas = q_true
                 for d in self.disturbances:
                     q_meas = d.measure(k, q_meas)
-                # with a supervisor a non-finite reading goes to it, not to the solver
-                usable = supervisor is None or bool(np.all(np.isfinite(q_meas)))
-                sol = None
-                if usable and reference is None:  # t = 0: bind to the measured start pose
-                    reference = self._engage(q_meas)
-                    point0, rotation0 = c.point.copy(), c.rotation.copy()  # F_r at t = 0
-                if usable and reference is not None:
-                    target, twist_des = reference(t)
-                    u = self.law(robot.ee_pose(q_meas), target, twist_des[:3], twist_des[3:])
-                    sol = self.solver.solve(q_meas, u, self.solver_dt)
-                    log["believed_axis_distance"][k] = c.axis_distance(q_meas)
-                    values = dict(
-                        p_des=target.translation, R_des=target.rotation, twist_des=twist_des,
-                        twist_cmd=u, solve_time=sol.solve_time, qdot_solver=sol.qdot,
-                        constraint_residual=sol.constraint_residual,
-                        discrete_residual=sol.discrete_residual,
-                    )  # fmt: skip
-                    for name, value in values.items():
-                        log[name][k] = value
-                else:
-                    log["qdot_solver"][k] = np.nan
-                status[k] = "skipped" if sol is None else sol.status.value
-                if supervisor is None:
-                    assert sol is not None
-                    cmd = sol.qdot
-                else:
-                    cmd, state[k] = supervisor.step(
-                        k, t, q_meas, log["believed_axis_distance"][k], sol
-                    )
+                cmd, status[k], state[k] = self._control(k, t, q_meas, log)
                 drive = cmd
                 for d in self.disturbances:
                     drive = d.command(k, drive, q_true)
@@ -237,8 +212,14 @@ class ClosedLoop:
                 if k < n - 1:  # the last sample is logged, its command not executed
                     log["contact_steps"][k] = self._advance(data, idx, drive, q_ref)
                 bar.update(1)
+                if on_step is not None and not on_step(k, t, data):
+                    n = k + 1
+                    log = {name: value[:n] for name, value in log.items()}
+                    status, state = status[:n], state[:n]
+                    break
 
         flipper = robot.flipper
+        supervisor = self._watching()
         events = () if supervisor is None else tuple(str(e) for e in supervisor.events)
         stop = None if supervisor is None else supervisor.stop_event
         return RunLog(
@@ -248,8 +229,8 @@ class ClosedLoop:
             joint_names=robot.joint_names,
             ee_site=robot.ee_site,
             insertion_body=c.body,
-            insertion_point=point0,
-            insertion_rotation=rotation0,
+            insertion_point=self._point0,
+            insertion_rotation=self._rotation0,
             opening_centre=np.array(scene.opening_centre),
             velocity_limits=np.array(robot.velocity_limits),
             flipper_index=-1 if robot.flipper_index is None else int(robot.flipper_index),
@@ -265,8 +246,67 @@ class ClosedLoop:
             stop_rule="" if stop is None else stop.rule,
             stop_time=float("nan") if stop is None else stop.t,
             faults=self.faults,
-            **log,
+            **{**log, "controller_state": log["controller_state"].astype(str)},
         )
+
+    def _watching(self) -> Supervisor | None:
+        """The supervisor whose events go to the log."""
+        return self.supervisor
+
+    def _begin(self) -> None:
+        """Reset what the controller keeps between runs (constraint, solver, supervisor)."""
+        self.constraint.reset()
+        reset = getattr(self.solver, "reset", None)  # cjik solvers keep a little state
+        if callable(reset):
+            reset()
+        if self.supervisor is not None:
+            self.supervisor.reset(self.robot, self.period)
+        self._reference: Reference | None = None
+
+    def _control(
+        self, k: int, t: float, q_meas: np.ndarray, log: dict[str, np.ndarray]
+    ) -> tuple[np.ndarray, str, str]:
+        """The command at control step k from the measurement (the trajectory, the pose law,
+        the solver, the supervisor), logging what was asked; (θ̇, status, supervisor state)."""
+        robot, c, supervisor = self.robot, self.constraint, self.supervisor
+        # with a supervisor a non-finite reading goes to it, not to the solver
+        usable = supervisor is None or bool(np.all(np.isfinite(q_meas)))
+        sol = None
+        if usable and self._reference is None:  # t = 0: bind to the measured start pose
+            self._reference = self._engage(q_meas)
+            self._point0, self._rotation0 = c.point.copy(), c.rotation.copy()  # F_r at t = 0
+        if usable and self._reference is not None:
+            target, twist_des = self._reference(t)
+            u = self.law(robot.ee_pose(q_meas), target, twist_des[:3], twist_des[3:])
+            sol = self.solver.solve(q_meas, u, self.solver_dt)
+            log["believed_axis_distance"][k] = c.axis_distance(q_meas)
+            self._log_solve(k, log, target, twist_des, u, sol)
+        else:
+            log["qdot_solver"][k] = np.nan
+        status = "skipped" if sol is None else sol.status.value
+        if supervisor is None:
+            assert sol is not None
+            return sol.qdot, status, ""
+        cmd, state = supervisor.step(k, t, q_meas, log["believed_axis_distance"][k], sol)
+        return cmd, status, state
+
+    @staticmethod
+    def _log_solve(
+        k: int,
+        log: dict[str, np.ndarray],
+        target: pin.SE3,
+        twist_des: np.ndarray,
+        u: np.ndarray,
+        sol: Solution,
+    ) -> None:
+        values = dict(
+            p_des=target.translation, R_des=target.rotation, twist_des=twist_des,
+            twist_cmd=u, solve_time=sol.solve_time, qdot_solver=sol.qdot,
+            constraint_residual=sol.constraint_residual,
+            discrete_residual=sol.discrete_residual,
+        )  # fmt: skip
+        for name, value in values.items():
+            log[name][k] = value
 
     def _engage(self, q: np.ndarray) -> Reference:
         """Engage the constraint at the first measurement q and bind the trajectory to it.

@@ -1,0 +1,130 @@
+"""The conveyor scene driven by an operator: :class:`cjik.Teleop` in the simulated loop.
+
+Each control period the loop reads the device at the simulated time, gives its reading to
+the controller (:meth:`cjik.Teleop.command`), and sends :meth:`cjik.Teleop.update`'s joint
+speeds to the drives exactly as :class:`cjik.sim.loop.ClosedLoop` does (MuJoCo physics or
+kinematics, the same disturbances and run log). Every reading delivered is kept in
+``readings`` — (control time, stamp, twist, deadman) — which is all a replay needs: the
+simulation is deterministic, so the same readings at the same control steps give the same
+run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from cjik.control.trajectories import Hold
+from cjik.exceptions import InvalidInputError
+from cjik.model.robot import Robot
+from cjik.safety.supervisor import Supervisor
+from cjik.sim.disturbances import Disturbance
+from cjik.sim.loop import ClosedLoop
+from cjik.sim.options import SimOptions
+from cjik.sim.scene import Scene
+from cjik.teleop.controller import State, Teleop
+from cjik.teleop.devices import Device
+
+
+class TeleopLoop(ClosedLoop):
+    """The simulated robot under teleoperation.
+
+    Args:
+        robot, scene: as :class:`ClosedLoop`.
+        teleop: the controller (its solver, constraint and supervisor are used).
+        device: what the operator commands (:mod:`cjik.teleop.devices`).
+        frame: the frame of the device's twists ("world", "tool", "insertion").
+        rate, duration, options, disturbances, q0, task, faults: as :class:`ClosedLoop`.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        scene: Scene,
+        teleop: Teleop,
+        device: Device,
+        *,
+        frame: str = "world",
+        rate: float = 40.0,
+        duration: float = 10.0,
+        options: SimOptions | None = None,
+        disturbances: Sequence[Disturbance] = (),
+        q0: npt.ArrayLike | None = None,
+        task: str = "",
+        faults: str = "",
+    ) -> None:
+        super().__init__(
+            robot,
+            scene,
+            teleop.solver,
+            Hold(),
+            teleop.law,
+            rate=rate,
+            duration=duration,
+            options=options,
+            disturbances=disturbances,
+            q0=q0,
+            task=task,
+            faults=faults,
+        )
+        if abs(1.0 / rate - teleop.period) > 1e-12:
+            raise InvalidInputError(
+                f"the controller's period {teleop.period:g} s is not the loop's 1/{rate:g} s"
+            )
+        self.teleop = teleop
+        self.device = device
+        self.frame = frame
+        self.readings: list[tuple[float, float, np.ndarray, bool]] = []
+        self.rejected: list[str] = []
+
+    def _watching(self) -> Supervisor | None:
+        return self.teleop.supervisor
+
+    def _begin(self) -> None:
+        reset = getattr(self.device, "reset", None)
+        if callable(reset):
+            reset()
+        self.readings, self.rejected = [], []
+        self._started = False
+
+    def _control(
+        self, k: int, t: float, q_meas: np.ndarray, log: dict[str, np.ndarray]
+    ) -> tuple[np.ndarray, str, str]:
+        tel, c = self.teleop, self.constraint
+        if not self._started:  # t = 0: engage where the scene's opening is
+            opening = np.array(self.scene.opening_centre)
+            for d in self.disturbances:
+                opening = d.opening(opening, q_meas)
+            tel.reset(q_meas, opening=opening)
+            self._point0, self._rotation0 = c.point.copy(), c.rotation.copy()
+            self._started = True
+        reading = self.device.read(t)
+        if reading is not None:
+            self.readings.append((t, reading.stamp, reading.twist.copy(), reading.deadman))
+            try:
+                tel.command(reading.twist, reading.stamp, frame=self.frame, deadman=reading.deadman)
+            except InvalidInputError as exc:  # bad input is refused, the last command stays
+                self.rejected.append(f"t={t:.3f} s: {exc}")
+        step = tel.update(q_meas, t)
+        reference = tel.reference
+        log["p_des"][k], log["R_des"][k] = reference.translation, reference.rotation
+        log["twist_des"][k], log["twist_cmd"][k] = tel.operator_twist, step.twist
+        log["believed_axis_distance"][k] = step.axis_distance
+        log["controller_state"][k] = step.state.value
+        sol = step.solution
+        if sol is not None:
+            log["solve_time"][k], log["qdot_solver"][k] = sol.solve_time, sol.qdot
+            log["constraint_residual"][k] = sol.constraint_residual
+            log["discrete_residual"][k] = sol.discrete_residual
+        else:
+            log["qdot_solver"][k] = np.nan
+        status = "skipped" if step.status is None else step.status.value
+        supervisor = tel.supervisor
+        if supervisor is None:
+            return step.qdot, status, ""
+        if step.state is State.STOPPED:
+            return step.qdot, status, "stop"
+        warn = step.axis_distance > supervisor.options.warn_distance
+        return step.qdot, status, "warn" if warn else "ok"

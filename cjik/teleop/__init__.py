@@ -1,0 +1,6 @@
+"""Teleoperation: one streaming controller (:class:`Teleop`) that every front end uses — the
+MuJoCo viewer, devices and recorded files, the ROS 2 bridge — with servo-grade safety."""
+
+from cjik.teleop.controller import State, Teleop, TeleopOptions, TeleopStep
+
+__all__ = ["State", "Teleop", "TeleopOptions", "TeleopStep"]

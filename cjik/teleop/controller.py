@@ -1,0 +1,661 @@
+r"""The streaming teleoperation controller: operator twists in, safe joint speeds out.
+
+Every front end — the MuJoCo viewer, a device or recorded file, the ROS 2 bridge — feeds one
+:class:`Teleop`: :meth:`Teleop.command` (an operator twist with its time stamp and the
+deadman), :meth:`Teleop.target` (a pose goal) and, once per control cycle,
+:meth:`Teleop.update` (the measured joint positions and the time) → a :class:`TeleopStep`
+with the joint speeds θ̇ and the position reference q + θ̇T for drives that take positions.
+
+**Reference.** The operator's twist, after deadband, motion scaling, axis locks and
+acceleration-limited smoothing, is integrated into a reference pose X_ref (from the
+measured pose when the controller is anchored: at :meth:`Teleop.reset`, when the deadman is
+pressed again, after a halt), and the pose law (eq. 21-22) tracks it with the twist fed
+forward:
+
+.. math::  \bar u = [v; \omega] + K\,(X_{ref} \ominus X), \qquad
+           \|X_{ref} \ominus X\| \le \text{max\_lead}
+
+The lead of the reference over the measured pose is capped (anti-windup): when the bounds
+slow the arm, the reference waits for it instead of running ahead, so there is no
+catch-up motion later.
+
+**Safety**, each an option of :class:`TeleopOptions` (MoveIt Servo's and the dVRK's
+behaviours; defaults side by side with MoveIt Servo's in the README):
+
+- *stale command*: no command for ``command_timeout`` (0.1 s) → ``halting``: the operator
+  twist ramps linearly to zero over ``halt_time`` (0.2 s; θ̇ inside the bounds all along, the
+  constraint held), then θ̇ = 0 (state ``idle``);
+- *deadman released* → the same halt; pressed again → the reference re-anchors at the
+  measured pose (no jump);
+- *singularity*: σ_min(J_r) predicted at q + θ̇T below ``singular_slow`` (8e-3) slows
+  motion towards the singularity linearly, to a halt at ``singular_halt`` (3e-3); motion
+  away from it is not slowed; after a halt the slow-down stays on until σ_min exceeds
+  ``singular_halt × singular_hysteresis``;
+- *range ends*: a joint moving towards a range end within ``range_slow`` (8 % of its
+  range) is slowed linearly, to a stop ``range_halt`` (1 %) from the end;
+- *insertion depth*: the opening's position along the inserted link's segment is kept
+  ``depth_margin`` (2 cm) inside the segment, for both constraint kinds (the dVRK's
+  insertion floor);
+- *motion scaling* (``linear_scale``, ``angular_scale``) and *axis locks* (``locks``: six
+  booleans in the command's frame), *deadband* (``deadband``: per component, relative to
+  the largest command ``max_linear`` / ``max_angular``) and *smoothing*
+  (``max_linear_accel`` / ``max_angular_accel``);
+- the :class:`cjik.Supervisor` (``supervisor=True``): its stop latches the state
+  ``stopped`` until :meth:`Teleop.reset`.
+
+All the slow-downs scale the operator's twist uniformly (a common factor ``scale``, reported
+in each step), and the solver keeps the insertion constraint at every speed.
+
+**Timing.** :meth:`Teleop.update` may be called at irregular intervals: the controller
+measures the time between calls and integrates the reference with it; the solver plans for
+the nominal ``period`` (its discrete-time form predicts q + θ̇ T), and the position-level
+feedback removes what an interval of another length leaves.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from enum import Enum
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from cjik.constraints.insertion import InsertionConstraint
+from cjik.constraints.opening import OpeningConstraint, default_segment
+from cjik.control.pose import PoseLaw
+from cjik.exceptions import ConstraintDefinitionError, InvalidInputError
+from cjik.limits import step_bounds
+from cjik.model.robot import Robot
+from cjik.safety.supervisor import Supervisor, SupervisorOptions
+from cjik.solvers import Solution, Solver, Status, make_solver
+from cjik.validation import as_positive, as_vector
+
+FRAMES = ("world", "tool", "insertion")
+
+
+class State(str, Enum):
+    """What the controller is doing."""
+
+    IDLE = "idle"  #: no operator motion: θ̇ = 0
+    FOLLOWING = "following"  #: following the operator
+    HALTING = "halting"  #: ramping the operator's motion to zero (stale stream, deadman off)
+    STOPPED = "stopped"  #: the supervisor stopped the arm: nothing moves until reset()
+
+
+@dataclass(frozen=True)
+class TeleopOptions:
+    """Safety and feel of the teleoperation (module docstring). Units: m, rad, s.
+
+    Attributes:
+        command_timeout: a command older than this [s] is stale (MoveIt Servo: 0.1 s).
+        halt_time: the ramp of a halt [s]; θ̇ is zero when it ends.
+        kp, ko: gains [1/s] of the pose law that tracks the reference (eq. 21-22).
+        max_lead: largest lead of the reference over the measured pose [m, rad].
+        max_linear, max_angular: the largest operator command [m/s, rad/s]; larger
+            commands are clipped to it (and the deadband is relative to it).
+        linear_scale, angular_scale: motion scaling of the operator's twist.
+        locks: six booleans [vx, vy, vz, wx, wy, wz] in the command's frame: locked
+            components are zeroed.
+        deadband: fraction of max_linear / max_angular below which a component is zero.
+        max_linear_accel, max_angular_accel: smoothing of the operator's twist [m/s², rad/s²].
+        singular_slow, singular_halt, singular_hysteresis: the σ_min(J_r) slow-down.
+        range_slow, range_halt: the range-end slow-down, fractions of each joint's range.
+        depth_margin: how far the opening stays inside the inserted link's segment [m].
+        supervisor: the supervisor's options, True for its defaults, None/False for none.
+    """
+
+    command_timeout: float = 0.1
+    halt_time: float = 0.15
+    kp: float = 5.0
+    ko: float = 5.0
+    max_lead: tuple[float, float] = (0.005, 0.05)
+    max_linear: float = 0.1
+    max_angular: float = 0.5
+    linear_scale: float = 1.0
+    angular_scale: float = 1.0
+    locks: tuple[bool, ...] = (False,) * 6
+    deadband: float = 0.02
+    max_linear_accel: float = 0.1
+    max_angular_accel: float = 0.5
+    singular_slow: float = 8e-3
+    singular_halt: float = 3e-3
+    singular_hysteresis: float = 1.25
+    range_slow: float = 0.08
+    range_halt: float = 0.01
+    depth_margin: float = 0.02
+    supervisor: SupervisorOptions | bool | None = True
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in ("locks", "supervisor"):
+                continue
+            if f.name == "max_lead":
+                lead = as_vector(value, 2, "max_lead")
+                if np.any(lead <= 0):
+                    raise InvalidInputError(f"max_lead must be > 0, got {value!r}")
+                object.__setattr__(self, "max_lead", (float(lead[0]), float(lead[1])))
+                continue
+            as_positive(value, f.name, allow_zero=f.name in ("deadband", "range_halt"))
+        locks = tuple(bool(x) for x in self.locks)
+        if len(locks) != 6:
+            raise InvalidInputError(
+                f"locks needs 6 booleans [vx vy vz wx wy wz], got {self.locks!r}"
+            )
+        object.__setattr__(self, "locks", locks)
+        if self.singular_halt >= self.singular_slow:
+            raise InvalidInputError("singular_halt must be below singular_slow")
+        if self.range_halt >= self.range_slow:
+            raise InvalidInputError("range_halt must be below range_slow")
+        if not self.deadband < 1.0:
+            raise InvalidInputError(f"deadband must be < 1, got {self.deadband!r}")
+
+
+@dataclass
+class TeleopStep:
+    """The controller's output for one cycle.
+
+    Attributes:
+        qdot: joint speeds θ̇ to hold until the next cycle (nv,).
+        q_target: the position reference q + θ̇ T (nv,), T the nominal period.
+        state: :class:`State` after this cycle.
+        status: the solver's status (None when no solve ran: idle, stopped).
+        scale: the common factor the slow-downs applied to the operator's twist (1: none).
+        message: why the state or scale is what it is ("" when following freely).
+        twist: the end-effector twist ū given to the solver (world axes) (6,).
+        solution: the solver's Solution (None when no solve ran).
+        axis_distance: the opening's distance from the link axis at q [m].
+    """
+
+    qdot: np.ndarray
+    q_target: np.ndarray
+    state: State
+    status: Status | None
+    scale: float
+    message: str
+    twist: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    solution: Solution | None = None
+    axis_distance: float = float("nan")
+
+
+class Teleop:
+    """The streaming teleoperation controller (module docstring).
+
+    Args:
+        robot: the robot.
+        constraint: the insertion constraint (engaged at :meth:`reset`).
+        solver: a registered solver name (``"qp"`` default) or a :class:`cjik.Solver`.
+        period: the nominal control period T [s].
+        command_timeout: shortcut for ``TeleopOptions.command_timeout``.
+        options: :class:`TeleopOptions`, or its fields as keywords.
+        solver_options: options of the solver when it is given by name.
+    """
+
+    def __init__(
+        self,
+        robot: Robot,
+        constraint: InsertionConstraint,
+        solver: str | Solver = "qp",
+        period: float = 1 / 40,
+        command_timeout: float | None = None,
+        options: TeleopOptions | None = None,
+        solver_options: dict | None = None,
+        **option_fields: object,
+    ) -> None:
+        if options is None:
+            known = {f.name for f in fields(TeleopOptions)}
+            unknown = sorted(set(option_fields) - known)
+            if unknown:
+                raise InvalidInputError(
+                    f"unknown Teleop option(s) {', '.join(unknown)}; valid: {', '.join(sorted(known))}"
+                )
+            if command_timeout is not None:
+                option_fields["command_timeout"] = command_timeout
+            options = TeleopOptions(**option_fields)  # type: ignore[arg-type]
+        elif option_fields or command_timeout is not None:
+            raise InvalidInputError("give either options= or option keywords, not both")
+        self.options = options
+        self.robot = robot
+        self.constraint = constraint
+        if isinstance(solver, str):
+            solver = make_solver(solver, robot, constraint, **(solver_options or {}))
+        elif solver_options:
+            raise InvalidInputError("solver_options apply to a solver given by name")
+        if solver.constraint is not constraint:
+            raise InvalidInputError("the solver was built for another constraint")
+        self.solver = solver
+        self.period = as_positive(period, "period")
+        self.law = PoseLaw(options.kp, options.ko)
+        sup = options.supervisor
+        self.supervisor = (
+            None
+            if sup is None or sup is False
+            else Supervisor(SupervisorOptions() if sup is True else sup)
+        )
+        self._segment = _segment(robot, constraint)  # (start, end) in the body frame, or None
+        lower, upper = robot.position_limits
+        self._span = np.where(np.isfinite(upper - lower), upper - lower, np.inf)
+        self._q: np.ndarray | None = None
+        self.state = State.IDLE
+
+    @property
+    def reference(self) -> pin.SE3:
+        """The reference pose the pose law tracks (world frame)."""
+        self._check_reset()
+        return pin.SE3(self._reference)
+
+    @property
+    def operator_twist(self) -> np.ndarray:
+        """The operator's twist after deadband, scaling, locks and smoothing (world axes)."""
+        self._check_reset()
+        return self._smooth.copy()
+
+    # -- operator input ---------------------------------------------------------------------
+    def reset(self, q: npt.ArrayLike, opening: npt.ArrayLike | None = None) -> None:
+        """Engage the constraint at q (the opening at ``opening``, default where the link
+        is), anchor the reference there, forget every command; state ``idle``."""
+        q = self.robot.check_q(q)
+        self.constraint.reset()
+        self.constraint.engage(q, opening=opening)
+        reset = getattr(self.solver, "reset", None)
+        if callable(reset):
+            reset()
+        if self.supervisor is not None:
+            self.supervisor.reset(self.robot, self.period)
+        self._q = q
+        self._anchor = self.robot.ee_pose(q)
+        self._reference = pin.SE3(self._anchor)
+        self._twist_in = np.zeros(6)  # the operator's latest twist (world axes, processed)
+        self._frame = "world"
+        self._raw = np.zeros(6)
+        self._stamp = -math.inf  # the last command's stamp
+        self._received: float | None = None  # its stamp, for staleness
+        self._deadman = False
+        self._goal: pin.SE3 | None = None
+        self._smooth = np.zeros(6)
+        self._v_last = np.zeros(6)  # the twist the reference follows
+        self._halt_from: np.ndarray | None = None
+        self._halt_elapsed = 0.0
+        self._now: float | None = None
+        self._singular_hold = False
+        self._k = 0
+        self.state = State.IDLE
+
+    def command(
+        self,
+        twist: npt.ArrayLike,
+        stamp: float,
+        frame: str = "world",
+        deadman: bool = True,
+    ) -> bool:
+        """An operator twist [v; ω] (6,) [m/s, rad/s], at time ``stamp`` [s] (the clock of
+        :meth:`update`'s ``now``), in ``frame``: ``"world"`` (world-aligned), ``"tool"`` (the
+        end effector's axes) or ``"insertion"`` (F_r's axes). ``deadman``: the operator's
+        enable. Returns False (and changes nothing) for a command older than the last one.
+
+        Raises:
+            InvalidInputError: NaN, infinite or wrong-shaped input, an unknown frame (the
+                previous command stays in place).
+        """
+        self._check_reset()
+        twist = as_vector(twist, 6, "twist")
+        stamp = _finite(stamp, "stamp")
+        if frame not in FRAMES:
+            raise InvalidInputError(f"unknown frame {frame!r}; valid: {', '.join(FRAMES)}")
+        if not isinstance(deadman, (bool, np.bool_)):
+            raise InvalidInputError(f"deadman must be True or False, got {deadman!r}")
+        if stamp < self._stamp:
+            return False
+        self._stamp = self._received = stamp
+        self._raw, self._frame = twist.copy(), frame
+        self._goal = None
+        self._press(bool(deadman))
+        return True
+
+    def target(self, pose: pin.SE3, stamp: float, deadman: bool = True) -> bool:
+        """A pose goal (world frame) at time ``stamp``: the reference moves to it at the
+        operator's largest speeds (``max_linear``, ``max_angular``), the pose law follows.
+        Returns False for a goal older than the last command."""
+        self._check_reset()
+        if not isinstance(pose, pin.SE3):
+            raise InvalidInputError(f"pose must be a pinocchio.SE3, got {type(pose).__name__}")
+        if not (np.all(np.isfinite(pose.translation)) and np.all(np.isfinite(pose.rotation))):
+            raise InvalidInputError("pose is not finite")
+        stamp = _finite(stamp, "stamp")
+        if stamp < self._stamp:
+            return False
+        self._stamp = self._received = stamp
+        self._goal = pin.SE3(pose)
+        self._raw = np.zeros(6)
+        self._press(bool(deadman))
+        return True
+
+    def _press(self, deadman: bool) -> None:
+        if deadman and not self._deadman and self.state is not State.STOPPED:
+            self._anchor_here()  # re-pressed: start from where the arm is, no jump
+        self._deadman = deadman
+
+    # -- one control cycle --------------------------------------------------------------------
+    def update(self, q_measured: npt.ArrayLike, now: float) -> TeleopStep:
+        """Joint speeds for the measured q at time ``now`` [s] (module docstring)."""
+        self._check_reset()
+        now = _finite(now, "now")
+        q = np.asarray(q_measured, dtype=float)
+        if q.shape != (self.robot.nv,):
+            raise InvalidInputError(f"q_measured must have shape ({self.robot.nv},), got {q.shape}")
+        dt = self.period if self._now is None else min(max(now - self._now, 0.0), 4 * self.period)
+        self._now = now
+        self._q = q
+        self._k += 1
+        if self.state is State.STOPPED:
+            return self._stopped(q)
+        if not np.all(np.isfinite(q)):
+            return self._supervise(q, None, np.zeros(6), 1.0, "measured q is not finite")
+
+        stale = self._received is None or now - self._received > self.options.command_timeout
+        active = self._deadman and not stale
+        twist_in = self._operator_twist(q, dt) if active else np.zeros(6)
+        why = ""
+        if not active and (self.state is State.FOLLOWING or self.state is State.HALTING):
+            why = "command stale" if stale else ("deadman released" if not self._deadman else "")
+            twist_in = self._halt(dt)
+            if twist_in is None:  # the ramp is over: hold, and start from here next time
+                self.state = State.IDLE
+                self._anchor_here()
+                return self._hold(q, f"halted ({why})" if why else "")
+            self.state = State.HALTING
+        elif active:
+            self.state = State.FOLLOWING
+            self._halt_from = None
+        else:
+            self._anchor_here()
+            return self._hold(q, "no command" if stale else "")
+        return self._follow(q, twist_in, dt, why)
+
+    def _follow(self, q: np.ndarray, twist_in: np.ndarray, dt: float, why: str) -> TeleopStep:
+        """The reference moved by the last cycle's twist over dt, the pose law, the
+        slow-downs."""
+        pose = self.robot.ee_pose(q)
+        ref = pin.SE3(self._reference)
+        ref.translation = ref.translation + self._v_last[:3] * dt
+        ref.rotation = pin.exp3(self._v_last[3:] * dt) @ ref.rotation
+        self._reference = _capped(ref, pose, self.options.max_lead)
+        u, solution = self._solve(q, pose, twist_in)
+        if solution.status in (Status.FAILED, Status.INFEASIBLE):
+            self._v_last = np.zeros(6)
+            return self._supervise(q, solution, u, 0.0, solution.message)
+        scale, reasons = self._slowdowns(q, solution)
+        if scale < 1.0:  # the twist and the reference's lead, both scaled
+            self._reference = _between(pose, self._reference, scale)
+            u, solution = self._solve(q, pose, scale * twist_in)
+        self._v_last = scale * twist_in  # what the reference follows until the next cycle
+        message = "; ".join([r for r in (why, *reasons) if r])
+        return self._supervise(q, solution, u, scale, message)
+
+    def _solve(
+        self, q: np.ndarray, pose: pin.SE3, twist_in: np.ndarray
+    ) -> tuple[np.ndarray, Solution]:
+        """ū = twist + K (X_ref ⊖ X) (eq. 21-22, the twist fed forward) and the solver's θ̇."""
+        ref = self._reference
+        u = self.law(pose, ref, twist_in[:3], twist_in[3:])
+        return u, self.solver.solve(q, u, self.period)
+
+    def _operator_twist(self, q: np.ndarray, dt: float) -> np.ndarray:
+        """The operator's twist in world axes — towards the goal, or the raw command through
+        deadband, locks, scaling and clipping (in its frame) — then acceleration-limited."""
+        o = self.options
+        if self._goal is not None:
+            world = self._towards_goal(dt)
+        else:
+            raw = self._raw.copy()
+            limits = np.r_[[o.max_linear] * 3, [o.max_angular] * 3]
+            raw[np.abs(raw) < o.deadband * limits] = 0.0
+            raw[np.asarray(o.locks)] = 0.0
+            raw = raw * np.r_[[o.linear_scale] * 3, [o.angular_scale] * 3]
+            world = self._to_world(q, _clip_norms(raw, o.max_linear, o.max_angular))
+        # the change limited in norm (not per component: a straight command stays straight)
+        change = _clip_norms(
+            world - self._smooth, o.max_linear_accel * dt, o.max_angular_accel * dt
+        )
+        self._smooth = self._smooth + change
+        return self._smooth.copy()
+
+    def _towards_goal(self, dt: float) -> np.ndarray:
+        """The twist that brings the reference to the goal: the largest speed that can still
+        brake at the acceleration limits (√(2 a d)), capped by max_linear / max_angular and
+        by what reaches the goal in one period."""
+        o, goal = self.options, self._goal
+        assert goal is not None
+        ref = self._reference  # where it will be after this cycle's advance:
+        p = ref.translation + self._v_last[:3] * dt
+        R = pin.exp3(self._v_last[3:] * dt) @ ref.rotation
+        twist = np.zeros(6)
+        for part, error, vmax, amax in (
+            (slice(0, 3), goal.translation - p, o.max_linear, o.max_linear_accel),
+            (slice(3, 6), pin.log3(goal.rotation @ R.T), o.max_angular, o.max_angular_accel),
+        ):
+            distance = float(np.linalg.norm(error))
+            if distance > 0.0:
+                speed = min(vmax, math.sqrt(2.0 * amax * distance), distance / self.period)
+                twist[part] = error * (speed / distance)
+        return twist
+
+    def _to_world(self, q: np.ndarray, twist: np.ndarray) -> np.ndarray:
+        if self._frame == "world":
+            return twist
+        R = (
+            self.robot.ee_pose(q).rotation
+            if self._frame == "tool"
+            else self.constraint.pose(q).rotation
+        )
+        return np.r_[R @ twist[:3], R @ twist[3:]]
+
+    def _halt(self, dt: float) -> np.ndarray | None:
+        """The halting ramp of the operator's twist: linear to zero over halt_time."""
+        if self._halt_from is None:
+            self._halt_from, self._halt_elapsed = self._smooth.copy(), 0.0
+        self._halt_elapsed += dt
+        s = 1.0 - self._halt_elapsed / self.options.halt_time
+        if s <= 0.0 or not np.any(self._halt_from):
+            self._halt_from, self._smooth = None, np.zeros(6)
+            return None
+        self._smooth = s * self._halt_from
+        return self._smooth.copy()
+
+    # -- the slow-downs -----------------------------------------------------------------------
+    def _slowdowns(self, q: np.ndarray, solution: Solution) -> tuple[float, list[str]]:
+        """The common factor for the singularity, range-end and depth slow-downs."""
+        o, T = self.options, self.period
+        qdot = solution.qdot
+        q_next = q + qdot * T
+        scales, reasons = [1.0], []
+        # singularity: σ_min(J_r) at q⁺, slowed only if the step goes towards it; after a
+        # halt, towards it stays blocked until σ_min rises past singular_halt × hysteresis
+        sigma, sigma_next = solution.sigma_min, _sigma_min(self.solver, q_next)
+        if self._singular_hold and sigma > o.singular_halt * o.singular_hysteresis:
+            self._singular_hold = False
+        if sigma_next < sigma:
+            s = (
+                0.0
+                if self._singular_hold
+                else (sigma_next - o.singular_halt) / (o.singular_slow - o.singular_halt)
+            )
+            if s < 1.0:
+                scales.append(max(0.0, s))
+                reasons.append(f"near a singularity (σ_min(J_r) = {sigma:.3g})")
+                self._singular_hold = self._singular_hold or s <= 0.0
+        # range ends: distance to the end each joint moves towards, in fractions of range
+        lower, upper = self.robot.position_limits
+        with np.errstate(invalid="ignore"):
+            room = np.where(qdot > 0, upper - q_next, np.where(qdot < 0, q_next - lower, np.inf))
+            frac = np.where(np.isfinite(self._span), room / self._span, np.inf)
+        s_range = np.clip((frac - o.range_halt) / (o.range_slow - o.range_halt), 0.0, 1.0)
+        worst = int(np.argmin(s_range))
+        if s_range[worst] < 1.0:
+            scales.append(float(s_range[worst]))
+            reasons.append(f"{self.robot.joint_names[worst]} near its range end")
+        # insertion depth inside the segment
+        if self._segment is not None:
+            depth, depth_next = (_depth(self.constraint, x, self._segment) for x in (q, q_next))
+            length = float(np.linalg.norm(self._segment[1] - self._segment[0]))
+            change = depth_next - depth
+            limit = length - o.depth_margin if change > 0 else o.depth_margin
+            if change != 0.0 and (depth_next - limit) * np.sign(change) > 0:
+                room = max(0.0, (limit - depth) * np.sign(change))
+                scales.append(min(1.0, room / abs(change)))
+                reasons.append(f"insertion depth {1e3 * depth:.1f} mm at its limit")
+        return min(scales), reasons
+
+    # -- output --------------------------------------------------------------------------------
+    def _supervise(
+        self, q: np.ndarray, solution: Solution | None, u: np.ndarray, scale: float, message: str
+    ) -> TeleopStep:
+        qdot = np.zeros(self.robot.nv) if solution is None else solution.qdot
+        distance = _axis_distance(self.constraint, q)
+        if self.supervisor is not None:
+            qdot, state = self.supervisor.step(self._k, self._now or 0.0, q, distance, solution)
+            if state == "stop":
+                self.state = State.STOPPED
+                event = self.supervisor.stop_event
+                message = (
+                    f"stopped by the supervisor: {event.rule} ({event.detail})" if event else ""
+                )
+        if not np.all(np.isfinite(q)):
+            q_target = np.full(self.robot.nv, np.nan)
+        else:
+            lower, upper = step_bounds(self.robot, q, self.period)
+            qdot = np.clip(qdot, lower, upper)  # (already inside: the solvers keep them)
+            q_target = q + qdot * self.period
+        return TeleopStep(
+            qdot=qdot,
+            q_target=q_target,
+            state=self.state,
+            status=None if solution is None else solution.status,
+            scale=scale,
+            message=message if message else ("" if solution is None else solution.message),
+            twist=u,
+            solution=solution,
+            axis_distance=distance,
+        )
+
+    def _hold(self, q: np.ndarray, message: str) -> TeleopStep:
+        """θ̇ = 0: the drives hold position."""
+        finite = bool(np.all(np.isfinite(q)))
+        return TeleopStep(
+            qdot=np.zeros(self.robot.nv),
+            q_target=q.copy() if finite else np.full(self.robot.nv, np.nan),
+            state=self.state,
+            status=None,
+            scale=0.0,
+            message=message,
+            axis_distance=_axis_distance(self.constraint, q),
+        )
+
+    def _stopped(self, q: np.ndarray) -> TeleopStep:
+        """After the supervisor's stop: its ramp to zero (inside the bounds), then zero."""
+        assert self.supervisor is not None
+        distance = _axis_distance(self.constraint, q)
+        qdot, _ = self.supervisor.step(self._k, self._now or 0.0, q, distance, None)
+        finite = bool(np.all(np.isfinite(q)))
+        return TeleopStep(
+            qdot=qdot,
+            q_target=q + qdot * self.period if finite else np.full(self.robot.nv, np.nan),
+            state=self.state,
+            status=None,
+            scale=0.0,
+            message="stopped by the supervisor: reset() to go on",
+            axis_distance=distance,
+        )
+
+    def _anchor_here(self) -> None:
+        if self._q is not None and np.all(np.isfinite(self._q)):
+            self._reference = self.robot.ee_pose(self._q)
+        self._smooth = np.zeros(6)
+        self._v_last = np.zeros(6)
+        self._halt_from = None
+
+    def _check_reset(self) -> None:
+        if self._q is None:
+            raise InvalidInputError("call Teleop.reset(q) first")
+
+
+# -- helpers ----------------------------------------------------------------------------------
+def _finite(value: object, name: str) -> float:
+    try:
+        x = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(x):
+        raise InvalidInputError(f"{name} must be finite, got {value!r}")
+    return x
+
+
+def _between(a: pin.SE3, b: pin.SE3, s: float) -> pin.SE3:
+    """The pose a fraction s of the way from a to b (s = 0: a, s = 1: b)."""
+    rotation = pin.exp3(s * pin.log3(b.rotation @ a.rotation.T)) @ a.rotation
+    return pin.SE3(rotation, a.translation + s * (b.translation - a.translation))
+
+
+def _clip_norms(twist: np.ndarray, linear: float, angular: float) -> np.ndarray:
+    """[v; ω] with |v| ≤ linear and |ω| ≤ angular, directions kept."""
+    out = twist.copy()
+    for part, cap in ((slice(0, 3), linear), (slice(3, 6), angular)):
+        norm = float(np.linalg.norm(out[part]))
+        if norm > cap:
+            out[part] *= cap / norm
+    return out
+
+
+def _capped(ref: pin.SE3, pose: pin.SE3, lead: tuple[float, float]) -> pin.SE3:
+    """ref moved towards pose so that it leads by at most ``lead`` = (m, rad)."""
+    dp = ref.translation - pose.translation
+    n = float(np.linalg.norm(dp))
+    translation = pose.translation + dp * (lead[0] / n) if n > lead[0] else ref.translation
+    dr = pin.log3(ref.rotation @ pose.rotation.T)
+    a = float(np.linalg.norm(dr))
+    rotation = pin.exp3(dr * (lead[1] / a)) @ pose.rotation if a > lead[1] else ref.rotation
+    return pin.SE3(rotation, translation)
+
+
+def _segment(robot: Robot, constraint: InsertionConstraint) -> tuple[np.ndarray, np.ndarray] | None:
+    """(start, end) of the inserted link's axis in its body frame, None if it has none."""
+    if isinstance(constraint, OpeningConstraint):
+        return (
+            constraint.segment_start,
+            constraint.segment_start + constraint.length * constraint.direction,
+        )
+    try:
+        return default_segment(robot, constraint.body)
+    except ConstraintDefinitionError:
+        return None
+
+
+def _depth(
+    constraint: InsertionConstraint, q: np.ndarray, segment: tuple[np.ndarray, np.ndarray]
+) -> float:
+    """The opening's position along the inserted link's segment [m] (0 at its start)."""
+    start, end = segment
+    direction = (end - start) / np.linalg.norm(end - start)
+    data = constraint.robot.placements(q, constraint.robot.data)
+    o_body = data.oMf[constraint.frame_id].actInv(constraint.opening)
+    return float(direction @ (o_body - start))
+
+
+def _axis_distance(constraint: InsertionConstraint, q: np.ndarray) -> float:
+    return constraint.axis_distance(q) if np.all(np.isfinite(q)) else float("nan")
+
+
+def _sigma_min(solver: Solver, q: np.ndarray) -> float:
+    """σ_min(J_r) at q: J_e times an orthonormal basis of null(A)."""
+    robot, c = solver.robot, solver.constraint
+    data = robot.update(q, solver._next_data)
+    J_e = pin.getFrameJacobian(
+        robot.model, data, robot.ee_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+    )
+    A = c.jacobian(data=data)
+    _, s, Vt = np.linalg.svd(A)
+    r = int(np.sum(s > 1e-9 * max(1.0, float(s[0]))))
+    sj = np.linalg.svd(J_e @ Vt[r:].T, compute_uv=False)
+    return float(sj[-1]) if sj.size else 0.0

@@ -1,0 +1,233 @@
+"""Operator input devices: one small interface, ``read(now) -> DeviceReading | None``.
+
+A device returns the operator's latest twist [v; ω] (in the frame the front end declares),
+its buttons and the reading's time stamp, or None when it has nothing new (a silent
+device: the controller's command timeout then halts the arm). Devices here:
+
+- :class:`FileDevice`: a recorded or scripted CSV with header ``t,vx,vy,vz,wx,wy,wz,deadman``
+  (rows at any rate, gaps allowed: a gap is a silent device);
+- :class:`ScriptedDevice`: a Python function of time (tests, demos);
+- :class:`SpaceMouse`: a 3Dconnexion SpaceMouse through ``pyspacemouse`` 2.x (the
+  ``[teleop]`` extra);
+- :class:`KeyboardDevice`: keys pressed in the MuJoCo viewer (``cjik teleop``).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from cjik.exceptions import InvalidInputError
+from cjik.optional import require
+
+COLUMNS = ("t", "vx", "vy", "vz", "wx", "wy", "wz", "deadman")
+
+
+@dataclass(frozen=True)
+class DeviceReading:
+    """One reading: the twist (6,) [m/s, rad/s], the buttons, the stamp [s]; ``deadman`` is
+    the operator's enable."""
+
+    twist: np.ndarray
+    deadman: bool
+    stamp: float
+    buttons: tuple[bool, ...] = ()
+
+
+class Device(Protocol):
+    """What the teleoperation loop reads once per control cycle."""
+
+    def read(self, now: float) -> DeviceReading | None: ...
+
+
+class FileDevice:
+    """Rows of a CSV (header ``t,vx,vy,vz,wx,wy,wz,deadman``), each delivered once when the
+    clock passes its ``t``; between rows the device is silent.
+
+    Args:
+        path: the CSV file (t [s] non-decreasing from any start, world or tool twists as
+            the front end declares, deadman 0/1).
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.rows = read_device_csv(self.path)
+        self._next = 0
+
+    def reset(self) -> None:
+        self._next = 0
+
+    def read(self, now: float) -> DeviceReading | None:
+        """The latest row with t ≤ now not delivered yet (earlier ones are superseded)."""
+        rows, k = self.rows, self._next
+        while k < len(rows) and rows[k, 0] <= now + 1e-12:
+            k += 1
+        if k == self._next:
+            return None
+        self._next = k
+        row = rows[k - 1]
+        return DeviceReading(row[1:7].copy(), bool(row[7] > 0.5), float(row[0]))
+
+
+class ScriptedDevice:
+    """A device driven by ``script(now) -> (twist, deadman) | None`` (None: silent)."""
+
+    def __init__(self, script: Callable[[float], tuple[Any, bool] | None]) -> None:
+        self.script = script
+
+    def reset(self) -> None:
+        pass
+
+    def read(self, now: float) -> DeviceReading | None:
+        out = self.script(now)
+        if out is None:
+            return None
+        twist, deadman = out
+        return DeviceReading(np.asarray(twist, dtype=float), bool(deadman), float(now))
+
+
+class SpaceMouse:
+    """A 3Dconnexion SpaceMouse through ``pyspacemouse`` 2.x (``pip install "cjik[teleop]"``).
+
+    The device's six axes (x, y, z, roll, pitch, yaw in [−1, 1]) map to [v; ω] scaled by
+    ``max_linear`` / ``max_angular``; ``deadman_button`` is the button that enables motion
+    (None: always enabled, as the spacenav driver's twist topic is).
+
+    Args:
+        max_linear, max_angular: the command at full deflection [m/s, rad/s].
+        deadman_button: index of the enabling button, or None.
+        device: an already opened device object with ``read()`` returning a state with
+            x, y, z, roll, pitch, yaw, t and buttons (tests pass a fake one); default:
+            ``pyspacemouse.open()``.
+    """
+
+    def __init__(
+        self,
+        max_linear: float = 0.05,
+        max_angular: float = 0.3,
+        deadman_button: int | None = 0,
+        device: Any = None,
+    ) -> None:
+        if device is None:
+            pyspacemouse = require("pyspacemouse", "teleop", "the SpaceMouse device")
+            device = pyspacemouse.open()
+            if not device:
+                raise InvalidInputError("no SpaceMouse found (pyspacemouse.open() failed)")
+        self.device = device
+        self.scale = np.r_[[max_linear] * 3, [max_angular] * 3]
+        self.deadman_button = deadman_button
+        self._stamp = -math.inf
+
+    def reset(self) -> None:
+        self._stamp = -math.inf
+
+    def read(self, now: float) -> DeviceReading | None:
+        state = self.device.read()
+        if state is None:
+            return None
+        axes = np.array([state.x, state.y, state.z, state.roll, state.pitch, state.yaw], float)
+        if not np.all(np.isfinite(axes)):
+            return None  # a garbled HID report: treat as silence
+        buttons = tuple(bool(b) for b in getattr(state, "buttons", ()))
+        stamp = float(getattr(state, "t", now))
+        if stamp <= self._stamp:
+            return None  # nothing new since the last read
+        self._stamp = stamp
+        deadman = True
+        if self.deadman_button is not None:
+            deadman = len(buttons) > self.deadman_button and buttons[self.deadman_button]
+        return DeviceReading(np.clip(axes, -1.0, 1.0) * self.scale, deadman, now, buttons)
+
+
+#: MuJoCo viewer key codes (GLFW) → (twist component, sign)
+KEYS: dict[int, tuple[int, float]] = {
+    ord("W"): (0, 1.0), ord("S"): (0, -1.0),  # x
+    ord("A"): (1, 1.0), ord("D"): (1, -1.0),  # y
+    ord("R"): (2, 1.0), ord("F"): (2, -1.0),  # z
+    ord("I"): (3, 1.0), ord("K"): (3, -1.0),  # about x
+    ord("J"): (4, 1.0), ord("L"): (4, -1.0),  # about y
+    ord("U"): (5, 1.0), ord("O"): (5, -1.0),  # about z
+}  # fmt: skip
+DEADMAN_KEY = ord(" ")
+
+
+class KeyboardDevice:
+    """Keys in the MuJoCo viewer: W/S, A/D, R/F move along x, y, z; I/K, J/L, U/O turn
+    about them; the space bar toggles the deadman. The viewer reports key presses (and
+    their auto-repeat) only, so each press commands ``max_linear`` / ``max_angular`` along
+    its axis for ``hold`` seconds; holding a key keeps the command alive.
+    """
+
+    def __init__(self, max_linear: float = 0.02, max_angular: float = 0.1, hold: float = 0.08):
+        self.scale = np.r_[[max_linear] * 3, [max_angular] * 3]
+        self.hold = hold
+        self.deadman = False
+        self._pressed: dict[int, float] = {}  # component → time of the last press
+        self._signs = np.zeros(6)
+        self._clock = 0.0
+        self._changed = False
+
+    def reset(self) -> None:
+        self.__init__(self.scale[0], self.scale[3], self.hold)  # type: ignore[misc]
+
+    def key(self, keycode: int, now: float | None = None) -> None:
+        """The viewer's key callback (``mujoco.viewer.launch_passive(key_callback=...)``)."""
+        t = self._clock if now is None else now
+        if keycode == DEADMAN_KEY:
+            self.deadman = not self.deadman
+            self._changed = True
+        elif keycode in KEYS:
+            component, sign = KEYS[keycode]
+            self._pressed[component] = t
+            self._signs[component] = sign
+            self._changed = True
+
+    def read(self, now: float) -> DeviceReading | None:
+        self._clock = now
+        active = {c for c, t in self._pressed.items() if now - t <= self.hold}
+        if not active and not self._changed:
+            return None
+        twist = np.zeros(6)
+        for c in active:
+            twist[c] = self._signs[c] * self.scale[c]
+        self._changed = False
+        return DeviceReading(twist, self.deadman, now)
+
+
+def read_device_csv(path: Path) -> np.ndarray:
+    """Rows (n, 8) of a device CSV (header t,vx,vy,vz,wx,wy,wz,deadman), validated."""
+    try:
+        with path.open(newline="") as f:
+            rows = list(csv.reader(f))
+    except OSError as exc:
+        raise InvalidInputError(f"cannot read device file {path}: {exc.strerror}") from exc
+    if not rows or tuple(h.strip() for h in rows[0]) != COLUMNS:
+        raise InvalidInputError(f"device file {path}: the header must be {','.join(COLUMNS)}")
+    try:
+        data = np.array([[float(x) for x in row] for row in rows[1:] if row], dtype=float)
+    except ValueError as exc:
+        raise InvalidInputError(f"device file {path}: {exc}") from exc
+    if data.ndim != 2 or data.shape[0] < 1 or data.shape[1] != len(COLUMNS):
+        raise InvalidInputError(f"device file {path}: need rows of {len(COLUMNS)} numbers")
+    if not np.all(np.isfinite(data)):
+        raise InvalidInputError(f"device file {path}: non-finite values")
+    if np.any(np.diff(data[:, 0]) < 0):
+        raise InvalidInputError(f"device file {path}: t must not decrease")
+    return data
+
+
+def write_device_csv(path: str | Path, rows: np.ndarray) -> Path:
+    """Write rows (n, 8) as a device CSV."""
+    path = Path(path)
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(COLUMNS)
+        for row in np.asarray(rows, dtype=float):
+            writer.writerow([repr(float(x)) for x in row[:7]] + [int(row[7] > 0.5)])
+    return path

@@ -1,0 +1,332 @@
+"""The streaming teleoperation controller, driven by scripted operators: kinematic loops
+(regular and jittery update periods) and MuJoCo physics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import cjik
+from cjik.limits import step_bounds
+from cjik.teleop import State, Teleop, TeleopOptions
+from cjik.teleop.devices import (
+    FileDevice,
+    KeyboardDevice,
+    ScriptedDevice,
+    SpaceMouse,
+    write_device_csv,
+)
+
+T = 0.025
+
+
+def _teleop(robot, solver="qp", constraint=None, **options):
+    c = cjik.InsertionConstraint(robot) if constraint is None else constraint
+    tel = Teleop(robot, c, solver, period=T, **options)
+    tel.reset(robot.q_home)
+    return tel, c
+
+
+def _drive(robot, tel, c, operator, duration, intervals=None, q=None):
+    """A kinematic loop: operator(t) → [(twist, stamp, frame, deadman)] commands, then one
+    update; q += θ̇ × (the interval to the next update). Checks every step's bounds over the
+    interval the solver planned for and returns the per-step record."""
+    q = robot.q_home.copy() if q is None else q
+    t, k, rows = 0.0, 0, []
+    while t < duration:
+        for cmd in operator(t):
+            tel.command(*cmd)
+        step = tel.update(q, t)
+        lower, upper = step_bounds(robot, q, T)
+        assert np.all(step.qdot <= upper + 1e-12) and np.all(step.qdot >= lower - 1e-12)
+        dt = T if intervals is None else intervals[k % len(intervals)]
+        rows.append((t, step, q.copy(), c.axis_distance(q)))
+        q = q + step.qdot * dt
+        t, k = t + dt, k + 1
+    return rows, q
+
+
+def test_world_frame_is_followed(robot):
+    tel, c = _teleop(robot)
+    p0 = robot.ee_pose(robot.q_home).translation
+    v = np.array([0.01, -0.005, 0.004])
+
+    def operator(t):
+        return [(np.r_[v, 0, 0, 0], t, "world", True)] if t < 2.0 else []
+
+    rows, q = _drive(robot, tel, c, operator, 3.0)
+    moved = robot.ee_pose(q).translation - p0
+    along = moved @ v / np.linalg.norm(v)
+    # 2 s of command, then up to 0.125 s until the timeout and a 0.15 s ramp
+    assert 2.0 * np.linalg.norm(v) < along < 2.2 * np.linalg.norm(v)
+    assert np.linalg.norm(moved - along * v / np.linalg.norm(v)) < 5e-5  # on the line
+    assert max(r[3] for r in rows) <= 1e-5  # 0.01 mm
+    assert rows[-1][1].state is State.IDLE and not np.any(rows[-1][1].qdot)
+
+
+@pytest.mark.parametrize("frame", ["tool", "insertion"])
+def test_tool_and_insertion_frames_are_followed(robot, frame):
+    tel, c = _teleop(robot, solver="cj")
+    q0 = robot.q_home
+    R = robot.ee_pose(q0).rotation if frame == "tool" else c.pose(q0).rotation
+    p0 = robot.ee_pose(q0).translation
+    axis = np.array([0.0, 0.0, 1.0])  # the tool's / F_r's z (the link axis for F_r)
+
+    def operator(t):
+        return [(np.r_[0.01 * axis, 0, 0, 0], t, frame, True)] if t < 1.0 else []
+
+    rows, q = _drive(robot, tel, c, operator, 1.5)
+    moved = robot.ee_pose(q).translation - p0
+    direction = R @ axis
+    assert moved @ direction > 0.009  # along the frame's z, within the frame's turn
+    assert np.linalg.norm(moved - (moved @ direction) * direction) < 0.05 * np.linalg.norm(moved)
+    assert max(r[3] for r in rows) <= 1e-5
+
+
+def test_a_stale_stream_halts_within_the_bound(robot):
+    tel, c = _teleop(robot)
+    last = 1.0
+
+    def operator(t):
+        return [(np.r_[0.02, 0, 0, 0, 0, 0.1], t, "world", True)] if t <= last else []
+
+    rows, _ = _drive(robot, tel, c, operator, 2.0)
+    timeout = last + tel.options.command_timeout
+    zero = next(t for t, s, _, _ in rows if t > timeout and not np.any(s.qdot))
+    assert zero - timeout <= 0.25
+    states = [s.state for t, s, _, _ in rows if timeout < t < zero]
+    assert states and all(s is State.HALTING for s in states)
+    speeds = [np.linalg.norm(s.qdot) for t, s, _, _ in rows if timeout < t <= zero]
+    assert all(b <= a + 1e-3 for a, b in zip(speeds, speeds[1:], strict=False))  # decreasing
+    assert all(not np.any(s.qdot) for t, s, _, _ in rows if t >= zero)  # and stays zero
+    assert max(r[3] for r in rows) <= 1e-5
+
+
+def test_deadman_release_and_repress(robot):
+    tel, c = _teleop(robot)
+    twist = np.r_[0.015, 0.0, -0.01, 0.0, 0.0, 0.0]
+
+    def operator(t):
+        return [(twist, t, "world", not 1.0 <= t < 2.0)]
+
+    rows, _ = _drive(robot, tel, c, operator, 3.0)
+    zero = next(t for t, s, _, _ in rows if t >= 1.0 and not np.any(s.qdot))
+    assert zero - 1.0 <= 0.25
+    assert all(not np.any(s.qdot) for t, s, _, _ in rows if zero <= t < 2.0)
+    # re-pressed: the reference starts at the measured pose, the speed ramps up from zero
+    after = [(t, s, q) for t, s, q, _ in rows if t >= 2.0]
+    t2, first, q2 = after[0]
+    assert np.linalg.norm(tel.law(robot.ee_pose(q2), robot.ee_pose(q2))) == 0.0
+    assert np.linalg.norm(first.twist[:3]) <= tel.options.max_linear_accel * T * 1.5 + 1e-9
+    speeds = [np.linalg.norm(s.twist[:3]) for _, s, _ in after[:10]]
+    assert all(b >= a - 1e-9 for a, b in zip(speeds, speeds[1:], strict=False))
+    assert max(r[3] for r in rows) <= 1e-5
+
+
+def test_jittery_update_periods_keep_the_opening(robot, rng):
+    """Updates 5-60 ms apart at 1 cm/s: the solver plans for 25 ms, the drives hold each
+    command for an interval it does not know."""
+    tel, c = _teleop(robot)
+    intervals = rng.uniform(0.005, 0.060, size=400)
+    direction = np.array([1.0, 0.5, -0.3]) / np.linalg.norm([1.0, 0.5, -0.3])
+
+    def operator(t):
+        return [(np.r_[0.01 * direction, 0, 0, 0], t, "world", True)]
+
+    rows, _ = _drive(robot, tel, c, operator, 4.0, intervals=intervals)
+    assert max(r[3] for r in rows) <= 5e-5  # 0.05 mm
+    assert all(r[1].state is State.FOLLOWING for r in rows[1:])
+
+
+def test_a_long_push_to_the_edge_of_the_workspace(robot):
+    """5 cm/s in one direction for 8 s: the slow-downs stop the arm at the edge (a range
+    end, a singularity or the insertion depth), no bound is exceeded, the opening held."""
+    tel, c = _teleop(robot)
+
+    def operator(t):
+        return [(np.r_[0.05, 0.02, -0.03, 0.0, 0.0, 0.0], t, "world", True)]
+
+    rows, q = _drive(robot, tel, c, operator, 8.0)
+    lower, upper = robot.position_limits
+    assert np.all(q >= lower - 1e-12) and np.all(q <= upper + 1e-12)
+    assert max(r[3] for r in rows) <= 5e-5
+    last = rows[-1][1]
+    assert last.scale < 0.05 and last.message  # slowed to a stop, and says why
+    assert np.linalg.norm(last.qdot) < 0.01
+
+
+def test_bad_input_is_refused_and_the_last_command_stays(robot):
+    tel, c = _teleop(robot)
+    tel.command([0.01, 0, 0, 0, 0, 0], 0.0)
+    for bad in ([np.nan, 0, 0, 0, 0, 0], [np.inf] * 6, [0.0] * 5, "fast"):
+        with pytest.raises(cjik.InvalidInputError):
+            tel.command(bad, 0.01)
+    with pytest.raises(cjik.InvalidInputError, match="frame"):
+        tel.command([0.0] * 6, 0.01, frame="elbow")
+    with pytest.raises(cjik.InvalidInputError, match="stamp"):
+        tel.command([0.0] * 6, float("nan"))
+    step = tel.update(robot.q_home, 0.02)
+    assert step.state is State.FOLLOWING and tel.operator_twist[0] > 0  # the first command
+    with pytest.raises(cjik.InvalidInputError, match="shape"):
+        tel.update(robot.q_home[:5], 0.03)
+    with pytest.raises(cjik.InvalidInputError, match="reset"):
+        Teleop(robot, cjik.InsertionConstraint(robot)).update(robot.q_home, 0.0)
+
+
+def test_out_of_order_stamps_are_ignored(robot):
+    tel, _ = _teleop(robot)
+    assert tel.command([0.01, 0, 0, 0, 0, 0], 1.0)
+    assert not tel.command([-0.05, 0, 0, 0, 0, 0], 0.5)  # older: ignored
+    tel.update(robot.q_home, 1.0)
+    assert tel.operator_twist[0] > 0
+
+
+def test_a_nonfinite_measurement_stops_the_arm(robot):
+    tel, _ = _teleop(robot)
+    tel.command([0.01, 0, 0, 0, 0, 0], 0.0)
+    tel.update(robot.q_home, 0.0)
+    q = robot.q_home.copy()
+    q[3] = np.nan
+    step = tel.update(q, T)
+    assert step.state is State.STOPPED and "non_finite" in step.message
+    for k in range(2, 12):  # the supervisor's ramp (0.1 s), then zero until reset
+        later = tel.update(robot.q_home, k * T)
+    assert later.state is State.STOPPED and not np.any(later.qdot)
+    tel.reset(robot.q_home)
+    assert tel.state is State.IDLE
+
+
+def test_motion_scaling_locks_and_deadband(robot):
+    tel, c = _teleop(robot, linear_scale=0.5, locks=(False, True, False, False, False, False))
+    p0 = robot.ee_pose(robot.q_home).translation
+
+    def operator(t):  # y locked, z inside the deadband (2 % of 0.1 m/s)
+        return [(np.r_[0.02, 0.02, 0.001, 0, 0, 0], t, "world", True)] if t < 1.0 else []
+
+    rows, q = _drive(robot, tel, c, operator, 1.5)
+    moved = robot.ee_pose(q).translation - p0
+    assert 0.0095 < moved[0] < 0.0125  # half of 2 cm/s for 1 s (+ the timeout and ramp)
+    assert abs(moved[1]) < 2e-4 and abs(moved[2]) < 2e-4
+
+
+def test_the_insertion_depth_stays_inside_the_segment(robot):
+    """Pushing the link deeper along its own axis: the opening stays depth_margin inside
+    the inserted link's segment (both constraint kinds)."""
+    for constraint in (
+        cjik.InsertionConstraint(robot),
+        cjik.OpeningConstraint(robot, "spherical_wrist_1_link"),
+    ):
+        tel, c = _teleop(robot, solver="qp", constraint=constraint)
+
+        def operator(t):  # along F_r's −z: the link goes deeper into the opening
+            return [(np.r_[0, 0, -0.03, 0, 0, 0], t, "insertion", True)]
+
+        rows, q = _drive(robot, tel, c, operator, 4.0)
+        from cjik.teleop.controller import _depth, _segment
+
+        segment = _segment(robot, c)
+        length = np.linalg.norm(segment[1] - segment[0])
+        depths = [_depth(c, r[2], segment) for r in rows]
+        assert min(depths) >= tel.options.depth_margin - 1e-4
+        assert max(depths) <= length - tel.options.depth_margin + 1e-4
+        assert abs(depths[-1] - depths[0]) > 0.01  # it did move first
+        assert max(r[3] for r in rows) <= 5e-5
+
+
+def test_a_pose_target_is_reached(robot):
+    tel, c = _teleop(robot)
+    goal = robot.ee_pose(robot.q_home)
+    goal.translation = goal.translation + np.array([0.01, 0.0, -0.005])
+
+    def operator(t):
+        tel.target(goal, t)
+        return []
+
+    rows, q = _drive(robot, tel, c, operator, 3.0)
+    assert np.linalg.norm(robot.ee_pose(q).translation - goal.translation) < 2e-4
+    assert max(r[3] for r in rows) <= 1e-5
+
+
+def test_options_are_checked(robot):
+    c = cjik.InsertionConstraint(robot)
+    with pytest.raises(cjik.InvalidInputError, match="unknown Teleop option"):
+        Teleop(robot, c, speed=3)
+    with pytest.raises(cjik.InvalidInputError, match="singular_halt"):
+        TeleopOptions(singular_halt=0.1)
+    with pytest.raises(cjik.InvalidInputError, match="locks"):
+        TeleopOptions(locks=(True,))
+    with pytest.raises(cjik.InvalidInputError, match="command_timeout"):
+        TeleopOptions(command_timeout=-1.0)
+
+
+# -- devices ------------------------------------------------------------------------------
+def test_file_device_delivers_each_row_once_and_is_silent_in_gaps(tmp_path):
+    rows = np.array(
+        [[0.0, 0.01, 0, 0, 0, 0, 0, 1], [0.01, 0.02, 0, 0, 0, 0, 0, 1], [0.5, 0, 0, 0, 0, 0, 0, 0]]
+    )
+    device = FileDevice(write_device_csv(tmp_path / "op.csv", rows))
+    first = device.read(0.025)  # the two first rows are due: the latest wins
+    assert first.stamp == 0.01 and first.twist[0] == 0.02 and first.deadman
+    assert device.read(0.05) is None and device.read(0.4) is None  # a gap: silent
+    last = device.read(0.5)
+    assert last is not None and not last.deadman
+    (tmp_path / "bad.csv").write_text("t,vx\n0,1\n")
+    with pytest.raises(cjik.InvalidInputError, match="header"):
+        FileDevice(tmp_path / "bad.csv")
+
+
+class FakeHID:
+    """A pyspacemouse device object: read() returns its state (no device attached here)."""
+
+    def __init__(self, states):
+        self.states = list(states)
+
+    def read(self):
+        return self.states.pop(0) if self.states else None
+
+
+class State6:
+    def __init__(self, t, x=0.0, yaw=0.0, buttons=(0, 0)):
+        self.t, self.x, self.y, self.z = t, x, 0.0, 0.0
+        self.roll, self.pitch, self.yaw, self.buttons = 0.0, 0.0, yaw, list(buttons)
+
+
+def test_spacemouse_maps_axes_buttons_and_ignores_stale_reports():
+    hid = FakeHID([State6(0.1, x=0.5, yaw=-1.0, buttons=(1, 0)), State6(0.1), State6(0.2, x=2.0)])
+    mouse = SpaceMouse(max_linear=0.04, max_angular=0.2, device=hid)
+    a = mouse.read(0.1)
+    assert np.allclose(a.twist, [0.02, 0, 0, 0, 0, -0.2]) and a.deadman
+    assert mouse.read(0.15) is None  # the same report again
+    b = mouse.read(0.2)
+    assert b.twist[0] == pytest.approx(0.04) and not b.deadman  # clipped; button released
+
+
+def test_keyboard_holds_a_press_briefly_and_toggles_the_deadman():
+    keys = KeyboardDevice(max_linear=0.02, hold=0.08)
+    keys.key(ord(" "), now=0.0)
+    keys.key(ord("W"), now=0.0)
+    a = keys.read(0.05)
+    assert a.deadman and a.twist[0] == pytest.approx(0.02)
+    assert keys.read(0.2) is None  # released: silent, the controller's timeout halts
+
+
+# -- physics ------------------------------------------------------------------------------
+def test_teleop_in_mujoco_physics():
+    """The conveyor scene, physics at 1 kHz: the operator's twist followed with the opening
+    held (the servo's start transient measured 0.013 mm), no contact, a halt after the
+    stream stops."""
+    from cjik.experiments.metrics import compute
+    from cjik.experiments.teleop import teleop_loop
+
+    device = ScriptedDevice(lambda t: ([0.01, 0, 0, 0, 0, 0], True) if t < 2.0 else None)
+    loop = teleop_loop(cjik.load_task("paper_sine_x"), device, solver="qp", duration=3.0)
+    log = loop.run()
+    metrics, _ = compute(log, loop.scene.model)
+    whole = metrics["whole_run"]
+    assert whole["axis_distance_mm"]["max"] <= 0.02
+    assert whole["contacts"]["samples_with_contact"] == 0
+    assert whole["speed_limits"]["samples_over_limit"] == 0
+    assert log.controller_state[-1] == "idle" and not np.any(log.qdot_cmd[-1])
+    assert {"following", "halting", "idle"} <= set(log.controller_state.tolist())
+    moved = log.p_des[-1] - log.p_des[0]
+    assert 0.019 < moved[0] < 0.023
