@@ -6,7 +6,17 @@ backends) as its own types, so a caller needs to catch only ``CjikError``.
 
 from __future__ import annotations
 
+import difflib
 from collections.abc import Iterable
+
+
+def did_you_mean(word: object, choices: Iterable[str]) -> str:
+    """`` — did you mean 'x'?`` for the closest of ``choices`` to a misspelt ``word``
+    (:func:`difflib.get_close_matches`), or ``""`` when none is close."""
+    if not isinstance(word, str):
+        return ""
+    close = difflib.get_close_matches(word, list(choices), n=1)
+    return f" — did you mean {close[0]!r}?" if close else ""
 
 
 class CjikError(Exception):
@@ -18,7 +28,12 @@ class InvalidInputError(CjikError, ValueError):
 
 
 class UnknownNameError(CjikError, LookupError):
-    """A body, frame, joint, robot, solver or backend name that does not exist."""
+    """A body, frame, joint, robot, solver or backend name that does not exist.
+
+    The message is ``unknown <kind> 'name'; valid names: a, b`` and then the ``hint``:
+    after ``"; "`` when it is a clause (``"or give the path of an MJCF file"``), after
+    ``". "`` when it is a sentence of its own (it starts with a capital letter).
+    """
 
     def __init__(self, kind: str, name: object, valid: Iterable[str], hint: str = "") -> None:
         self.kind = kind
@@ -26,7 +41,7 @@ class UnknownNameError(CjikError, LookupError):
         self.valid = sorted(valid)
         message = f"unknown {kind} {name!r}; valid names: {', '.join(self.valid) or '(none)'}"
         if hint:
-            message += f". {hint}"
+            message += f"{'. ' if hint[0].isupper() else '; '}{hint}"
         super().__init__(message)
 
     def __str__(self) -> str:  # LookupError would otherwise quote the message

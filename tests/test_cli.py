@@ -151,8 +151,13 @@ def test_usage_errors_exit_2(capsys):
 def test_compare_speed_limit(tmp_path, capsys):
     """The QP keeps every limit and the constraint; the CJ's violation is reported in numbers."""
     assert "qp" in cjik.available_solvers(), "the QP solver is not registered"
-    assert main(["compare", "speed_limit", "--out", str(tmp_path), "--no-progress"]) == 0
-    table = capsys.readouterr().out
+    # the tracking figures of the paper cannot hold with the speeds at their limits: status 3
+    assert main(["compare", "speed_limit", "--out", str(tmp_path), "--no-progress"]) == 3
+    captured = capsys.readouterr()
+    table = captured.out
+    assert captured.err.count("\n") == 1
+    assert captured.err.startswith("cjik: checks failed: cj: position_error_mm ")
+    assert "; cj-paper: " in captured.err and "speed_limits_use " in captured.err
     for name in BUILTIN_SOLVERS:
         assert name in table.splitlines()[1]  # one column per solver
     assert "speed-limit use max [%]" in table and "samples over a speed limit" in table

@@ -15,6 +15,7 @@ from cjik.cli.main import main
 from cjik.experiments.jsonio import json_ready
 from cjik.experiments.stress import (
     COLUMNS,
+    SolverSpec,
     load_grid,
     markdown,
     parse_solver,
@@ -160,7 +161,7 @@ def test_cli_stress(tmp_path, capsys):
         (["paper_sine_x", "--solvers", "magic"], "unknown solver 'magic'"),
         (["paper_sine_x", "--workers", "0"], "--workers must be >= 1"),
         (["paper_sine_x", "--sample", "0"], "--sample must be >= 1"),
-        (["paper_sine_x", "--duration", "-1"], "--duration must be > 0"),
+        (["paper_sine_x", "--duration", "-1"], "--duration: must be > 0 and finite"),
     ],
 )
 def test_cli_stress_errors_are_one_line(extra, match, capsys, tmp_path):
@@ -253,11 +254,11 @@ def test_a_runs_error_is_the_same_with_both_backends():
             run_stress(
                 "along_axis",
                 [load_grid("faults")[0][0]],
-                [parse_solver("cj:bogus=1")],
+                [SolverSpec("cj", {"bogus": 1})],  # (parse_solver refuses it at once)
                 duration=0.2,
                 mode="kinematic",
                 backend=backend,
             )
         errors.append(str(info.value))
     assert errors[0] == errors[1] and "\n" not in errors[0]
-    assert "unexpected keyword argument 'bogus'" in errors[0]
+    assert "solver: solver 'cj': unknown option 'bogus' (valid: " in errors[0]

@@ -92,6 +92,11 @@ GOOD = """
             "must be a number, got boolean",
         ),
         (GOOD + "[solver.options.magic]\nx = 1\n", "solver.options.magic", "unknown solver"),
+        (
+            GOOD + "[solver.options.cj]\nno_such_option = 1\n",
+            "solver.options.cj.no_such_option",
+            "unknown option 'no_such_option' (valid: ",
+        ),
         (GOOD + "[gains]\nkp = [1, 2]\n", "gains.kp", "3 numbers"),
         (GOOD + "[gains]\nko = -1\n", "gains.ko", ">= 0"),
         (GOOD + "[sim]\nmode = 'warp'\n", "sim", "mode must be one of"),
@@ -130,7 +135,7 @@ def test_missing_file(tmp_path):
 @pytest.mark.parametrize(
     "text, problem",
     [
-        (GOOD + "[solver.options.cj]\nno_such_option = 1\n", "solver: solver 'cj'"),
+        (GOOD + "[solver.options.cj]\non_limit = 'never'\n", "solver: unknown on_limit 'never'"),
         (GOOD + "[insertion]\nbody = 'no_link'\n", "insertion: unknown body 'no_link'"),
         (GOOD + "[robot]\nstart = 'nowhere'\n", "robot.start: no keyframe 'nowhere'"),
         (GOOD + "[robot]\nstart = [0.1, 0.2]\n", "robot.start: needs 8 joint values"),

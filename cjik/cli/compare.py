@@ -1,5 +1,8 @@
 """``cjik compare TASK [--solvers a,b]``: run the built-in solvers ("cj", "cj-paper", "qp":
-those registered) on a task and print them side by side with the paper's figures."""
+those registered) on a task and print them side by side with the paper's figures.
+
+Exit status 3 (:data:`cjik.cli.run.CHECKS_FAILED`) when a check of any solver's run
+failed, unless ``--no-check`` is given (as ``cjik run``)."""
 
 from __future__ import annotations
 
@@ -7,7 +10,13 @@ import argparse
 from pathlib import Path
 
 from cjik.cli.format import format_compare
-from cjik.cli.run import run_task, task_arguments
+from cjik.cli.run import (
+    check_duration_flag,
+    check_solver_flag,
+    exit_status,
+    run_task,
+    task_arguments,
+)
 from cjik.exceptions import CjikError
 
 NAME = "compare"
@@ -31,13 +40,15 @@ def execute(args: argparse.Namespace) -> int:
     from cjik.experiments.taskfile import load_task
     from cjik.solvers import available_solvers
 
-    task = load_task(args.task)
     if args.solvers:
-        names = [s.strip() for s in args.solvers.split(",") if s.strip()]
+        given = (s.strip() for s in args.solvers.split(","))
+        names = [check_solver_flag("--solvers", s) for s in given if s]
     else:
         names = [s for s in BUILTIN_SOLVERS if s in available_solvers()]
     if not names:
         raise CjikError("no solver to compare (give --solvers a,b)")
+    check_duration_flag(args.duration)
+    task = load_task(args.task)
     out = args.out or Path("runs") / task.name / "compare"
     results = {}
     series = {}
@@ -61,4 +72,4 @@ def execute(args: argparse.Namespace) -> int:
     else:
         print(format_compare(task.name, results))
         print(f"figures: {figure} and {out}/<solver>/*.png; metrics: {out / 'compare.json'}")
-    return 0
+    return exit_status(args, results)

@@ -2,7 +2,9 @@
 
 :func:`format_run` shows one run (after 2 s and whole run, with the paper's figures),
 :func:`format_compare` solvers side by side; both read the summaries of
-:func:`cjik.experiments.metrics.compute`.
+:func:`cjik.experiments.metrics.compute`, and end with the checks and, for a supervised
+run, the supervisor's line. :func:`failed_checks` is the one line of the checks that
+failed (``cjik run`` / ``compare`` then exit with status 3).
 """
 
 from __future__ import annotations
@@ -111,6 +113,39 @@ def _checks_line(m: dict[str, Any]) -> str:
     )
 
 
+def _failed(m: dict[str, Any]) -> list[str]:
+    """The checks of one run that failed, each ``name value > bound``."""
+    return [
+        f"{name} {_f(row['value'])} > {_f(row['bound'])}"
+        for name, row in m["checks"].items()
+        if row["ok"] is False
+    ]
+
+
+def failed_checks(results: dict[str, dict[str, Any]]) -> str | None:
+    """``checks failed: a 0.2 > 0.1, b 3 > 0`` (prefixed by the solver's name when
+    ``results`` holds more than one run, runs separated by ``;``), or None: none failed.
+    ``results``: metrics by solver name (one entry for ``cjik run``)."""
+    failed = {name: _failed(m) for name, m in results.items()}
+    parts = [
+        (f"{name}: " if len(results) > 1 else "") + ", ".join(rows)
+        for name, rows in failed.items()
+        if rows
+    ]
+    return "checks failed: " + "; ".join(parts) if parts else None
+
+
+def supervisor_line(m: dict[str, Any]) -> str | None:
+    """``supervisor: 17 warnings, no stop`` or ``supervisor: 2 warnings, stop:
+    axis_distance at 12.3 s``; None for a run without the supervisor."""
+    sup = m.get("supervisor") or {}
+    if not sup.get("enabled"):
+        return None
+    n = sup["warnings"]
+    stop = f"stop: {sup['stop_rule']} at {sup['stop_time_s']:g} s" if sup["stopped"] else "no stop"
+    return f"supervisor: {n} warning{'' if n == 1 else 's'}, {stop}"
+
+
 def format_run(m: dict[str, Any]) -> str:
     """One run's metrics: after 2 s and whole run, with the paper's figures."""
     head = (
@@ -119,7 +154,8 @@ def format_run(m: dict[str, Any]) -> str:
     )
     rows = [(r.label, r.read(m["after_2s"]), r.read(m["whole_run"]), r.paper) for r in _ROWS]
     table = _table(("metric", "after 2 s", "whole run", "paper / bar"), rows)
-    return f"{head}\n{table}\n{_checks_line(m)}"
+    lines = [head, table, _checks_line(m), supervisor_line(m)]
+    return "\n".join(line for line in lines if line is not None)
 
 
 def format_compare(task: str, results: dict[str, dict[str, Any]]) -> str:
@@ -136,5 +172,6 @@ def format_compare(task: str, results: dict[str, dict[str, Any]]) -> str:
     ]
     first = results[names[0]]
     head = f"{task} — {first['mode']}, {first['rate_hz']:g} Hz, {first['duration_s']:g} s"
-    checks = "\n".join(f"{n}: {_checks_line(results[n])}" for n in names)
-    return f"{head}\n{_table(('metric', *names, 'paper / bar'), rows)}\n{checks}"
+    checks = [f"{n}: {_checks_line(results[n])}" for n in names]
+    supervised = [f"{n}: {line}" for n in names if (line := supervisor_line(results[n]))]
+    return "\n".join([head, _table(("metric", *names, "paper / bar"), rows), *checks, *supervised])

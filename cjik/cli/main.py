@@ -1,14 +1,16 @@
 """Command line: ``cjik COMMAND ...``, one module per command (:data:`COMMANDS`).
 
-A command module (``cjik.cli.run``, ``compare``, ``bench``, ``rates``, ``stress``) has
-``NAME``, ``HELP``, ``add_arguments(parser)`` and ``execute(args) -> exit status``. Its
-module level imports nothing heavy: ``add_arguments`` runs only for the command given
-(the solver names and the simulation modes it lists cost the solvers and MuJoCo), and
-``execute`` imports the experiments, so ``cjik --help`` stays fast. Add a command by
-adding its module to :data:`COMMANDS`.
+A command module (``cjik.cli.tasks``, ``run``, ``compare``, ``bench``, ``rates``,
+``stress``) has ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``execute(args) -> exit
+status``. Its module level imports nothing heavy: ``add_arguments`` runs only for the
+command given (the solver names and the simulation modes it lists cost the solvers and
+MuJoCo), and ``execute`` imports the experiments, so ``cjik --help`` stays fast. Add a
+command by adding its module to :data:`COMMANDS`.
 
-Every cjik error (a missing or malformed task file, a bad option) ends with one line on
-stderr and exit status 1; usage errors exit with 2 (argparse).
+Exit status: 0 done; 1 a cjik error (a missing or malformed task file, a bad option),
+with one line ``cjik: error: ...`` on stderr; 2 a usage error (argparse); 3 ``run`` or
+``compare`` finished but a check of the metrics failed (``cjik: checks failed: ...`` on
+stderr; ``--no-check`` exits 0); 130 interrupted.
 """
 
 from __future__ import annotations
@@ -20,11 +22,13 @@ from collections.abc import Callable, Sequence
 from types import ModuleType
 from typing import Any
 
-from cjik.cli import bench, compare, rates, run, stress
+from cjik.cli import bench, compare, rates, render, replay, run, stress, tasks, teleop
 from cjik.exceptions import CjikError
 
 #: The subcommands, in the order ``cjik --help`` lists them.
-COMMANDS: tuple[ModuleType, ...] = (run, compare, bench, rates, stress)
+COMMANDS: tuple[ModuleType, ...] = (
+    tasks, run, compare, teleop, replay, render, bench, rates, stress
+)  # fmt: skip
 
 
 class _CommandParser(argparse.ArgumentParser):

@@ -1,18 +1,24 @@
 """``cjik run TASK``: simulate one task file (a path, or the name of a shipped task such as
 ``paper_sine_x``), write ``metrics.json``, ``trajectory.npz`` and the PNG figures (the
 paper's Figs 6-10 and the axis distance) into DIR (default ``runs/<task>/``), print the
-metrics and say where the figures are.
+metrics (and, for a supervised task, the supervisor's warnings and stop) and say where the
+figures are.
+
+Exit status :data:`CHECKS_FAILED` (3) when a check of the metrics failed (the line
+``cjik: checks failed: ...`` on stderr says which), unless ``--no-check`` is given; a check
+without samples to judge (``n/a``) does not fail.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from cjik.cli.format import format_run
-from cjik.exceptions import CjikError
+from cjik.cli.format import failed_checks, format_run
+from cjik.exceptions import CjikError, InvalidInputError, SolverNotFound
 
 if TYPE_CHECKING:
     from cjik.experiments.metrics import Series
@@ -21,6 +27,9 @@ if TYPE_CHECKING:
 
 NAME = "run"
 HELP = "simulate a task file, write metrics/trajectory/figures"
+
+#: exit status of ``cjik run`` / ``cjik compare`` when a check failed (without --no-check)
+CHECKS_FAILED = 3
 
 
 def task_arguments(p: argparse.ArgumentParser) -> None:
@@ -33,6 +42,39 @@ def task_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, help="override the task's duration [s]")
     p.add_argument("--mode", choices=MODES, help="override the simulation mode")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--no-check",
+        action="store_true",
+        help=f"exit with status 0 even when a check fails (default: {CHECKS_FAILED})",
+    )
+
+
+def check_solver_flag(flag: str, name: str) -> str:
+    """``name`` if it is a registered solver, else the error that names ``flag``:
+    ``--solver: unknown solver 'foo'; valid names: cj, cj-paper, qp``."""
+    from cjik.solvers import available_solvers
+
+    if name not in available_solvers():
+        raise InvalidInputError(f"{flag}: {SolverNotFound('solver', name, available_solvers())}")
+    return name
+
+
+def check_duration_flag(duration: float | None) -> None:
+    """``--duration`` follows a task file's rule (> 0 and finite) and its wording."""
+    from cjik.experiments.taskfile import duration_problem
+
+    if duration is not None and (problem := duration_problem(duration)) is not None:
+        raise InvalidInputError(f"--duration: {problem}")
+
+
+def exit_status(args: argparse.Namespace, results: dict[str, dict[str, Any]]) -> int:
+    """0, or :data:`CHECKS_FAILED` with the line ``cjik: checks failed: ...`` on stderr
+    when a check of ``results`` (metrics by solver) failed and ``--no-check`` is not given."""
+    failed = None if args.no_check else failed_checks(results)
+    if failed is None:
+        return 0
+    print(f"cjik: {failed}", file=sys.stderr)
+    return CHECKS_FAILED
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -63,18 +105,24 @@ def run_task(
 ) -> Result:
     """Simulate ``task`` with ``solver`` and write metrics.json, trajectory.npz, PNGs to ``out``."""
     from cjik.experiments.build import build_loop
+
+    loop = build_loop(task, solver, duration=duration, mode=mode)
+    log = loop.run(progress=progress)
+    return save_run(log, loop.scene.model, out, title=f"{task.name} [{log.solver}]")
+
+
+def save_run(log: RunLog, model: Any, out: Path, title: str) -> Result:
+    """The metrics of a run (MuJoCo ``model``), written with its log and figures to ``out``:
+    metrics.json, trajectory.npz and the PNGs (also for teleoperation runs and replays)."""
     from cjik.experiments.jsonio import dumps
     from cjik.experiments.metrics import compute
     from cjik.experiments.plots import plot_run
 
-    loop = build_loop(task, solver, duration=duration, mode=mode)
-    log = loop.run(progress=progress)
-    metrics, series = compute(log, loop.scene.model)
+    metrics, series = compute(log, model)
     try:
         out.mkdir(parents=True, exist_ok=True)
         log.save(out / "trajectory.npz")
         (out / "metrics.json").write_text(dumps(metrics) + "\n")
-        title = f"{task.name} [{log.solver}]"
         paths = plot_run(series, log.joint_names, log.flipper_index, out, title=title)
     except OSError as exc:
         raise CjikError(f"cannot write results to {out}: {exc.strerror or exc}") from exc
@@ -85,6 +133,9 @@ def execute(args: argparse.Namespace) -> int:
     from cjik.experiments.jsonio import dumps
     from cjik.experiments.taskfile import load_task
 
+    if args.solver is not None:
+        check_solver_flag("--solver", args.solver)
+    check_duration_flag(args.duration)
     task = load_task(args.task)
     out = args.out or Path("runs") / task.name
     result = run_task(
@@ -101,4 +152,4 @@ def execute(args: argparse.Namespace) -> int:
         print(format_run(result.metrics))
         print(f"figures: {out}/ ({', '.join(p.name for p in result.figures)})")
         print(f"metrics: {out / 'metrics.json'}; trajectory: {out / 'trajectory.npz'}")
-    return 0
+    return exit_status(args, {result.log.solver: result.metrics})

@@ -5,12 +5,11 @@ stress.json and prints the table of safety metrics."""
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 from typing import Any
 
-from cjik.exceptions import InvalidInputError
+from cjik.exceptions import CjikError, InvalidInputError
 
 NAME = "stress"
 HELP = "a task under a grid of faults × solvers, in parallel: table of safety metrics"
@@ -57,6 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def execute(args: argparse.Namespace) -> int:
+    from cjik.cli.run import check_duration_flag, check_solver_flag
     from cjik.experiments.jsonio import dumps
     from cjik.experiments.stress import (
         DEFAULT_SOLVERS,
@@ -75,8 +75,7 @@ def execute(args: argparse.Namespace) -> int:
         if args.sample < 1:
             raise InvalidInputError(f"--sample must be >= 1, got {args.sample}")
         cases = sample_cases(cases, args.sample, args.seed)
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise InvalidInputError(f"--duration must be > 0, got {args.duration}")
+    check_duration_flag(args.duration)
     if args.workers is not None and args.workers < 1:
         raise InvalidInputError(f"--workers must be >= 1, got {args.workers}")
     if args.address is not None and args.backend != "ray":
@@ -86,7 +85,12 @@ def execute(args: argparse.Namespace) -> int:
         if args.solvers
         else list(grid_solvers or DEFAULT_SOLVERS)
     )
-    solvers = [parse_solver(n) for n in names]
+    for n in names:  # the flag named in the error
+        check_solver_flag("--solvers", n.partition(":")[0])
+    try:
+        solvers = [parse_solver(n) for n in names]
+    except CjikError as exc:
+        raise InvalidInputError(f"--solvers: {exc}") from None
     if not solvers:
         raise InvalidInputError("--solvers names no solver")
 

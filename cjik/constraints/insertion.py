@@ -38,21 +38,57 @@ DEFAULT_BODY = "spherical_wrist_1_link"
 DEFAULT_LA = 0.05  # [m] insertion point half-way along spherical_wrist_1_link (0.106 m long)
 
 
+#: how an ``axes`` argument may be written (the end of an unknown-axis message)
+AXES_FORMS = 'a list such as ["x", "y", "rx"], or a string: "x,y,rx", "x y rx" or "xyrx"'
+
+
+def _axis_tokens(text: str, whole: str) -> list[str]:
+    """``"xyrxry"`` as ``["x", "y", "rx", "ry"]``: greedily, an ``r`` before x, y or z
+    starts a rotation axis. Raises for a character that starts no axis."""
+    names: list[str] = []
+    i = 0
+    while i < len(text):
+        token = text[i : i + 2] if text[i] == "r" else text[i]
+        if token not in AXIS_INDEX:
+            raise ConstraintDefinitionError(
+                f"unknown constraint axis {token!r} in {whole!r}; valid axes: "
+                f"{', '.join(AXIS_INDEX)} ({AXES_FORMS})"
+            )
+        names.append(token)
+        i += len(token)
+    return names
+
+
 def parse_axes(axes: str | Sequence[str]) -> tuple[str, ...]:
-    """Axis names from ``"xy"``, ``"xyz"`` or a sequence such as ``("x", "y", "rx", "ry")``."""
+    """Axis names (of ``x``, ``y``, ``z``, ``rx``, ``ry``, ``rz``) from a sequence of names
+    such as ``("x", "y", "rx", "ry")``, a string of names separated by commas or spaces
+    (``"x,y,rx,ry"``, ``"x y"``), or a string of names written together (``"xy"``,
+    ``"xyrxry"``; an ``r`` before x, y or z is a rotation axis).
+
+    Raises:
+        ConstraintDefinitionError: no axis, an unknown or a repeated one, or ``axes``
+            neither a string nor a sequence of strings.
+    """
     if isinstance(axes, str):
-        names = tuple(axes) if set(axes) <= {"x", "y", "z"} else (axes,)
-    else:
+        names = tuple(
+            n for part in axes.replace(",", " ").split() for n in _axis_tokens(part, axes)
+        )
+    elif isinstance(axes, Sequence) or (isinstance(axes, np.ndarray) and axes.ndim == 1):
         names = tuple(axes)
+        for n in names:
+            if not isinstance(n, str) or n not in AXIS_INDEX:
+                raise ConstraintDefinitionError(
+                    f"unknown constraint axis {n!r}; valid axes: {', '.join(AXIS_INDEX)} "
+                    f"({AXES_FORMS})"
+                )
+    else:
+        raise ConstraintDefinitionError(
+            f"axes must be a string or a sequence of axis names, got {type(axes).__name__}"
+        )
     if not names:
         raise ConstraintDefinitionError("the constraint needs at least one axis (H is empty)")
-    for n in names:
-        if n not in AXIS_INDEX:
-            raise ConstraintDefinitionError(
-                f"unknown constraint axis {n!r}; valid axes: {', '.join(AXIS_INDEX)}"
-            )
     if len(set(names)) != len(names):
-        raise ConstraintDefinitionError(f"repeated constraint axes in {names}")
+        raise ConstraintDefinitionError(f"repeated constraint axes in {', '.join(names)}")
     return names
 
 
@@ -80,7 +116,8 @@ class InsertionConstraint:
         body: name of the body that carries the insertion point (the inserted link).
         point: F_r's origin in that body's frame [m]; default (0, 0, -l_a), l_a = 0.05.
         axes: constrained twist components of F_r: "xy" (the paper's hole, eq. 13), or
-            a sequence of "x", "y", "z", "rx", "ry", "rz" (r ≤ 6).
+            others of "x", "y", "z", "rx", "ry", "rz" (r ≤ 6) as a sequence of names or
+            a string (``"x,y,rx,ry"``, ``"x y"``, ``"xyrxry"``: :func:`parse_axes`).
         H: an explicit r×6 selection instead of ``axes`` (must have full row rank).
         rotation: F_r's orientation in the body frame (3×3); identity by default.
         opening: the opening's centre o in world coordinates [m]; when None it is set
@@ -160,7 +197,7 @@ class InsertionConstraint:
             and np.allclose(self.rotation, np.eye(3))
             and px == 0.0
             and py == 0.0
-            and pz != 0.0
+            and abs(pz) > 1e-9  # (1/l_a of eq. 15: a point on F_a itself takes the SVD)
         ):
             la = -pz
             basis = np.zeros((6, 4))

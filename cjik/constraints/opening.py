@@ -23,11 +23,13 @@ different bodies with different joint splits).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from cjik.constraints.insertion import DEFAULT_BODY, InsertionConstraint, null_space
+from cjik.constraints.insertion import DEFAULT_BODY, InsertionConstraint, null_space, parse_axes
 from cjik.exceptions import ConstraintDefinitionError
 from cjik.model.robot import Robot
 from cjik.validation import as_vector
@@ -102,7 +104,7 @@ class OpeningConstraint(InsertionConstraint):
         centre: npt.ArrayLike | None = None,
         *,
         segment: tuple[npt.ArrayLike, npt.ArrayLike] | None = None,
-        axes: str = "xy",
+        axes: str | Sequence[str] = "xy",
     ) -> None:
         start, end = default_segment(robot, body) if segment is None else segment
         self.segment_start = as_vector(start, 3, "segment start")
@@ -112,7 +114,7 @@ class OpeningConstraint(InsertionConstraint):
         if self.length < 1e-6:
             raise ConstraintDefinitionError("the link segment has zero length")
         self.direction = span / self.length
-        if set(axes) - {"x", "y"}:
+        if set(parse_axes(axes)) - {"x", "y"}:
             raise ConstraintDefinitionError(
                 "a sliding opening constrains lateral axes only: use 'x', 'y' or 'xy'"
             )

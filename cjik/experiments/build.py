@@ -16,12 +16,12 @@ from typing import Any
 import numpy as np
 
 from cjik.analysis.jacobians import constrained_jacobian
-from cjik.constraints.insertion import InsertionConstraint
+from cjik.constraints.insertion import InsertionConstraint, parse_axes
 from cjik.constraints.opening import OpeningConstraint
 from cjik.control.objectives import JointLimitAvoidance, Manipulability, Objective, PreferredPosture
 from cjik.control.pose import PoseLaw
-from cjik.exceptions import CjikError, TaskFileError
-from cjik.experiments.taskfile import Task, _one_line
+from cjik.exceptions import CjikError, InvalidInputError, TaskFileError
+from cjik.experiments.taskfile import Task, _one_line, duration_problem
 from cjik.model.robot import Robot, load_robot
 from cjik.safety.supervisor import Supervisor, SupervisorOptions
 from cjik.sim.faults import Faults, describe_sim
@@ -59,7 +59,10 @@ def build_loop(
         TaskFileError: an entry the loader could not check alone is rejected by the
             robot, the constraint, the scene, the solver or the loop (unknown body,
             bad option, a stalled joint that does not exist...).
+        InvalidInputError: ``duration`` is not > 0 and finite (the task file's rule).
     """
+    if duration is not None and (problem := duration_problem(duration)) is not None:
+        raise InvalidInputError(f"duration: {problem}")
     name = task.solver if solver is None else solver
     faults = task.faults if faults is None else faults
     try:
@@ -72,15 +75,19 @@ def build_loop(
     except CjikError as exc:
         raise TaskFileError(f"{task.path}: faults: {_one_line(exc)}") from exc
     try:
+        axes = parse_axes(task.axes)
         # the material point F_r places the opening at t = 0; "opening" then slides
-        constraint = InsertionConstraint(robot, task.body, task.point, task.axes)
+        constraint = InsertionConstraint(robot, task.body, task.point, axes)
         scene = build_scene(robot, q0, constraint, task.conveyor)
         if task.kind == "opening":
             constraint = OpeningConstraint(
-                controller, task.body, centre=scene.opening_centre, axes=task.axes
+                controller,
+                task.body,
+                centre=scene.opening_centre,
+                axes=axes,  # type: ignore[arg-type]  # OpeningConstraint checks set(axes)
             )
         elif controller is not robot:
-            constraint = InsertionConstraint(controller, task.body, task.point, task.axes)
+            constraint = InsertionConstraint(controller, task.body, task.point, axes)
     except CjikError as exc:
         raise TaskFileError(f"{task.path}: insertion: {_one_line(exc)}") from exc
     options = {**task.options_for(name), **(solver_options or {})}

@@ -84,7 +84,7 @@ from cjik.experiments.taskfile import (
 from cjik.model.robot import data_dir, load_robot
 from cjik.optional import require
 from cjik.sim.faults import Faults
-from cjik.solvers import available_solvers
+from cjik.solvers import available_solvers, check_options
 
 if sys.version_info >= (3, 11):
     pass
@@ -154,6 +154,7 @@ def parse_solver(text: str) -> SolverSpec:
         if not eq or not key.strip():
             raise CjikError(f"solver {text!r}: options are key=value, got {item!r}")
         options[key.strip()] = _value(value)
+    check_options(name, options)  # a misspelt option is found before any run starts
     return SolverSpec(name, options)
 
 

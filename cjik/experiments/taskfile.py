@@ -2,7 +2,8 @@
 
 :func:`load_task` reads and validates every entry and raises :class:`cjik.TaskFileError`
 with a one-line message ``<file>: <key>: <problem>`` for a missing file, a file that is
-not TOML, an unknown key, a wrong type or a bad value. The reader knows nothing of the
+not TOML, an unknown key (``unknown key 'amplitdue' — did you mean 'amplitude'?``, reported
+before a missing key), a wrong type or a bad value. The reader knows nothing of the
 simulator: :func:`cjik.experiments.build.build_loop` turns a :class:`Task` into a ready
 :class:`cjik.sim.loop.ClosedLoop` (robot, constraint, scene, solver, pose law, and the
 faults and supervisor of the ``[faults]`` and ``[supervisor]`` tables).
@@ -13,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,14 +24,15 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
+from cjik.constraints.insertion import parse_axes
 from cjik.control.trajectories import TRAJECTORIES, Trajectory
-from cjik.exceptions import CjikError, TaskFileError
+from cjik.exceptions import CjikError, SolverNotFound, TaskFileError, did_you_mean
 from cjik.model.robot import data_dir
 from cjik.safety.supervisor import SupervisorOptions
 from cjik.sim.faults import Faults, Stall
 from cjik.sim.options import SimOptions
 from cjik.sim.scene import ConveyorSpec
-from cjik.solvers import available_solvers
+from cjik.solvers import available_solvers, solver_options, unknown_option
 
 #: keys of [solver.secondary] (each a gain >= 0 [1/s]; 0 or absent: off)
 SECONDARY_OBJECTIVES = ("joint_limits", "posture", "manipulability")
@@ -37,6 +40,27 @@ SECONDARY_OBJECTIVES = ("joint_limits", "posture", "manipulability")
 _NUMBER = (int, float)
 INSERTION_KINDS = ("point", "opening")
 _VECTOR = "list of numbers"
+
+#: the tables and keys of a task file's top level
+TOP_KEYS = (
+    "name", "description", "robot", "insertion", "trajectory", "solver", "gains", "control",
+    "sim", "limits", "faults", "supervisor", "scene",
+)  # fmt: skip
+
+
+def duration_problem(value: object) -> str | None:
+    """What is wrong with a run's duration [s] (it must be > 0 and finite), or None: the
+    one rule of a task file's ``control.duration`` and of the ``--duration`` flags."""
+    shown = value
+    if _is_number(value):
+        try:
+            shown = float(value)  # type: ignore[arg-type]  # the flag's form: 0 as 0.0
+        except OverflowError:  # an integer beyond any float
+            pass
+        else:
+            if math.isfinite(shown) and shown > 0:
+                return None
+    return f"must be > 0 and finite [s], got {shown!r}"
 
 
 def _typename(value: object) -> str:
@@ -51,11 +75,19 @@ def _typename(value: object) -> str:
 
 
 class _Reader:
-    """Checks one table of the file and reports problems as ``file: key: problem``."""
+    """Checks one table of the file and reports problems as ``file: key: problem``.
 
-    def __init__(self, path: Path, table: dict[str, Any], prefix: str) -> None:
+    ``seen`` collects the keys read (the valid keys: :meth:`done` rejects the others);
+    ``keys``, when a table with a required key gives them, are every key it may hold, so
+    that a misspelt one is reported before the required key is (:meth:`check_misspelt`).
+    """
+
+    def __init__(
+        self, path: Path, table: dict[str, Any], prefix: str, keys: Iterable[str] = ()
+    ) -> None:
         self.path, self.table, self.prefix = path, table, prefix
         self.seen: set[str] = set()
+        self.keys = set(keys)
 
     def key(self, name: str) -> str:
         return f"{self.prefix}.{name}" if self.prefix else name
@@ -69,6 +101,7 @@ class _Reader:
         self.seen.add(name)
         if name not in self.table:
             if default is dataclasses.MISSING:
+                self.check_misspelt(name)
                 raise self.fail(name, "missing (required)")
             return default
         value = self.table[name]
@@ -78,12 +111,12 @@ class _Reader:
         try:
             if _is_number(value) and kind != "int":
                 value = float(value)
-            elif isinstance(value, list) and kind != "string_list":
+            elif isinstance(value, list) and kind not in _TEXT_KINDS:
                 value = [float(x) for x in value]
         except OverflowError:  # an integer beyond any float
             raise self.fail(name, f"must be finite, got {value!r}") from None
         numbers = value if isinstance(value, list) else [value] if isinstance(value, float) else []
-        if kind != "string_list" and not all(math.isfinite(x) for x in numbers):
+        if kind not in _TEXT_KINDS and not all(math.isfinite(x) for x in numbers):
             raise self.fail(name, f"must be finite, got {value!r}")
         return value
 
@@ -95,15 +128,41 @@ class _Reader:
             raise self.fail(name, f"must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
         return value
 
+    def duration(self, name: str, default: float) -> float:
+        """A run's duration [s]: > 0 and finite (:func:`duration_problem`)."""
+        if name in self.table and _is_number(self.table[name]):
+            problem = duration_problem(self.table[name])
+            if problem is not None:
+                raise self.fail(name, problem)
+        return self.get(name, "number", default)
+
+    def unknown_key(self, key: str, valid: Iterable[str]) -> TaskFileError:
+        """``key: unknown key 'key' — did you mean 'x'?``, or, when no valid key is close,
+        ``key: unknown key (valid keys here: ...)``."""
+        valid = sorted(valid)
+        hint = did_you_mean(key, valid)
+        if hint:
+            return self.fail(key, f"unknown key {key!r}{hint}")
+        return self.fail(key, f"unknown key (valid keys here: {', '.join(valid)})")
+
+    def check_misspelt(self, missing: str) -> None:
+        """Before ``missing`` is reported missing: raise for a key of the table that is a
+        misspelling of it or of another valid key (read so far, or in :attr:`keys`)."""
+        valid = self.seen | self.keys | {missing}
+        unknown = sorted(set(self.table) - valid)
+        for key in sorted(unknown, key=lambda k: not did_you_mean(k, [missing])):
+            if did_you_mean(key, valid):
+                raise self.unknown_key(key, valid)
+
     def done(self) -> None:
         unknown = sorted(set(self.table) - self.seen)
         if unknown:
-            valid = ", ".join(sorted(self.seen))
-            raise self.fail(unknown[0], f"unknown key (valid keys here: {valid})")
+            misspelt = [k for k in unknown if did_you_mean(k, self.seen)]
+            raise self.unknown_key((misspelt or unknown)[0], self.seen)
 
-    def sub(self, name: str, required: bool = False) -> _Reader:
+    def sub(self, name: str, required: bool = False, keys: Iterable[str] = ()) -> _Reader:
         table = self.get(name, "table", dataclasses.MISSING if required else {})
-        return _Reader(self.path, table, self.key(name))
+        return _Reader(self.path, table, self.key(name), keys)
 
 
 def _is_number(value: object) -> bool:
@@ -112,6 +171,10 @@ def _is_number(value: object) -> bool:
 
 def _is_vector(value: object) -> bool:
     return isinstance(value, list) and len(value) > 0 and all(_is_number(x) for x in value)
+
+
+def _is_string_list(value: object) -> bool:
+    return isinstance(value, list) and all(isinstance(x, str) for x in value)
 
 
 #: The value kinds of a task file: (accepts, what the message says is wanted).
@@ -124,11 +187,14 @@ _KINDS = {
     "vector3": (lambda v: _is_vector(v) and len(v) == 3, "a list of 3 numbers"),
     "number_or_vector": (lambda v: _is_number(v) or _is_vector(v), f"a number or a {_VECTOR}"),
     "string_or_vector": (lambda v: isinstance(v, str) or _is_vector(v), f"a string or a {_VECTOR}"),
-    "string_list": (
-        lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
-        "a list of strings",
+    "string_list": (_is_string_list, "a list of strings"),
+    "string_or_string_list": (
+        lambda v: isinstance(v, str) or _is_string_list(v),
+        "a string or a list of strings",
     ),
 }
+#: the kinds whose lists hold strings (not converted to floats)
+_TEXT_KINDS = ("string_list", "string_or_string_list")
 
 
 @dataclass(frozen=True)
@@ -142,7 +208,8 @@ class Task:
             or "opening" (:class:`cjik.OpeningConstraint`, the link's point closest to
             the opening's centre: a sliding F_r).
         body, point, axes: the inserted link, F_r in its frame at t = 0 (it places the
-            opening), the constrained axes.
+            opening), the constrained axes (as written: a string, or a tuple of names;
+            :func:`cjik.constraints.insertion.parse_axes` reads both).
         trajectory: a trajectory record (:mod:`cjik.control.trajectories`).
         solver: default solver name; drift_gain: k [1/s] for every solver;
         solver_options: extra keyword options per solver name.
@@ -165,7 +232,7 @@ class Task:
     kind: str
     body: str
     point: tuple[float, float, float]
-    axes: str
+    axes: str | tuple[str, ...]
     trajectory: Trajectory
     solver: str
     drift_gain: float
@@ -223,7 +290,7 @@ def load_task(name_or_path: str | Path) -> Task:
     """Read and validate a task file (a path, or the name of a shipped task)."""
     path = resolve_task(name_or_path)
     doc = read_toml(path)
-    top = _Reader(path, doc, "")
+    top = _Reader(path, doc, "", TOP_KEYS)
     name = top.get("name", "string", path.stem)
     description = top.get("description", "string", "")
 
@@ -240,10 +307,14 @@ def load_task(name_or_path: str | Path) -> Task:
         raise ins.fail("kind", f"must be one of {', '.join(INSERTION_KINDS)}, got {kind!r}")
     body = ins.get("body", "string", "spherical_wrist_1_link")
     point = tuple(ins.get("point", "vector3", [0.0, 0.0, -0.05]))
-    axes_value = ins.get("axes", "string", "xy")
+    axes_value = ins.get("axes", "string_or_string_list", "xy")
+    try:
+        parse_axes(axes_value)
+    except CjikError as exc:
+        raise ins.fail("axes", str(exc)) from None
     ins.done()
 
-    trajectory = _trajectory(top.sub("trajectory", required=True))
+    trajectory = _trajectory(top.sub("trajectory", required=True, keys=_TRAJECTORY_KEYS))
 
     s = top.sub("solver")
     solver = s.get("name", "string", "cj")
@@ -254,18 +325,12 @@ def load_task(name_or_path: str | Path) -> Task:
     for sname in list(opts.table):
         sub = opts.get(sname, "table")
         _check_solver(opts, sname, sname)
-        for key, value in sub.items():
-            if isinstance(value, (dict, list)) and not _is_vector(value):
-                problem = f"must be a number, string, boolean or a {_VECTOR}"
-                raise TaskFileError(f"{path}: {opts.key(sname)}.{key}: {problem}")
-        solver_options[sname] = dict(sub)
+        solver_options[sname] = _solver_options(path, opts.key(sname), sname, sub)
     opts.done()
     sec = s.sub("secondary")
     secondary = tuple(
-        (name, sec.positive(name, 0.0, allow_zero=True))
-        for name in SECONDARY_OBJECTIVES
-        if name in sec.table
-    )
+        (name, sec.positive(name, 0.0, allow_zero=True)) for name in SECONDARY_OBJECTIVES
+    )  # an absent objective: gain 0, off
     sec.done()
     s.done()
 
@@ -276,7 +341,7 @@ def load_task(name_or_path: str | Path) -> Task:
 
     c = top.sub("control")
     rate = c.positive("rate", 40.0)
-    duration = c.positive("duration", 40.0)
+    duration = c.duration("duration", 40.0)
     c.done()
 
     sim_reader = top.sub("sim")
@@ -321,7 +386,7 @@ def load_task(name_or_path: str | Path) -> Task:
         kind=kind,
         body=body,
         point=point,
-        axes=axes_value,
+        axes=axes_value if isinstance(axes_value, str) else tuple(axes_value),
         trajectory=trajectory,
         solver=solver,
         drift_gain=drift_gain,
@@ -351,9 +416,29 @@ _CONVEYOR_MAX = {"hole_sides": 360, "rollers": 100}
 
 def _check_solver(reader: _Reader, key: str, name: str) -> None:
     if name not in available_solvers():
-        raise reader.fail(
-            key, f"unknown solver {name!r}; valid names: {', '.join(available_solvers())}"
-        )
+        raise reader.fail(key, str(SolverNotFound("solver", name, available_solvers())))
+
+
+def _option_value_ok(value: object) -> bool:
+    return not isinstance(value, (dict, list)) or _is_vector(value)
+
+
+def _solver_options(path: Path, key: str, solver: str, table: dict[str, Any]) -> dict[str, Any]:
+    """A ``[solver.options.<solver>]`` table: option names the solver takes
+    (:func:`cjik.solvers.solver_options`), each a number, string, boolean, list of numbers,
+    or a table of those (passed as a dict: the QP's ``settings``)."""
+    valid = solver_options(solver)
+    scalar = f"a number, string, boolean or a {_VECTOR}"
+    for option, value in table.items():
+        if valid is not None and option not in valid:
+            raise TaskFileError(f"{path}: {key}.{option}: {unknown_option(option, valid)}")
+        if isinstance(value, dict):
+            for name, item in value.items():
+                if not _option_value_ok(item):
+                    raise TaskFileError(f"{path}: {key}.{option}.{name}: must be {scalar}")
+        elif not _option_value_ok(value):
+            raise TaskFileError(f"{path}: {key}.{option}: must be {scalar}, or a table of those")
+    return dict(table)
 
 
 def _gain(reader: _Reader, name: str) -> float | tuple[float, ...]:
@@ -366,17 +451,28 @@ def _gain(reader: _Reader, name: str) -> float | tuple[float, ...]:
     return tuple(value) if isinstance(value, list) else value
 
 
+def _init_fields(cls: type) -> list[dataclasses.Field[Any]]:
+    return [f for f in dataclasses.fields(cls) if f.init]
+
+
+#: every key of a [trajectory] table, of any type (the misspelt ones before a missing one)
+_TRAJECTORY_KEYS = frozenset(
+    ["type", *(f.name for cls in TRAJECTORIES.values() for f in _init_fields(cls))]
+)
+
+
 def _trajectory(reader: _Reader) -> Trajectory:
     kind = reader.get("type", "string")
     if kind not in TRAJECTORIES:
         raise reader.fail(
-            "type", f"unknown trajectory type {kind!r}; valid: {', '.join(TRAJECTORIES)}"
+            "type",
+            f"unknown trajectory type {kind!r}; valid: {', '.join(TRAJECTORIES)}"
+            f"{did_you_mean(kind, TRAJECTORIES)}",
         )
     cls = TRAJECTORIES[kind]
+    reader.keys = {"type", *(f.name for f in _init_fields(cls))}
     kwargs: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):
-        if not f.init:
-            continue
+    for f in _init_fields(cls):
         required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
         annotation = str(f.type)
         kind_of = (
@@ -459,7 +555,7 @@ def read_faults(reader: _Reader, seed: int = 0, done: bool = True) -> Faults:
             raise reader.fail(name, f"must be >= 0, got {value!r}")
         kwargs[name] = tuple(value) if isinstance(value, list) else value
     if "stall" in reader.table:
-        st = reader.sub("stall")
+        st = reader.sub("stall", keys=("joint", "time", "fraction"))
         stall_kwargs = dict(
             joint=st.get("joint", "string"),
             time=st.positive("time", 0.0, allow_zero=True),

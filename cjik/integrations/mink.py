@@ -24,21 +24,48 @@ mink 1.3 (``mink.solve_ik``) solves for the displacement Δq = θ̇ dt
   :class:`FlipperSpeedLimit` is that bound alone, to combine with mink's VelocityLimit
   and ConfigurationLimit.
 
-So, with ``insertion = InsertionTask(c, gain=k * dt)``::
+Usage, the whole setup (the robot's MJCF loaded into MuJoCo for mink, cjik's robot and
+constraint for the tasks; 1 s of 1 cm/s along world x, the opening held)::
 
-    mink.solve_ik(configuration, [TwistTask(robot).set_twist(ū, dt), insertion], dt,
-                  "daqp", damping=λ, limits=[StepBoundsLimit(robot)],
-                  constraints=[insertion], primal_tol=1e-12)
+    import mink
+    import mujoco
+    import pinocchio as pin
 
-poses the problem of ``make_solver("qp", robot, c, drift_gain=k, damping=λ,
-discrete=False)`` (mink has no discrete-time correction). Listing ``insertion`` among
-the tasks as well adds ½‖A Δq + α c‖², which is zero wherever the constraint holds:
-the optimum is unchanged, but the Hessian becomes positive definite (cjik's QP adds
-the same ρ term). Without it the Hessian's condition number is about 1/λ, and
-through qpsolvers 4.13 (which leaves the lower bound of DAQP's equality rows at
-−1e30) DAQP reported 5 of 300 feasible steps infeasible (``NoSolutionFound``); with
-it, none. mink passes solver settings through; its tolerances act on Δq, so they are
-dt times looser on θ̇: give tight ones (DAQP's ``primal_tol`` defaults to 1e-6).
+    import cjik
+    from cjik.integrations.mink import InsertionTask, StepBoundsLimit, TwistTask
+
+    robot = cjik.load_robot("rosi_gen3")
+    model = mujoco.MjModel.from_xml_path(str(robot.mjcf_path))  # the same MJCF, in MuJoCo
+    configuration = mink.Configuration(model, robot.q_home)  # the model's qpos: here cjik's q
+
+    dt, k, damping = 1 / 40, 10.0, 1e-10  # step [s], cjik's drift_gain k [1/s] and λ
+    constraint = cjik.InsertionConstraint(robot)  # engaged (opening placed) at the first solve
+    insertion = InsertionTask(constraint, gain=k * dt)  # A Δq = −k dt c: A θ̇ = −k c
+    twist = TwistTask(robot)  # cjik's QP objective ½‖J_e θ̇ − ū‖²
+    limits = [StepBoundsLimit(robot)]  # speed limits (flipper 45 °/s) and ranges over dt
+    law = cjik.PoseLaw(kp=5.0, ko=5.0)
+
+    start = robot.ee_pose(robot.q_home)
+    for i in range(1, 41):
+        q = configuration.q.copy()
+        target = pin.SE3(start.rotation, start.translation + [0.01 * i * dt, 0.0, 0.0])
+        twist.set_twist(law(robot.ee_pose(q), target, [0.01, 0.0, 0.0]), dt)
+        qdot = mink.solve_ik(
+            configuration, [twist, insertion], dt, "daqp", damping=damping,
+            limits=limits, constraints=[insertion], primal_tol=1e-12,
+        )
+        configuration.integrate_inplace(qdot, dt)
+
+Each step ``mink.solve_ik`` returns θ̇ = Δq/dt; it poses the problem of
+``make_solver("qp", robot, constraint, drift_gain=k, damping=λ, discrete=False)`` (mink
+has no discrete-time correction) and gives its θ̇. Listing ``insertion`` among the tasks
+as well adds ½‖A Δq + α c‖², which is zero wherever the constraint holds: the optimum is
+unchanged, but the Hessian becomes positive definite (cjik's QP adds the same ρ term).
+Without it the Hessian's condition number is about 1/λ, and through qpsolvers 4.13
+(which leaves the lower bound of DAQP's equality rows at −1e30) DAQP reported 5 of 300
+feasible steps infeasible (``NoSolutionFound``); with it, none. mink passes solver
+settings through; its tolerances act on Δq, so they are dt times looser on θ̇: give
+tight ones (DAQP's ``primal_tol`` defaults to 1e-6).
 
 The tasks read q from the mink Configuration by joint name, so the MuJoCo model may
 hold more than the robot (a scene) if every robot joint is in it and the robot's base

@@ -266,7 +266,9 @@ def load_robot(name: str = "rosi_gen3") -> Robot:
         if not path.is_file():
             raise ModelError(f"robot '{name}' is registered but {path} is missing")
         return Robot(path, spec.ee_site, name=name)
-    if str(name).endswith(".xml") and Path(name).is_file():
+    if str(name).endswith(".xml"):
+        if not Path(name).is_file():
+            raise ModelError(f"MJCF file not found: {name}")
         return Robot(name, "end_effector")
     available = [n for n, s in ROBOTS.items() if (data_dir("robots") / s.file).is_file()]
     raise UnknownNameError("robot", name, available, hint="or give the path of an MJCF file")

@@ -24,7 +24,7 @@ from cjik.sim.disturbances import Disturbance
 from cjik.sim.loop import ClosedLoop
 from cjik.sim.options import SimOptions
 from cjik.sim.scene import Scene
-from cjik.teleop.controller import State, Teleop
+from cjik.teleop.controller import State, Teleop, TeleopStep
 from cjik.teleop.devices import Device
 
 
@@ -78,6 +78,8 @@ class TeleopLoop(ClosedLoop):
         self.frame = frame
         self.readings: list[tuple[float, float, np.ndarray, bool]] = []
         self.rejected: list[str] = []
+        self.last_step: TeleopStep | None = None  # (for a viewer's overlay)
+        self.last_q = self.q0
 
     def _watching(self) -> Supervisor | None:
         return self.teleop.supervisor
@@ -108,6 +110,7 @@ class TeleopLoop(ClosedLoop):
             except InvalidInputError as exc:  # bad input is refused, the last command stays
                 self.rejected.append(f"t={t:.3f} s: {exc}")
         step = tel.update(q_meas, t)
+        self.last_step, self.last_q = step, q_meas
         reference = tel.reference
         log["p_des"][k], log["R_des"][k] = reference.translation, reference.rotation
         log["twist_des"][k], log["twist_cmd"][k] = tel.operator_twist, step.twist
