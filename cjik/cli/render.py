@@ -108,8 +108,13 @@ def render_task(
 
 
 def execute(args: argparse.Namespace) -> int:
+    from cjik.cli.run import check_duration_flag, check_solver_flag
+
     if args.width < 16 or args.height < 16:
         raise InvalidInputError("--width and --height must be at least 16 pixels")
+    if args.solver is not None:
+        check_solver_flag("--solver", args.solver)
+    check_duration_flag(args.duration)
     written = render_task(
         args.task,
         args.out,

@@ -82,6 +82,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     task_arguments(p)
     p.add_argument("--solver", help=f"solver name (registered: {', '.join(available_solvers())})")
+    p.add_argument(
+        "--video", type=Path, metavar="PATH", help="also write an MP4 of the run (q replayed)"
+    )
 
 
 @dataclass
@@ -152,4 +155,8 @@ def execute(args: argparse.Namespace) -> int:
         print(format_run(result.metrics))
         print(f"figures: {out}/ ({', '.join(p.name for p in result.figures)})")
         print(f"metrics: {out / 'metrics.json'}; trajectory: {out / 'trajectory.npz'}")
+    if args.video is not None:
+        from cjik.sim.render import video
+
+        print(f"video: {video(result.log, args.video)}", file=sys.stderr if args.json else None)
     return exit_status(args, {result.log.solver: result.metrics})

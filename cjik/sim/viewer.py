@@ -40,7 +40,7 @@ def run_in_viewer(loop: TeleopLoop, device: Device, realtime: bool = True) -> Ru
             return False
         with viewer.lock():
             _draw(viewer.user_scn, loop)
-            viewer.set_texts(_overlay(loop))
+        viewer.set_texts(_overlay(loop))  # (takes the viewer's lock itself)
         viewer.sync()
         if realtime:
             lag = t + loop.period - (time.perf_counter() - start)
