@@ -57,6 +57,9 @@ _LAZY: dict[str, str] = {
     # safety
     "Supervisor": "cjik.safety.supervisor",
     "SupervisorOptions": "cjik.safety.supervisor",
+    # teleoperation
+    "Teleop": "cjik.teleop.controller",
+    "TeleopOptions": "cjik.teleop.controller",
     # simulation ([sim] extra)
     "ConveyorSpec": "cjik.sim.scene",
     "Scene": "cjik.sim.scene",
@@ -106,6 +109,8 @@ __all__ = [
     "SupervisorOptions",
     "Task",
     "TaskFileError",
+    "Teleop",
+    "TeleopOptions",
     "UnknownNameError",
     "available_backends",
     "available_solvers",
@@ -159,3 +164,4 @@ if TYPE_CHECKING:  # what type checkers and IDEs see
         register_solver,
     )
     from cjik.solvers.backends import available_backends
+    from cjik.teleop.controller import Teleop, TeleopOptions

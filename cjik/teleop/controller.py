@@ -23,7 +23,7 @@ catch-up motion later.
 behaviours; defaults side by side with MoveIt Servo's in the README):
 
 - *stale command*: no command for ``command_timeout`` (0.1 s) → ``halting``: the operator
-  twist ramps linearly to zero over ``halt_time`` (0.2 s; θ̇ inside the bounds all along, the
+  twist ramps linearly to zero over ``halt_time`` (0.15 s; θ̇ inside the bounds all along, the
   constraint held), then θ̇ = 0 (state ``idle``);
 - *deadman released* → the same halt; pressed again → the reference re-anchors at the
   measured pose (no jump);
