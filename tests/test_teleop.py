@@ -12,6 +12,7 @@ from cjik.teleop import State, Teleop, TeleopOptions
 from cjik.teleop.devices import (
     FileDevice,
     KeyboardDevice,
+    MouseDevice,
     ScriptedDevice,
     SpaceMouse,
     write_device_csv,
@@ -313,8 +314,8 @@ def test_keyboard_holds_a_press_briefly_and_toggles_the_deadman():
 # -- physics ------------------------------------------------------------------------------
 def test_teleop_in_mujoco_physics():
     """The conveyor scene, physics at 1 kHz: the operator's twist followed with the opening
-    held (the servo's start transient measured 0.013 mm), no contact, a halt after the
-    stream stops."""
+    within 0.01 mm of the axis (measured 0.0088 mm: the servos' start transient), no
+    contact, a halt after the stream stops."""
     from cjik.experiments.metrics import compute
     from cjik.experiments.teleop import teleop_loop
 
@@ -323,10 +324,59 @@ def test_teleop_in_mujoco_physics():
     log = loop.run()
     metrics, _ = compute(log, loop.scene.model)
     whole = metrics["whole_run"]
-    assert whole["axis_distance_mm"]["max"] <= 0.02
+    assert whole["axis_distance_mm"]["max"] <= 0.01
     assert whole["contacts"]["samples_with_contact"] == 0
     assert whole["speed_limits"]["samples_over_limit"] == 0
     assert log.controller_state[-1] == "idle" and not np.any(log.qdot_cmd[-1])
     assert {"following", "halting", "idle"} <= set(log.controller_state.tolist())
     moved = log.p_des[-1] - log.p_des[0]
     assert 0.019 < moved[0] < 0.023
+
+
+class DraggedMouse(MouseDevice):
+    """The viewer's mouse, dragging the target 1 cm along x and 5° about z over 1 s."""
+
+    def read(self, now):
+        if self._data is not None:
+            if not hasattr(self, "start"):
+                self.start = (
+                    self._data.mocap_pos[self._mocap].copy(),
+                    self._data.mocap_quat[self._mocap].copy(),
+                )
+            s = min(now, 1.0)
+            self._data.mocap_pos[self._mocap] = self.start[0] + np.array([0.01 * s, 0.0, 0.0])
+            half = np.radians(5.0) * s / 2
+            dq = np.array([np.cos(half), 0.0, 0.0, np.sin(half)])  # about world z
+            quat = np.zeros(4)
+            import mujoco
+
+            mujoco.mju_mulQuat(quat, dq, self.start[1])
+            self._data.mocap_quat[self._mocap] = quat
+        return super().read(now)
+
+
+def test_a_target_dragged_with_the_mouse_is_followed():
+    """The scene's mocap target as a pose goal, in MuJoCo physics."""
+    import pinocchio as pin
+
+    from cjik.experiments.metrics import compute
+    from cjik.experiments.teleop import teleop_loop
+
+    device = DraggedMouse()
+    loop = teleop_loop(cjik.load_task("paper_sine_x"), device, solver="qp", duration=3.0)
+    log = loop.run()
+    metrics, _ = compute(log, loop.scene.model)
+    target = device.read(3.0).pose
+    reached = loop.robot.ee_pose(log.q[-1])
+    assert np.linalg.norm(reached.translation - target.translation) < 3e-4
+    assert np.degrees(np.linalg.norm(pin.log3(reached.rotation.T @ target.rotation))) < 0.05
+    assert metrics["whole_run"]["axis_distance_mm"]["max"] <= 0.02
+    assert metrics["whole_run"]["contacts"]["samples_with_contact"] == 0
+
+
+def test_the_mouse_needs_a_target_in_the_scene(robot):
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_path(str(robot.mjcf_path))  # the robot alone: no target
+    with pytest.raises(cjik.InvalidInputError, match="no mocap body 'teleop_target'"):
+        MouseDevice().attach(model, mujoco.MjData(model))

@@ -18,7 +18,7 @@ from cjik.exceptions import InvalidInputError
 
 NAME = "teleop"
 HELP = "teleoperate a task's scene (viewer or headless), record the operator's stream"
-DEVICES = ("keyboard", "spacemouse")
+DEVICES = ("keyboard", "mouse", "spacemouse")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -28,7 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--device",
         required=True,
-        help="keyboard, spacemouse, or a CSV file (t,vx,vy,vz,wx,wy,wz,deadman)",
+        help="keyboard, mouse, spacemouse, or a CSV file (t,vx,vy,vz,wx,wy,wz,deadman)",
     )
     p.add_argument("--solver", help="solver name (default: the task's)")
     p.add_argument("--frame", choices=FRAMES, default="world", help="the device's frame")
@@ -87,12 +87,12 @@ def report(args: argparse.Namespace, name: str, loop, log, out: Path) -> int:  #
 
 
 def _device(spec: str, headless: bool):  # type: ignore[no-untyped-def]
-    from cjik.teleop.devices import FileDevice, KeyboardDevice, SpaceMouse
+    from cjik.teleop.devices import FileDevice, KeyboardDevice, MouseDevice, SpaceMouse
 
-    if spec == "keyboard":
+    if spec in ("keyboard", "mouse"):
         if headless:
-            raise InvalidInputError("--device keyboard needs the viewer (drop --headless)")
-        return KeyboardDevice()
+            raise InvalidInputError(f"--device {spec} needs the viewer (drop --headless)")
+        return KeyboardDevice() if spec == "keyboard" else MouseDevice()
     if spec == "spacemouse":
         return SpaceMouse()
     path = Path(spec)

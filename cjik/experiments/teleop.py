@@ -24,7 +24,7 @@ from cjik.exceptions import InvalidInputError
 from cjik.experiments.build import build_loop
 from cjik.experiments.taskfile import Task, load_task
 from cjik.safety.supervisor import SupervisorOptions
-from cjik.sim.teleop import TeleopLoop
+from cjik.sim.teleop import TeleopLoop, row_reading
 from cjik.teleop.controller import FRAMES, Teleop, TeleopOptions
 from cjik.teleop.devices import Device, DeviceReading
 
@@ -97,10 +97,7 @@ class Recording:
             q0=[float(x) for x in loop.q0],
             options=_options_dict(tel.options),
             solver_options=task.options_for(loop.solver.name),
-            readings=[
-                [t, stamp, *map(float, twist), float(deadman)]
-                for t, stamp, twist, deadman in loop.readings
-            ],
+            readings=[list(row) for row in loop.readings],
         )
 
     def save(self, path: str | Path) -> Path:
@@ -128,11 +125,11 @@ class Recording:
         names = {f.name for f in dataclasses.fields(cls)}
         try:
             recording = cls(**{k: v for k, v in doc.items() if k in names})
-            rows = np.asarray(recording.readings, dtype=float).reshape(-1, 9)
+            rows = [np.asarray(r, dtype=float) for r in recording.readings]
         except (TypeError, ValueError) as exc:
             raise InvalidInputError(f"{path}: malformed recording ({exc})") from exc
-        if not np.all(np.isfinite(rows)):
-            raise InvalidInputError(f"{path}: non-finite readings")
+        if any(r.shape not in ((9,), (16,)) or not np.all(np.isfinite(r)) for r in rows):
+            raise InvalidInputError(f"{path}: malformed readings (9 or 16 finite numbers each)")
         return recording
 
 
@@ -140,7 +137,7 @@ class ReplayDevice:
     """A recording's readings, each delivered at the control time it was read at."""
 
     def __init__(self, readings: list[list[float]]) -> None:
-        self.rows = np.asarray(readings, dtype=float).reshape(-1, 9)
+        self.rows = [np.asarray(r, dtype=float) for r in readings]
         self._next = 0
 
     def reset(self) -> None:
@@ -148,11 +145,10 @@ class ReplayDevice:
 
     def read(self, now: float) -> DeviceReading | None:
         k = self._next
-        if k >= len(self.rows) or self.rows[k, 0] > now + 1e-9:
+        if k >= len(self.rows) or self.rows[k][0] > now + 1e-9:
             return None
         self._next = k + 1
-        row = self.rows[k]
-        return DeviceReading(row[2:8].copy(), bool(row[8] > 0.5), float(row[1]))
+        return row_reading(self.rows[k])
 
 
 def replay(recording: Recording, solver: str | None = None) -> TeleopLoop:

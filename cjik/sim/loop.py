@@ -177,6 +177,7 @@ class ClosedLoop:
         for d in self.disturbances:
             d.reset(self)
         self._begin()
+        self._attach(data)
         c = self.constraint
 
         n, nv = self.samples, robot.nv
@@ -248,6 +249,9 @@ class ClosedLoop:
             faults=self.faults,
             **{**log, "controller_state": log["controller_state"].astype(str)},
         )
+
+    def _attach(self, data: mujoco.MjData) -> None:
+        """Give what needs the simulation's state its data (a teleoperation device)."""
 
     def _watching(self) -> Supervisor | None:
         """The supervisor whose events go to the log."""

@@ -376,6 +376,7 @@ def build_scene(
     view_point = ee.translation + conveyor.roller_distance * ee.rotation[:, 2]
 
     spec = mujoco.MjSpec.from_file(str(robot.mjcf_path))
+    _add_target(spec, ee)
     root = spec.worldbody.add_body(name=STRUCTURE_BODY)
     if structure:
         _add_plate(root, centre, axes, conveyor)
@@ -387,6 +388,27 @@ def build_scene(
     except Exception as exc:  # MuJoCo raises ValueError with its compiler's message
         raise ModelError(f"cannot compile the scene: {exc}") from exc
     return Scene(xml, model, centre, axes, conveyor, _qpos_index(robot, model))
+
+
+#: the mocap body a viewer's mouse drags to give a pose target (cjik.teleop.devices.MouseDevice)
+TARGET_BODY = "teleop_target"
+
+
+def _add_target(spec: mujoco.MjSpec, pose: object) -> None:
+    """A mocap body at the end effector's start pose: a small translucent sphere that
+    collides with nothing (no degree of freedom: qpos is the robot's alone)."""
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.asarray(pose.rotation, dtype=float).ravel())  # type: ignore[attr-defined]
+    body = spec.worldbody.add_body(
+        name=TARGET_BODY,
+        mocap=True,
+        pos=np.asarray(pose.translation),
+        quat=quat,  # type: ignore[attr-defined]
+    )
+    body.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.012, 0, 0], rgba=[0.2, 0.8, 1.0, 0.35],
+        contype=0, conaffinity=0, group=2,
+    )  # fmt: skip
 
 
 def _qpos_index(robot: Robot, model: mujoco.MjModel) -> np.ndarray:

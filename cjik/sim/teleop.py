@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
+import pinocchio as pin
 
 from cjik.control.trajectories import Hold
 from cjik.exceptions import InvalidInputError
@@ -25,7 +26,27 @@ from cjik.sim.loop import ClosedLoop
 from cjik.sim.options import SimOptions
 from cjik.sim.scene import Scene
 from cjik.teleop.controller import State, Teleop, TeleopStep
-from cjik.teleop.devices import Device
+from cjik.teleop.devices import Device, DeviceReading
+
+
+def reading_row(t: float, reading: DeviceReading) -> list[float]:
+    """A reading as numbers: [t, stamp, vx, vy, vz, wx, wy, wz, deadman] and, for a pose
+    goal, [px, py, pz, qw, qx, qy, qz] after them (16 numbers)."""
+    row = [t, reading.stamp, *map(float, reading.twist), float(reading.deadman)]
+    if reading.pose is not None:
+        quat = pin.Quaternion(reading.pose.rotation)
+        row += [*map(float, reading.pose.translation), quat.w, quat.x, quat.y, quat.z]
+    return row
+
+
+def row_reading(row: list[float] | np.ndarray) -> DeviceReading:
+    """The inverse of :func:`reading_row`."""
+    row = np.asarray(row, dtype=float)
+    pose = None
+    if row.size == 16:
+        w, x, y, z = row[12:16]
+        pose = pin.SE3(pin.Quaternion(w, x, y, z).normalized().matrix(), row[9:12].copy())
+    return DeviceReading(row[2:8].copy(), bool(row[8] > 0.5), float(row[1]), pose=pose)
 
 
 class TeleopLoop(ClosedLoop):
@@ -76,13 +97,18 @@ class TeleopLoop(ClosedLoop):
         self.teleop = teleop
         self.device = device
         self.frame = frame
-        self.readings: list[tuple[float, float, np.ndarray, bool]] = []
+        self.readings: list[list[float]] = []  # reading_row()s
         self.rejected: list[str] = []
         self.last_step: TeleopStep | None = None  # (for a viewer's overlay)
         self.last_q = self.q0
 
     def _watching(self) -> Supervisor | None:
         return self.teleop.supervisor
+
+    def _attach(self, data: object) -> None:
+        attach = getattr(self.device, "attach", None)  # a device that reads the scene
+        if callable(attach):
+            attach(self.scene.model, data)
 
     def _begin(self) -> None:
         reset = getattr(self.device, "reset", None)
@@ -104,9 +130,14 @@ class TeleopLoop(ClosedLoop):
             self._started = True
         reading = self.device.read(t)
         if reading is not None:
-            self.readings.append((t, reading.stamp, reading.twist.copy(), reading.deadman))
+            self.readings.append(reading_row(t, reading))
             try:
-                tel.command(reading.twist, reading.stamp, frame=self.frame, deadman=reading.deadman)
+                if reading.pose is not None:
+                    tel.target(reading.pose, reading.stamp, deadman=reading.deadman)
+                else:
+                    tel.command(
+                        reading.twist, reading.stamp, frame=self.frame, deadman=reading.deadman
+                    )
             except InvalidInputError as exc:  # bad input is refused, the last command stays
                 self.rejected.append(f"t={t:.3f} s: {exc}")
         step = tel.update(q_meas, t)

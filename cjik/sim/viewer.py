@@ -5,6 +5,9 @@ controller tracks (green) are drawn into the viewer's scene; an overlay shows th
 controller's state, the solver's status, the opening's distance from the link axis,
 σ_min(J_r) and the speed scale. Keys (a :class:`cjik.teleop.devices.KeyboardDevice`): W/S,
 A/D, R/F move along x, y, z; I/K, J/L, U/O turn about them; space toggles the deadman.
+The mouse (a :class:`cjik.teleop.devices.MouseDevice`): double-click the blue target sphere
+at the tool, then Ctrl + right-drag moves it and Ctrl + left-drag turns it; the arm
+follows it as a pose goal.
 Closing the window ends the run; the log holds what ran.
 """
 

@@ -117,8 +117,8 @@ class TeleopOptions:
     angular_scale: float = 1.0
     locks: tuple[bool, ...] = (False,) * 6
     deadband: float = 0.02
-    max_linear_accel: float = 0.1
-    max_angular_accel: float = 0.5
+    max_linear_accel: float = 0.05
+    max_angular_accel: float = 0.25
     singular_slow: float = 8e-3
     singular_halt: float = 3e-3
     singular_hysteresis: float = 1.25

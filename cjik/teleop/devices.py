@@ -9,7 +9,10 @@ device: the controller's command timeout then halts the arm). Devices here:
 - :class:`ScriptedDevice`: a Python function of time (tests, demos);
 - :class:`SpaceMouse`: a 3Dconnexion SpaceMouse through ``pyspacemouse`` 2.x (the
   ``[teleop]`` extra);
-- :class:`KeyboardDevice`: keys pressed in the MuJoCo viewer (``cjik teleop``).
+- :class:`KeyboardDevice`: keys pressed in the MuJoCo viewer (``cjik teleop``);
+- :class:`MouseDevice`: a target dragged with the mouse in the viewer (the scene's mocap
+  body ``teleop_target``: double-click it, then Ctrl + right-drag to move it, Ctrl +
+  left-drag to turn it), a pose goal for :meth:`cjik.Teleop.target`.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+import pinocchio as pin
 
 from cjik.exceptions import InvalidInputError
 from cjik.optional import require
@@ -32,12 +36,14 @@ COLUMNS = ("t", "vx", "vy", "vz", "wx", "wy", "wz", "deadman")
 @dataclass(frozen=True)
 class DeviceReading:
     """One reading: the twist (6,) [m/s, rad/s], the buttons, the stamp [s]; ``deadman`` is
-    the operator's enable."""
+    the operator's enable; ``pose``, if given, is a pose goal (world frame) instead of the
+    twist."""
 
     twist: np.ndarray
     deadman: bool
     stamp: float
     buttons: tuple[bool, ...] = ()
+    pose: pin.SE3 | None = None
 
 
 class Device(Protocol):
@@ -198,6 +204,40 @@ class KeyboardDevice:
             twist[c] = self._signs[c] * self.scale[c]
         self._changed = False
         return DeviceReading(twist, self.deadman, now)
+
+
+class MouseDevice:
+    """The scene's mocap target, dragged with the mouse in the MuJoCo viewer (the convention
+    of mink's examples): each read gives its pose as a goal, with the deadman on.
+
+    Args:
+        body: the mocap body's name in the scene (``cjik.sim.scene.TARGET_BODY``).
+    """
+
+    def __init__(self, body: str = "teleop_target") -> None:
+        self.body = body
+        self._data: Any = None
+        self._mocap = -1
+
+    def attach(self, model: Any, data: Any) -> None:
+        """Read the target from this MuJoCo model and data (the loop's)."""
+        import mujoco
+
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, self.body)
+        if body < 0 or model.body_mocapid[body] < 0:
+            raise InvalidInputError(f"the scene has no mocap body {self.body!r} to drag")
+        self._data, self._mocap = data, int(model.body_mocapid[body])
+
+    def reset(self) -> None:
+        pass
+
+    def read(self, now: float) -> DeviceReading | None:
+        if self._data is None:
+            return None
+        position = np.array(self._data.mocap_pos[self._mocap], dtype=float)
+        w, x, y, z = (float(v) for v in self._data.mocap_quat[self._mocap])
+        rotation = pin.Quaternion(w, x, y, z).normalized().matrix()
+        return DeviceReading(np.zeros(6), True, now, pose=pin.SE3(rotation, position))
 
 
 def read_device_csv(path: Path) -> np.ndarray:
