@@ -185,3 +185,13 @@ def test_compare_speed_limit(tmp_path, capsys):
         f"{paper['axis_distance_mm']['max']:.4g}",
     ):
         assert value in table
+
+
+def test_run_writes_a_video(tmp_path, capsys):
+    video = tmp_path / "run.mp4"
+    argv = ["run", "paper_sine_x", "--duration", "0.3", "--mode", "kinematic", "--out",
+            str(tmp_path), "--no-progress", "--no-check", "--video", str(video)]  # fmt: skip
+    assert main(argv) == 0
+    assert f"video: {video}" in capsys.readouterr().out
+    head = video.read_bytes()[:12]
+    assert head[4:8] == b"ftyp" and video.stat().st_size > 2000  # an MP4 with frames in it

@@ -569,13 +569,15 @@ class Solver(ABC):
         return attempt, float(np.linalg.norm(c_next)), _max_abs(c_next - goal)
 
     # -- the status rule ---------------------------------------------------------------
-    def _classify(self, step: Step, attempt: Attempt) -> dict[Status, list[str]]:
+    def _classify(
+        self, step: Step, attempt: Attempt
+    ) -> tuple[dict[Status, list[str]], tuple[str, ...]]:
         """Every condition of ``attempt`` (module docstring), from its notes (the solver's and
         :meth:`_attempt`'s: damping, the equality relaxed or broken) and what θ̇ does at q:
-        bounds left or active, the twist tracked."""
+        bounds left or active, the twist tracked; (notes, the joints on a bound)."""
         notes = {status: list(details) for status, details in attempt.notes.items()}
         if attempt.zero:
-            return notes
+            return notes, ()
         qdot = attempt.qdot
         twist_norm = float(np.linalg.norm(step.twist))
         excess = np.maximum(qdot - step.upper, step.lower - qdot)
@@ -599,14 +601,14 @@ class Solver(ABC):
                     f"twist missed by {miss:.3g} with no bound active: J_r "
                     f"(rank {attempt.rank}) cannot track it (least squares)"
                 ]
-        return notes
+        return notes, active
 
     def _solution(
         self, step: Step, attempt: Attempt, residual: float, predicted: float
     ) -> Solution:
         """The Solution of ``attempt``, reported against the velocity-level promise at q
         (``step``) and the discrete one."""
-        notes = self._classify(step, attempt)
+        notes, active = self._classify(step, attempt)
         conditions = tuple(s for s in SEVERITY if s in notes) or (Status.OK,)
         details = [d for s in SEVERITY if s in notes for d in notes[s]] + attempt.info
         message = "; ".join(details)
@@ -620,7 +622,7 @@ class Solver(ABC):
             constraint_residual=_max_abs(achieved - step.target),
             twist_error=step.J_e @ qdot - step.twist,
             bound_violation=bound_violation(qdot, step.lower, step.upper),
-            active_bounds=active_bounds(qdot, step.lower, step.upper, self.robot.joint_names),
+            active_bounds=active,
             rank=attempt.rank,
             sigma_min=float(
                 attempt.sigma_min() if callable(attempt.sigma_min) else attempt.sigma_min
