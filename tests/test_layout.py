@@ -25,6 +25,7 @@ LAYERS = (
     ("cjik.integrations",),
     ("cjik.safety",),
     ("cjik.teleop",),
+    ("cjik.ros",),
     ("cjik.sim",),
     ("cjik.experiments",),
     ("cjik.cli",),
@@ -33,7 +34,7 @@ LAYERS = (
 #: what a robot computer does not install (the extras)
 OPTIONAL = (
     "mujoco", "matplotlib", "qpsolvers", "scipy", "tqdm", "mink", "osqp", "proxsuite",
-    "quadprog", "ray", "tomllib", "tomli",
+    "quadprog", "ray", "tomllib", "tomli", "cyclonedds",
 )  # fmt: skip
 
 
