@@ -114,12 +114,22 @@ def _tol(bound: np.ndarray) -> np.ndarray:
 
 
 def _feasible(A: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray, margin: float):
-    """Whether A x = b has a solution with lower + margin <= x <= upper - margin (an LP)."""
+    """Whether A x = b has a solution with lower + margin <= x <= upper - margin (an LP).
+
+    The problem is scaled so that b is O(1) (x' = s x, s = 1/max(|b|, 1e-6)) and HiGHS's
+    feasibility tolerance tightened to 1e-9: at its default 1e-7, an equality whose target is
+    nanometres per second would be "met" by anything."""
     lo, hi = lower + margin, upper - margin
     if np.any(lo > hi):
         return False
+    s = 1.0 / max(float(np.max(np.abs(b), initial=0.0)), 1e-6)
     result = linprog(
-        np.zeros(A.shape[1]), A_eq=A, b_eq=b, bounds=list(zip(lo, hi, strict=True)), method="highs"
+        np.zeros(A.shape[1]),
+        A_eq=A,
+        b_eq=b * s,
+        bounds=list(zip(lo * s, hi * s, strict=True)),
+        method="highs",
+        options={"primal_feasibility_tolerance": 1e-9},
     )
     return result.status == 0
 
@@ -177,6 +187,15 @@ def _best_residual(A: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.nd
 
 @CI
 @given(p=problems())
+# found by a longer run: joints on their range ends, five rows, a 2 nm offset; DAQP calls it
+# infeasible and reaches 1.5e-9 m/s (SciPy's lsq_linear 4.7e-8): the LP's default 1e-7
+# tolerance had called it feasible
+@example(
+    p={"q": np.array([0.0, -np.pi, -2.2497, 2.0, -2.5796, -np.pi, -2.0996, -np.pi]),
+       "twist": np.zeros(6), "dt": 0.0625, "body": "spherical_wrist_1_link",
+       "point": [0.0, 0.0, 0.0], "axes": ("x", "y", "z", "rx", "ry"),
+       "offset": np.array([0.0, 2e-09, 0.0]), "gain": 1.0}
+)  # fmt: skip
 def test_qp_meets_its_bounds_and_the_constraint_whenever_it_can(p):
     c = _constraint(p)
     solver = cjik.make_solver("qp", ROBOT, c, drift_gain=p["gain"], discrete=False)

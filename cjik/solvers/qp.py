@@ -314,6 +314,11 @@ class QPSolver(Solver):
         x_ls = bounded_least_squares(step, backend_settings(DEFAULT_BACKEND))
         if x_ls is None:
             return None, f"{why}; the bounded least squares failed too", False
+        # its regularisation leaves a little residual: restoring the equality on the joints
+        # off their bounds tells a feasible problem from one the bounds really cut
+        exact, _ = enforce(step, x_ls.copy(), tol)
+        if exact is not None:
+            x_ls = exact
         reached = step.A @ x_ls
         relaxed = float(np.max(np.abs(reached - step.target))) > tol
         moved = replace(step, target=reached) if relaxed else step
