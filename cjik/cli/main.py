@@ -22,12 +22,24 @@ from collections.abc import Callable, Sequence
 from types import ModuleType
 from typing import Any
 
-from cjik.cli import bench, compare, rates, render, replay, run, stress, tasks, teleop
+from cjik.cli import (
+    bench,
+    bridge,
+    compare,
+    rates,
+    render,
+    replay,
+    run,
+    sim_robot,
+    stress,
+    tasks,
+    teleop,
+)
 from cjik.exceptions import CjikError
 
 #: The subcommands, in the order ``cjik --help`` lists them.
 COMMANDS: tuple[ModuleType, ...] = (
-    tasks, run, compare, teleop, replay, render, bench, rates, stress
+    tasks, run, compare, teleop, replay, render, bench, rates, stress, bridge, sim_robot
 )  # fmt: skip
 
 

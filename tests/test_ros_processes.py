@@ -1,0 +1,238 @@
+"""Three processes on the ROS 2 wire: ``cjik sim-robot``, ``cjik bridge`` and a scripted operator.
+
+Every process talks Cyclone DDS with the loopback configuration (127.0.0.1, multicast off)
+on a random domain id; every process is started with a time bound and killed in a finally
+block. Times compared across processes are wall clock (``time.time()``) on this host.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("cyclonedds")
+
+TASK = "paper_sine_x"
+SIM_DURATION = 6.0
+OPERATOR_TIME = 2.0  # [s] the operator publishes for this long
+SPEED = 0.01  # [m/s] along world x
+COMMAND_TIMEOUT = 0.1  # the bridge's (Teleop's) stale-command timeout [s]
+HALT_TIME = 0.15  # Teleop's halting ramp [s]
+PERIOD = 1 / 40  # the bridge's period [s]
+HOLD_AFTER = 0.1  # the sim-robot's watchdog [s]
+DT = 1e-3  # physics step [s]
+# operator's last twist -> arm still (max |qdot| <= 1e-4): the bridge's stale timeout, its
+# halting ramp, one period, transport, and the servo settling (measured ~0.34-0.36 s)
+STOP_BAR = COMMAND_TIMEOUT + HALT_TIME + PERIOD + 0.2
+# bridge killed: the last command -> the arm still (max |qdot| <= 1e-4): the watchdog 0.1 s,
+# then the servos stop the arm from full speed (measured ~0.23 s after the hold)
+SETTLE_BAR = HOLD_AFTER + 0.3
+PROCESS_BOUND = 20.0  # [s] no process lives longer
+
+OPERATOR = r"""
+import sys, time
+from cjik.ros import Participant, loopback_config, to_time
+from cjik.ros import messages as m
+
+domain, seconds, speed = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
+with Participant(domain, loopback_config()) as dds:
+    twist = dds.publisher("/cjik/twist", m.TwistStamped)
+    enable = dds.publisher("/cjik/enable", m.Bool)
+    status = dds.subscriber("/cjik/status", m.DiagnosticArray)
+    end = time.monotonic() + 15.0
+    engaged = False
+    while time.monotonic() < end and not engaged:  # the bridge is up and sees the robot
+        for msg in status.take():
+            state = {v.key: v.value for s in msg.status for v in s.values}.get("state")
+            engaged = engaged or state not in (None, "stale", "fault")
+        engaged = engaged and twist.matched() >= 1 and enable.matched() >= 1
+        time.sleep(0.01)
+    if not engaged:
+        print("no bridge", flush=True)
+        sys.exit(2)
+    start = time.monotonic()
+    print(f"go {time.time():.6f}", flush=True)
+    k, last = 0, 0.0
+    while True:
+        wake = start + k / 40.0
+        if wake - start > seconds:
+            break
+        time.sleep(max(0.0, wake - time.monotonic()))
+        last = time.time()
+        header = m.Header(stamp=to_time(last), frame_id="world")
+        vel = m.Twist(linear=m.Vector3(speed, 0.0, 0.0), angular=m.Vector3(0.0, 0.0, 0.0))
+        twist.write(m.TwistStamped(header=header, twist=vel))
+        enable.write(m.Bool(True))
+        k += 1
+    print(f"last {last:.6f} {k}", flush=True)
+"""
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    for key in ("ROS_DOMAIN_ID", "CYCLONEDDS_URI"):  # only the loopback configuration
+        env.pop(key, None)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+class Procs:
+    """Processes started with their output in files; all killed at close."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.started: dict[str, float] = {}
+
+    def start(self, name: str, args: list[str]) -> subprocess.Popen:
+        out = (self.folder / f"{name}.out").open("w")
+        err = (self.folder / f"{name}.err").open("w")
+        proc = subprocess.Popen(
+            [sys.executable, *args], stdout=out, stderr=err, env=_env(), cwd=self.folder
+        )
+        out.close()
+        err.close()
+        self.procs[name] = proc
+        self.started[name] = time.monotonic()
+        return proc
+
+    def out(self, name: str) -> str:
+        return (self.folder / f"{name}.out").read_text()
+
+    def err(self, name: str) -> str:
+        return (self.folder / f"{name}.err").read_text()
+
+    def wait(self, name: str) -> int:
+        proc = self.procs[name]
+        left = PROCESS_BOUND - (time.monotonic() - self.started[name])
+        try:
+            return proc.wait(timeout=max(0.1, left))
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"{name} still running after {PROCESS_BOUND} s") from None
+
+    def line(self, name: str, prefix: str, timeout: float) -> str:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for line in self.out(name).splitlines():
+                if line.startswith(prefix):
+                    return line
+            if self.procs[name].poll() is not None:
+                break
+            time.sleep(0.01)
+        raise AssertionError(f"{name}: no {prefix!r} line: {self.out(name)} {self.err(name)}")
+
+    def close(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.kill()
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:  # pragma: no cover
+                pass
+
+
+@pytest.fixture
+def procs(tmp_path):
+    p = Procs(tmp_path)
+    try:
+        yield p
+    finally:
+        p.close()
+
+
+def _launch(procs: Procs, domain: int, bridge_duration: float | None) -> None:
+    d = str(domain)
+    sim = ["sim-robot", TASK, "--domain", d, "--duration", str(SIM_DURATION)]
+    procs.start("sim", ["-m", "cjik.cli", *sim, "--metrics", "m.json"])
+    bridge = ["-m", "cjik.cli", "bridge", TASK, "--domain", d]
+    if bridge_duration is not None:
+        bridge += ["--duration", str(bridge_duration)]
+    procs.start("bridge", bridge)
+    procs.start("operator", ["-c", OPERATOR, d, str(OPERATOR_TIME), str(SPEED)])
+
+
+def _robot():
+    from cjik.experiments.build import build_loop
+    from cjik.experiments.taskfile import load_task
+
+    return build_loop(load_task(TASK), mode="kinematic", duration=1.0).robot
+
+
+def _metrics(procs: Procs) -> dict:
+    assert procs.wait("sim") == 0, procs.err("sim")
+    return json.loads((procs.folder / "m.json").read_text())
+
+
+def test_operator_drives_the_simulated_robot(procs):
+    t0 = time.monotonic()
+    _launch(procs, random.randint(1, 232), SIM_DURATION)
+    assert procs.wait("operator") == 0, procs.out("operator") + procs.err("operator")
+    go = float(procs.line("operator", "go ", 1).split()[1])
+    last = float(procs.line("operator", "last ", 1).split()[1])
+    metrics = _metrics(procs)
+    assert procs.wait("bridge") == 0, procs.err("bridge")
+    summary = procs.line("bridge", "bridge:", 1)
+    print(summary)
+    print(f"wall {time.monotonic() - t0:.1f} s; operator go {go - metrics['start_time']:.2f} s "
+          f"after the sim-robot started")  # fmt: skip
+
+    robot = _robot()
+    p0 = robot.ee_pose(np.array(metrics["q0"])).translation
+    p1 = robot.ee_pose(np.array(metrics["q"])).translation
+    moved = p1 - p0
+    print(f"ee moved {1e3 * moved} mm; max axis distance "
+          f"{1e3 * metrics['max_axis_distance']:.5f} mm; contacts {metrics['contact_steps']}")  # fmt: skip
+    assert moved[0] > 0.01, moved
+    assert moved[0] < SPEED * OPERATOR_TIME + 0.005, moved
+    assert np.linalg.norm(moved[1:]) < 0.3 * moved[0], moved
+    assert metrics["max_axis_distance"] < 1e-4
+    assert metrics["contact_steps"] == 0
+    assert metrics["commands_rejected"] == 0, metrics["rejections"]
+    stopped = metrics["last_motion_time"] - last
+    print(f"arm still {stopped:.3f} s after the operator's last twist (bar {STOP_BAR:.3f} s); "
+          f"last moving command {metrics['last_moving_command_time'] - last:.3f} s after it; "
+          f"sim behind the wall clock at most {1e3 * metrics['max_behind']:.1f} ms")  # fmt: skip
+    assert 0 < stopped < STOP_BAR
+    assert metrics["end_time"] - metrics["last_motion_time"] > 0.5  # the sim saw it stay still
+    assert metrics["max_behind"] < 0.05
+
+
+def test_bridge_killed_mid_motion_robot_holds(procs):
+    _launch(procs, random.randint(1, 232), None)
+    go = float(procs.line("operator", "go ", 15).split()[1])
+    time.sleep(max(0.0, go + 1.0 - time.time()))  # 1 s into the motion
+    procs.procs["bridge"].send_signal(signal.SIGKILL)
+    killed = time.time()
+    procs.procs["bridge"].wait(timeout=5)
+    metrics = _metrics(procs)
+    assert procs.wait("operator") == 0, procs.err("operator")
+
+    robot = _robot()
+    p0 = robot.ee_pose(np.array(metrics["q0"])).translation
+    p1 = robot.ee_pose(np.array(metrics["q"])).translation
+    assert p1[0] - p0[0] > 0.003  # it was moving when the bridge died
+    last_cmd = metrics["last_command_time"]
+    assert go < last_cmd <= killed
+    held = metrics["last_reference_change_time"] - last_cmd
+    settled = metrics["last_motion_time"] - last_cmd
+    print(f"bridge killed {killed - go:.3f} s into the motion; servo reference last moved "
+          f"{1e3 * held:.1f} ms after the last command (watchdog {1e3 * HOLD_AFTER:.0f} ms + "
+          f"{1e3 * DT:.0f} ms step); arm still {1e3 * settled:.1f} ms after it")  # fmt: skip
+    assert HOLD_AFTER - DT <= held <= HOLD_AFTER + DT + 0.005
+    assert settled < SETTLE_BAR
+    drift = np.linalg.norm(robot.ee_pose(np.array(metrics["q_hold"])).translation - p1)
+    print(f"end effector moved {1e6 * drift:.1f} um after the hold")
+    assert drift < 5e-4
+    assert metrics["watchdog_holds"] >= 1
+    assert metrics["max_axis_distance"] < 1e-4
+    assert metrics["contact_steps"] == 0
