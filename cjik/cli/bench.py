@@ -1,5 +1,8 @@
 """``cjik bench [--steps N] [--batch N] [--block N]``: the per-step time of every solver and
-backend against a mink baseline, interleaved (:mod:`cjik.experiments.bench`)."""
+backend against a mink baseline, interleaved (:mod:`cjik.experiments.bench`).
+
+``cjik bench --bridge [--cycles N]``: only the ROS 2 bridge over loopback DDS — latency
+and CPU time per cycle (:mod:`cjik.experiments.bridge_bench`)."""
 
 from __future__ import annotations
 
@@ -21,10 +24,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=20,
         help="steps per entry and turn in the warm pass (default 20)",
     )
+    p.add_argument(
+        "--bridge",
+        action="store_true",
+        help="run only the ROS 2 bridge bench (loopback DDS, 40 Hz): latency and CPU per cycle",
+    )
+    p.add_argument(
+        "--cycles", type=int, default=400, help="bridge cycles with --bridge (default 400)"
+    )
     p.add_argument("--json", action="store_true", help="print the report as JSON")
 
 
 def execute(args: argparse.Namespace) -> int:
+    if args.bridge:
+        from cjik.experiments.bridge_bench import format_bridge_report, run_bridge_bench
+
+        if args.cycles < 1:
+            raise InvalidInputError("--cycles must be >= 1")
+        report = run_bridge_bench(args.cycles)
+        print(json.dumps(report, indent=2) if args.json else format_bridge_report(report))
+        return 0
     from cjik.experiments.bench import format_report, run_bench
 
     if args.steps < 2 or args.batch < 0 or args.block < 1:

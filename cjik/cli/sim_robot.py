@@ -3,6 +3,11 @@
 The MuJoCo scene (physics, 1 kHz, paced to the wall clock) on the ROS 2 wire: it publishes
 ``/joint_states`` at 100 Hz and executes ``/joint_trajectory_controller/joint_trajectory``
 (:mod:`cjik.sim.ros_robot`), so ``cjik bridge`` can drive it as it would drive the real robot.
+The flipper goes on the wire as ROSI's four revolute flipper joints (angle α = arccos(h/l_f),
+α̇ = −ḣ/(l_f sin α)), named by ``--flipper-joints a,b,c,d`` (default ``flipper_front_left,
+flipper_front_right, flipper_rear_left, flipper_rear_right``; the bridge then needs the same
+``flipper_joints`` in its ``--config``), or, with ``--flipper-height``, as the model's slide
+joint ``flipper_height`` [m].
 All DDS traffic stays on 127.0.0.1 (the loopback configuration). At the end a one-line summary
 and, with ``--metrics``, the metrics as JSON.
 """
@@ -26,6 +31,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--hold-after", type=float, default=0.1, help="robot-side watchdog [s] (default 0.1)"
     )
+    flippers = p.add_mutually_exclusive_group()
+    flippers.add_argument(
+        "--flipper-joints",
+        default="flipper_front_left,flipper_front_right,flipper_rear_left,flipper_rear_right",
+        metavar="A,B,C,D",
+        help="the four flipper joints' names on the wire, angles [rad] (default "
+        "flipper_front_left,flipper_front_right,flipper_rear_left,flipper_rear_right)",
+    )
+    flippers.add_argument(
+        "--flipper-height",
+        action="store_true",
+        help="publish the flipper as its slide joint flipper_height [m] instead",
+    )
 
 
 def execute(args: argparse.Namespace) -> int:
@@ -42,6 +60,14 @@ def execute(args: argparse.Namespace) -> int:
     check_duration_flag(args.duration)
     if not (math.isfinite(args.hold_after) and args.hold_after > 0):
         raise InvalidInputError(f"--hold-after must be > 0 s, got {args.hold_after!r}")
+    flippers: tuple[str, ...] = ()
+    if not args.flipper_height:
+        flippers = tuple(n.strip() for n in args.flipper_joints.split(","))
+        if len(flippers) != 4 or len(set(flippers)) != 4 or not all(flippers):
+            raise InvalidInputError(
+                f"--flipper-joints must be 4 distinct comma-separated names, got "
+                f"{args.flipper_joints!r}"
+            )
     loop = build_loop(load_task(args.task), mode="physics", duration=args.duration)
     domain = domain_from_env() if args.domain is None else args.domain
     with Participant(domain, loopback_config()) as dds:
@@ -52,6 +78,7 @@ def execute(args: argparse.Namespace) -> int:
             loop.q0,
             dds,
             hold_after=args.hold_after,
+            flipper_joints=flippers,
         )
         metrics = sim.run(args.duration)
     if args.metrics is not None:

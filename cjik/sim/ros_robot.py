@@ -3,16 +3,26 @@ r"""The simulated conveyor scene as a robot on the ROS 2 wire (Cyclone DDS, no R
 :class:`SimRobot` stands where the real robot's ros2_control stack would:
 
 - out ``/joint_states`` (sensor_msgs/JointState, sensor-data QoS) at ``state_rate`` (100 Hz):
-  the robot's joint names (the flipper as its slide joint ``flipper_height``), positions,
-  velocities, stamped with the wall clock (ROS time);
+  the robot's joint names, positions, velocities, stamped with the wall clock (ROS time). The
+  flipper is published as ROSI's real robot reports it: four revolute joints
+  (``flipper_joints``, default :data:`FLIPPER_JOINTS` = ``flipper_front_left``,
+  ``flipper_front_right``, ``flipper_rear_left``, ``flipper_rear_right``, in place of the
+  slide joint), each at α = arccos(h / l_f) with α̇ = −ḣ / (l_f sin α) — the model's height h
+  and ḣ through :func:`cjik.ros.bridge.flipper_command` (h clipped to [0, l_f], sin α kept
+  ≥ ``FLIPPER_MIN_SIN`` and α̇ clipped to the flipper speed limit: the guard near α = 0).
+  With ``flipper_joints=()`` the slide joint ``flipper_height`` is published as it is;
 - in ``/joint_trajectory_controller/joint_trajectory`` (trajectory_msgs/JointTrajectory): the
-  first point's velocities θ̇ (by joint name; every robot joint must be named) go to the drives
+  first point's velocities θ̇ (by joint name; every published joint must be named: with
+  flipper joints, the four flippers and not ``flipper_height``) go to the drives
   exactly as :meth:`cjik.sim.loop.ClosedLoop._advance` does it in physics mode: every physics
   step q_ref += θ̇ δt, ctrl_pos = q_ref, ctrl_vel = θ̇ (a position servo on the integrated
   command with velocity feed-forward), θ̇ clipped to the robot's velocity limits. The
   point's positions (q + θ̇T from the bridge) are checked to be finite when given but not
-  tracked. A command with an unknown or missing joint or a non-finite value is rejected
-  (counted, the last command stays).
+  tracked. The four flipper commands become the height's: their mean angle is mapped back
+  to h (:func:`cjik.ros.bridge.flipper_height`; a mean outside [0°, 90°] is rejected) and
+  their mean speed ᾱ̇ to ḣ = −l_f sin α ᾱ̇ at the flippers' measured angle α (eq. 5; the
+  drives move the four in sync). A command with an unknown or missing joint or a non-finite
+  value is rejected (counted, the last command stays).
 - the robot-side watchdog: no command for ``hold_after`` (0.1 s) → θ̇ = 0, the servos hold
   q_ref (the position reached).
 
@@ -26,7 +36,8 @@ the scene's ``opening_centre``), the physics steps in robot–structure contact 
 ContactMonitor, as ClosedLoop counts them), the wall-clock times (``time.time()``, seconds
 since the epoch, comparable across processes on this host) of the last arm motion
 (max |q̇| > ``motion_threshold``), of the last command received and of the last change of the
-servo reference, the final q and the q where the watchdog last held.
+servo reference, the final q and the q where the watchdog last held, and (with flipper
+joints) the smallest and largest flipper angle published.
 """
 
 from __future__ import annotations
@@ -41,17 +52,25 @@ import numpy as np
 import numpy.typing as npt
 
 from cjik.constraints.insertion import InsertionConstraint
-from cjik.exceptions import InvalidInputError, ModelError
-from cjik.model.robot import Robot
+from cjik.exceptions import FlipperRangeError, InvalidInputError, ModelError
+from cjik.model.robot import FLIPPER_JOINT, Robot
 from cjik.ros import messages as m
+from cjik.ros.bridge import flipper_command, flipper_height
 from cjik.ros.messages import DEFAULT_QOS, SENSOR_QOS, to_time
 from cjik.ros.transport import Participant
 from cjik.sim.scene import Scene
 
-__all__ = ["COMMAND_TOPIC", "STATE_TOPIC", "SimRobot"]
+__all__ = ["COMMAND_TOPIC", "FLIPPER_JOINTS", "STATE_TOPIC", "SimRobot"]
 
 STATE_TOPIC = "/joint_states"
 COMMAND_TOPIC = "/joint_trajectory_controller/joint_trajectory"
+FLIPPER_JOINTS = (
+    "flipper_front_left",
+    "flipper_front_right",
+    "flipper_rear_left",
+    "flipper_rear_right",
+)
+"""The default names of the four flipper joints on the wire (revolute, angle α [rad])."""
 _TAKE_LIMIT = 256
 _CATCH_UP = 50  # at most this many physics steps between two looks at the wall clock
 
@@ -79,6 +98,8 @@ class SimRobot:
         state_rate: joint-state rate [Hz] (a whole number of physics steps per state).
         hold_after: the watchdog [s]: no command for this long → hold position.
         motion_threshold: |q̇| above this [rad/s or m/s] counts as motion.
+        flipper_joints: the four flipper joint names published in place of
+            ``flipper_height`` (module docstring), or () to publish ``flipper_height``.
     """
 
     def __init__(
@@ -94,6 +115,7 @@ class SimRobot:
         motion_threshold: float = 1e-4,
         state_topic: str = STATE_TOPIC,
         command_topic: str = COMMAND_TOPIC,
+        flipper_joints: tuple[str, ...] | list[str] = FLIPPER_JOINTS,
     ) -> None:
         self.robot, self.scene, self.constraint = robot, scene, constraint
         self.q0 = robot.check_q(q0, "q0")
@@ -106,7 +128,30 @@ class SimRobot:
         self.hold_after = float(hold_after)
         self.motion_threshold = float(motion_threshold)
         self._pos_act, self._vel_act = servos(robot, self.model)
-        self._index = {name: i for i, name in enumerate(robot.joint_names)}
+        flippers = tuple(flipper_joints)
+        if flippers:
+            if robot.flipper is None or robot.flipper_index is None:
+                raise InvalidInputError(
+                    f"flipper joints given but {robot.name} has no {FLIPPER_JOINT} joint"
+                )
+            others = [n for n in robot.joint_names if n != FLIPPER_JOINT]
+            if (
+                len(flippers) != 4
+                or len(set(flippers)) != 4
+                or not all(isinstance(n, str) and n for n in flippers)
+                or set(flippers) & set(others)
+            ):
+                raise InvalidInputError(
+                    f"flipper joints must be 4 distinct names other than the arm's, got "
+                    f"{list(flippers)}"
+                )
+        self.flipper_joints = flippers
+        self._fi = robot.flipper_index if flippers else None
+        self._index = {name: i for i, name in enumerate(robot.joint_names) if i != self._fi}
+        names: list[str] = []
+        for i, name in enumerate(robot.joint_names):
+            names.extend(flippers if i == self._fi else [name])
+        self.wire_names = names  #: the joint names on the wire, in robot order
         self._states = participant.publisher(state_topic, m.JointState, SENSOR_QOS)
         self._commands = participant.subscriber(command_topic, m.JointTrajectory, DEFAULT_QOS)
         self.data = mujoco.MjData(self.model)
@@ -136,6 +181,8 @@ class SimRobot:
         self.last_motion_time = math.nan
         self.last_reference_change_time = math.nan
         self.max_behind = 0.0
+        self.flipper_alpha_min = math.inf
+        self.flipper_alpha_max = -math.inf
         self.start_time = math.nan
         self.end_time = math.nan
 
@@ -153,16 +200,28 @@ class SimRobot:
             raise InvalidInputError(
                 f"{len(names)} joint names but {len(point.positions)} positions"
             )
-        unknown = [n for n in names if n not in self._index]
-        missing = [n for n in self._index if n not in names]
-        if unknown or missing:
+        expected = set(self._index) | set(self.flipper_joints)
+        unknown = [n for n in names if n not in expected]
+        missing = [n for n in self.wire_names if n not in names]
+        if unknown or missing or len(set(names)) != len(names):
             raise InvalidInputError(f"joint names: unknown {unknown}, missing {missing}")
-        qdot = np.zeros(self.robot.nv)
-        for k, name in enumerate(names):
-            qdot[self._index[name]] = point.velocities[k]
         values = [*point.velocities, *point.positions]
         if not all(math.isfinite(v) for v in values):
             raise InvalidInputError("a command with a value that is not finite")
+        qdot = np.zeros(self.robot.nv)
+        for k, name in enumerate(names):
+            if name in self._index:
+                qdot[self._index[name]] = point.velocities[k]
+        if self._fi is not None:
+            flipper = self.robot.flipper
+            assert flipper is not None
+            where = [names.index(n) for n in self.flipper_joints]
+            if point.positions:  # the target angles: their mean must be a height
+                flipper_height(flipper, [point.positions[k] for k in where])
+            rate = sum(point.velocities[k] for k in where) / 4.0
+            lo, hi = flipper.height_range
+            h = min(max(float(self.data.qpos[self.scene.qpos_index[self._fi]]), lo), hi)
+            qdot[self._fi] = -flipper.length * math.sin(flipper.alpha(h)) * rate  # eq. 5
         limits = np.asarray(self.robot.velocity_limits, dtype=float)
         return np.clip(qdot, -limits, limits)
 
@@ -171,7 +230,7 @@ class SimRobot:
             self.commands_received += 1
             try:
                 qdot = self._command_of(msg)
-            except InvalidInputError as exc:
+            except (InvalidInputError, FlipperRangeError) as exc:
                 self.commands_rejected += 1
                 if len(self.rejections) < 10:
                     self.rejections.append(str(exc))
@@ -187,11 +246,21 @@ class SimRobot:
     def publish_state(self, wall: float) -> None:
         """Publish the current joint positions and velocities, stamped ``wall`` [s]."""
         idx = self.scene.qpos_index
+        positions = [float(x) for x in self.data.qpos[idx]]
+        velocities = [float(x) for x in self.data.qvel[idx]]
+        if self._fi is not None:
+            assert self.robot.flipper is not None
+            fi = self._fi
+            alpha, rate = flipper_command(self.robot.flipper, positions[fi], velocities[fi])
+            self.flipper_alpha_min = min(self.flipper_alpha_min, alpha)
+            self.flipper_alpha_max = max(self.flipper_alpha_max, alpha)
+            positions[fi : fi + 1] = [alpha] * 4
+            velocities[fi : fi + 1] = [rate] * 4
         msg = m.JointState(
             header=m.Header(stamp=to_time(wall), frame_id=""),
-            name=list(self.robot.joint_names),
-            position=[float(x) for x in self.data.qpos[idx]],
-            velocity=[float(x) for x in self.data.qvel[idx]],
+            name=list(self.wire_names),
+            position=positions,
+            velocity=velocities,
             effort=[],
         )
         self._states.write(msg)
@@ -273,6 +342,13 @@ class SimRobot:
             "watchdog_holds": int(self.holds),
             "hold_after": self.hold_after,
             "joint_names": list(self.robot.joint_names),
+            "wire_joint_names": list(self.wire_names),
+            "flipper_joints": list(self.flipper_joints),
+            "flipper_alpha_range": (
+                [float(self.flipper_alpha_min), float(self.flipper_alpha_max)]
+                if self.flipper_joints and self.states_published
+                else None
+            ),
             "q0": [float(x) for x in self.q0],
             "q": [float(x) for x in q],
             "q_hold": None if self.q_hold is None else [float(x) for x in self.q_hold],
