@@ -41,3 +41,17 @@ def damped_least_squares(
         gains = np.where(s > rtol * s[0], s / (s**2 + lam2), 0.0)
     x = Vt.T @ (gains * (U.T @ u))
     return LeastSquares(x, rank, sigma_min, float(np.sqrt(lam2)))
+
+
+def constrained_singular_values(
+    J: np.ndarray, A: np.ndarray, rtol: float = 1e-9
+) -> tuple[np.ndarray, np.ndarray, int]:
+    r"""(singular values of J on null(A), singular values of A, rank of A).
+
+    J restricted to an orthonormal basis Z of null(A): J_r = J Z has the singular values of
+    the constrained Jacobian of eq. 17 (null-space form) whatever the basis. A's rank counts
+    the singular values above rtol · max(1, σ_max(A)).
+    """
+    _, s, Vt = np.linalg.svd(A)
+    rank = int(np.sum(s > rtol * max(1.0, float(s[0])))) if s.size else 0
+    return np.linalg.svd(J @ Vt[rank:].T, compute_uv=False), s, rank

@@ -48,3 +48,14 @@ def as_positive(value: object, name: str, *, allow_zero: bool = False) -> float:
         bound = ">= 0" if allow_zero else "> 0"
         raise InvalidInputError(f"{name} must be finite and {bound}, got {value!r}")
     return number
+
+
+def as_finite(value: object, name: str) -> float:
+    """Return ``value`` as a finite float or raise InvalidInputError."""
+    try:
+        number = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{name} must be a number, got {value!r}") from exc
+    if not np.isfinite(number):
+        raise InvalidInputError(f"{name} must be finite, got {value!r}")
+    return number

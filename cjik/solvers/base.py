@@ -91,6 +91,7 @@ from cjik.constraints.insertion import InsertionConstraint
 from cjik.control.objectives import Objective
 from cjik.exceptions import InvalidInputError
 from cjik.limits import active_bounds, bound_violation, step_bounds
+from cjik.linalg import constrained_singular_values
 from cjik.model.robot import Robot
 from cjik.validation import as_matrix, as_positive, as_vector
 
@@ -397,6 +398,18 @@ class Solver(ABC):
         if "pointing" in self.task:
             rows.append(np.hstack([np.zeros((2, 3)), R[:, :2].T]))
         return np.vstack(rows)
+
+    def sigma_min_at(self, q: npt.ArrayLike) -> float:
+        """σ_min(J_r) at q, as a Solution reports it (the task's rows, J_r on null(A))."""
+        data = self.robot.update(self.robot.check_q(q), self._next_data)
+        J_e = pin.getFrameJacobian(
+            self.robot.model, data, self.robot.ee_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )
+        S = self._selection(data)
+        sj, _, _ = constrained_singular_values(
+            J_e if S is None else S @ J_e, self.constraint.jacobian(data=data)
+        )
+        return float(sj[-1]) if sj.size else 0.0
 
     def reset(self) -> None:
         """Forget the state kept between solves (the secondary objective's fade-in)."""

@@ -57,6 +57,7 @@ import numpy.typing as npt
 
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.exceptions import InvalidInputError
+from cjik.linalg import constrained_singular_values
 from cjik.model.robot import Robot
 from cjik.optional import require
 from cjik.solvers.backends import DEFAULT_BACKEND, backend_settings, check_backend
@@ -253,8 +254,8 @@ class QPSolver(Solver):
     def _solve(self, step: Step) -> Attempt:
         t0 = time.perf_counter()
         r = self.constraint.r
-        _, s, Vt = np.linalg.svd(step.A)
-        rank = int(np.sum(s > SINGULAR_RTOL * max(1.0, float(s[0]))))
+        # J_r on an orthonormal basis of null(A): the analytic law's singular values
+        sj, s, rank = constrained_singular_values(step.J_task, step.A, SINGULAR_RTOL)
         fields: dict[str, object] = {"constraint_rank": rank, "constraint_sigma_min": float(s[-1])}
         if rank < r:
             return self._zero(
@@ -263,8 +264,6 @@ class QPSolver(Solver):
                 f"r = {r}): the insertion point cannot be held",
                 **fields,
             )
-        # J_r on an orthonormal basis of null(A): the analytic law's singular values
-        sj = np.linalg.svd(step.J_task @ Vt[r:].T, compute_uv=False)
         fields["rank"] = int(np.sum(sj > 1e-12 * max(float(sj[0]), 1e-300))) if sj.size else 0
         fields["sigma_min"] = float(sj[-1]) if sj.size else 0.0
         P, f = self.objective(step)

@@ -70,7 +70,7 @@ from cjik.limits import step_bounds
 from cjik.model.robot import Robot
 from cjik.safety.supervisor import Supervisor, SupervisorOptions
 from cjik.solvers import Solution, Solver, Status, make_solver
-from cjik.validation import as_positive, as_vector
+from cjik.validation import as_finite, as_positive, as_vector
 
 FRAMES = ("world", "tool", "insertion")
 
@@ -301,7 +301,7 @@ class Teleop:
         """
         self._check_reset()
         twist = as_vector(twist, 6, "twist")
-        stamp = _finite(stamp, "stamp")
+        stamp = as_finite(stamp, "stamp")
         if frame not in FRAMES:
             raise InvalidInputError(f"unknown frame {frame!r}; valid: {', '.join(FRAMES)}")
         if not isinstance(deadman, (bool, np.bool_)):
@@ -323,7 +323,7 @@ class Teleop:
             raise InvalidInputError(f"pose must be a pinocchio.SE3, got {type(pose).__name__}")
         if not (np.all(np.isfinite(pose.translation)) and np.all(np.isfinite(pose.rotation))):
             raise InvalidInputError("pose is not finite")
-        stamp = _finite(stamp, "stamp")
+        stamp = as_finite(stamp, "stamp")
         if stamp < self._stamp:
             return False
         self._stamp = self._received = stamp
@@ -341,7 +341,7 @@ class Teleop:
     def update(self, q_measured: npt.ArrayLike, now: float) -> TeleopStep:
         """Joint speeds for the measured q at time ``now`` [s] (module docstring)."""
         self._check_reset()
-        now = _finite(now, "now")
+        now = as_finite(now, "now")
         q = np.asarray(q_measured, dtype=float)
         if q.shape != (self.robot.nv,):
             raise InvalidInputError(f"q_measured must have shape ({self.robot.nv},), got {q.shape}")
@@ -473,7 +473,7 @@ class Teleop:
         scales, reasons = [1.0], []
         # singularity: σ_min(J_r) at q⁺, slowed only if the step goes towards it; after a
         # halt, towards it stays blocked until σ_min rises past singular_halt × hysteresis
-        sigma, sigma_next = solution.sigma_min, _sigma_min(self.solver, q_next)
+        sigma, sigma_next = solution.sigma_min, self.solver.sigma_min_at(q_next)
         if self._singular_hold and sigma > o.singular_halt * o.singular_hysteresis:
             self._singular_hold = False
         if sigma_next < sigma:
@@ -582,16 +582,6 @@ class Teleop:
 
 
 # -- helpers ----------------------------------------------------------------------------------
-def _finite(value: object, name: str) -> float:
-    try:
-        x = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise InvalidInputError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(x):
-        raise InvalidInputError(f"{name} must be finite, got {value!r}")
-    return x
-
-
 def _between(a: pin.SE3, b: pin.SE3, s: float) -> pin.SE3:
     """The pose a fraction s of the way from a to b (s = 0: a, s = 1: b)."""
     rotation = pin.exp3(s * pin.log3(b.rotation @ a.rotation.T)) @ a.rotation
@@ -645,17 +635,3 @@ def _depth(
 
 def _axis_distance(constraint: InsertionConstraint, q: np.ndarray) -> float:
     return constraint.axis_distance(q) if np.all(np.isfinite(q)) else float("nan")
-
-
-def _sigma_min(solver: Solver, q: np.ndarray) -> float:
-    """σ_min(J_r) at q: J_e times an orthonormal basis of null(A)."""
-    robot, c = solver.robot, solver.constraint
-    data = robot.update(q, solver._next_data)
-    J_e = pin.getFrameJacobian(
-        robot.model, data, robot.ee_frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-    )
-    A = c.jacobian(data=data)
-    _, s, Vt = np.linalg.svd(A)
-    r = int(np.sum(s > 1e-9 * max(1.0, float(s[0]))))
-    sj = np.linalg.svd(J_e @ Vt[r:].T, compute_uv=False)
-    return float(sj[-1]) if sj.size else 0.0
