@@ -117,7 +117,7 @@ def test_the_walk_sees_imports():
     """The checks above are not vacuous: the graph has the edges everyone knows about."""
     graph = _graph()
     assert "cjik.model.robot" in graph["cjik.constraints.insertion"]
-    assert "cjik.solvers.fast" in graph["cjik.solvers.qp"]
+    assert "cjik.solvers.kernel" in graph["cjik.solvers.qp"]
     assert "cjik.sim.loop" in graph["cjik.experiments.build"]
     assert len(graph) > 40
 

@@ -314,8 +314,8 @@ def test_saturated_steps_more_examples(p, name):
     which=st.sampled_from(["cj", "qp"]),
     discrete=st.booleans(),
 )
-def test_fast_paths_give_the_readable_paths_numbers(p, axes, which, discrete):
-    """Where a fast path answers (n = 6 + r: two axes here), it answers as the readable path."""
+def test_the_kernel_gives_the_readable_paths_numbers(p, axes, which, discrete):
+    """Where the compiled kernel answers, it answers as the readable path."""
     p = {**p, "axes": axes}
     fast, slow = (
         cjik.make_solver(

@@ -372,6 +372,17 @@ def test_config_from_toml(tmp_path):
     assert BridgeConfig().rate == 40.0
 
 
+def test_config_overrides_from_the_command_line(tmp_path):
+    path = tmp_path / "bridge.toml"
+    path.write_text("rate = 100\n")
+    config = BridgeConfig.from_toml(path, command_type="velocity", rate=50.0)
+    assert config.rate == 50.0 and config.command_type == "velocity"
+    assert config.topics["command"] == "/forward_velocity_controller/commands"  # follows the type
+    path.write_text('[topics]\ncommand = "/arm/commands"\n')
+    config = BridgeConfig.from_toml(path, command_type="position")
+    assert config.topics["command"] == "/arm/commands"  # named in the file: kept
+
+
 @pytest.mark.parametrize(
     ("text", "words"),
     [
@@ -384,6 +395,9 @@ def test_config_from_toml(tmp_path):
         ('[topics]\ntwst = "/x"\n', ["topics.twst"]),
         ('[topics]\ntwist = "/1x"\n', ["topics.twist"]),
         ("rate = [\n", ["not a valid TOML"]),
+        ('[security]\nenclave = "nowhere"\n', ["security enclave", "no such directory"]),
+        ('[security]\nenclav = "x"\n', ["security.enclav", "did you mean 'enclave'"]),
+        ('[security]\ngovernance = "g.p7s"\n', ["security needs", "missing identity_cert"]),
     ],
 )
 def test_bad_config_is_a_one_line_error(tmp_path, text, words):

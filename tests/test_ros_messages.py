@@ -346,6 +346,11 @@ PEER = textwrap.dedent(
             reader = DataReader(participant, Topic(participant, f"rt/cjik_to_peer/{name}", kind), qos=qos)
             writer = DataWriter(participant, Topic(participant, f"rt/peer_to_cjik/{name}", kind), qos=qos)
             pairs.append((reader, writer))
+        publications, known = None, set()
+        if not hasattr(DataReader, "get_matched_publications"):  # cyclonedds 0.10: discovery data
+            from cyclonedds.builtin import BuiltinDataReader, BuiltinTopicDcpsPublication
+
+            publications = BuiltinDataReader(participant, BuiltinTopicDcpsPublication)
         print("ready", flush=True)
         end = time.monotonic() + 8.0
         while time.monotonic() < end and sys.stdin.readline().strip() != "stop":
@@ -354,11 +359,17 @@ PEER = textwrap.dedent(
                     if isinstance(message, (JointState, TwistStamped)):
                         writer.write(echo(message))
             # one reply line per poll: the DDS type names cjik's writers announced (discovery)
-            seen = sorted(
-                reader.get_matched_publication_data(handle).type_name
-                for reader, _ in pairs
-                for handle in reader.get_matched_publications()
-            )
+            if publications is None:
+                seen = sorted(
+                    reader.get_matched_publication_data(handle).type_name
+                    for reader, _ in pairs
+                    for handle in reader.get_matched_publications()
+                )
+            else:
+                for sample in publications.take(N=64):
+                    if sample.topic_name.startswith("rt/cjik_to_peer/"):
+                        known.add(sample.type_name)
+                seen = sorted(known)
             print(",".join(seen), flush=True)
         del participant, dds_domain
 

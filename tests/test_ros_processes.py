@@ -59,8 +59,13 @@ from cyclonedds.core import Policy, Qos
 from cyclonedds.domain import Domain, DomainParticipant
 from cyclonedds.idl import IdlStruct
 from cyclonedds.idl.annotations import final
-from cyclonedds.idl.types import byte, float64, int32, sequence, uint32
+from cyclonedds.idl.types import float64, int32, sequence, uint32
 from cyclonedds.pub import DataWriter
+
+try:  # IDL octet: cyclonedds 11's byte; 0.10's uint8 is the octet
+    from cyclonedds.idl.types import byte
+except ImportError:
+    from cyclonedds.idl.types import uint8 as byte
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
@@ -153,8 +158,30 @@ dds = DomainParticipant(domain)
 reliable = Qos(Policy.Reliability.Reliable(100_000_000), Policy.Durability.Volatile,
                Policy.History.KeepLast(10))
 sensor = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile, Policy.History.KeepLast(5))
-twist = DataWriter(dds, Topic(dds, "rt/cjik/twist", TwistStamped), qos=reliable)
-enable = DataWriter(dds, Topic(dds, "rt/cjik/enable", Bool), qos=reliable)
+matched = {}
+
+
+def counting(name):  # cyclonedds 0.10 cannot list a writer's matches: a listener counts them
+    if hasattr(DataWriter, "get_matched_subscriptions"):
+        return None
+    from cyclonedds.core import Listener
+
+    def on_publication_matched(writer, status):
+        matched[name] = status.current_count
+
+    return Listener(on_publication_matched=on_publication_matched)
+
+
+def subscribers(name, writer):
+    if hasattr(writer, "get_matched_subscriptions"):
+        return len(writer.get_matched_subscriptions())
+    return matched.get(name, 0)
+
+
+twist = DataWriter(dds, Topic(dds, "rt/cjik/twist", TwistStamped), qos=reliable,
+                   listener=counting("twist"))
+enable = DataWriter(dds, Topic(dds, "rt/cjik/enable", Bool), qos=reliable,
+                    listener=counting("enable"))
 status = DataReader(dds, Topic(dds, "rt/cjik/status", DiagnosticArray), qos=reliable)
 states = DataReader(dds, Topic(dds, "rt/joint_states", JointState), qos=sensor)
 seen = {"states": 0, "lo": math.inf, "hi": -math.inf, "bad": 0}
@@ -182,8 +209,7 @@ while time.monotonic() < end and not engaged:  # the bridge is up and sees the r
         if isinstance(msg, DiagnosticArray):
             state = {v.key: v.value for s in msg.status for v in s.values}.get("state")
             engaged = engaged or state not in (None, "stale", "fault")
-    engaged = (engaged and len(twist.get_matched_subscriptions()) >= 1
-               and len(enable.get_matched_subscriptions()) >= 1)
+    engaged = engaged and subscribers("twist", twist) >= 1 and subscribers("enable", enable) >= 1
     time.sleep(0.01)
 if not engaged:
     print("no bridge", flush=True)
@@ -285,18 +311,31 @@ def procs(tmp_path):
         p.close()
 
 
-def _launch(procs: Procs, domain: int, bridge_duration: float | None) -> None:
+def _launch(
+    procs: Procs,
+    domain: int,
+    bridge_duration: float | None,
+    sim_duration: float = SIM_DURATION,
+    operator_time: float = OPERATOR_TIME,
+    command_type: str | None = None,
+) -> None:
+    """The sim-robot (its default flipper joints), the bridge (``bridge.toml``: the same
+    flipper joints) and the operator; with ``command_type`` both ends get ``--command-type``
+    and the sim-robot reads the bridge's config too."""
     from cjik.ros.transport import loopback_config
 
     d = str(domain)
-    sim = ["sim-robot", TASK, "--domain", d, "--duration", str(SIM_DURATION)]
-    procs.start("sim", ["-m", "cjik.cli", *sim, "--metrics", "m.json"])
     (procs.folder / "bridge.toml").write_text(BRIDGE_CONFIG)
+    sim = ["sim-robot", TASK, "--domain", d, "--duration", str(sim_duration)]
     bridge = ["-m", "cjik.cli", "bridge", TASK, "--domain", d, "--config", "bridge.toml"]
+    if command_type is not None:
+        sim += ["--config", "bridge.toml", "--command-type", command_type]
+        bridge += ["--command-type", command_type]
+    procs.start("sim", ["-m", "cjik.cli", *sim, "--metrics", "m.json"])
     if bridge_duration is not None:
         bridge += ["--duration", str(bridge_duration)]
     procs.start("bridge", bridge)
-    operator = [d, str(OPERATOR_TIME), str(SPEED), loopback_config(), ",".join(FLIPPERS)]
+    operator = [d, str(operator_time), str(SPEED), loopback_config(), ",".join(FLIPPERS)]
     procs.start("operator", ["-c", OPERATOR, *operator])
 
 
@@ -393,4 +432,57 @@ def test_bridge_killed_mid_motion_robot_holds(procs):
     assert metrics["max_axis_distance"] < 1e-4
     assert metrics["contact_steps"] == 0
     assert metrics["commands_rejected"] == 0, metrics["rejections"]
+    _check_flippers(procs, metrics)
+
+
+FORWARD_SIM_DURATION = 3.0  # [s] (the operator starts 0.02-0.3 s after the sim-robot)
+FORWARD_OPERATOR_TIME = 1.0  # [s]
+
+
+def test_forward_position_commands_drive_the_simulated_robot(procs):
+    """The bridge and the sim-robot on a forward position controller's Float64MultiArray
+    (``--command-type position``; the sim-robot reads the bridge's TOML for the flipper
+    joints): the arm follows the operator with the opening within 0.1 mm of the axis and
+    stops when the stream ends. (Velocities: test_ros_sim_robot.py, in one process.)
+
+    Measured: 10.4-10.5 mm along x, the opening within 0.042-0.048 mm (the bridge's
+    setpoints q + θ̇T start from the measured q, so the servos' lag is not undone as it is
+    with trajectories' 0.010 mm), the arm still 0.46-0.49 s after the last twist.
+    """
+    command_type = "position"
+    t0 = time.monotonic()
+    _launch(
+        procs,
+        random.randint(1, 232),
+        FORWARD_SIM_DURATION,
+        FORWARD_SIM_DURATION,
+        FORWARD_OPERATOR_TIME,
+        command_type,
+    )
+    assert procs.wait("operator") == 0, procs.out("operator") + procs.err("operator")
+    last = float(procs.line("operator", "last ", 1).split()[1])
+    metrics = _metrics(procs)
+    assert procs.wait("bridge") == 0, procs.err("bridge")
+    print(procs.line("bridge", "bridge:", 1))
+    print(procs.line("sim", "sim-robot:", 1))
+    assert metrics["command_type"] == command_type
+
+    robot = _robot()
+    p0 = robot.ee_pose(np.array(metrics["q0"])).translation
+    p1 = robot.ee_pose(np.array(metrics["q"])).translation
+    moved = p1 - p0
+    stopped = metrics["last_motion_time"] - last
+    print(f"{command_type}: wall {time.monotonic() - t0:.1f} s; ee moved {1e3 * moved} mm; max "
+          f"axis distance {1e3 * metrics['max_axis_distance']:.5f} mm; contacts "
+          f"{metrics['contact_steps']}; arm still {stopped:.3f} s after the last twist; sim "
+          f"behind the wall clock at most {1e3 * metrics['max_behind']:.1f} ms")  # fmt: skip
+    assert metrics["commands_received"] > 20
+    assert metrics["commands_rejected"] == 0, metrics["rejections"]
+    assert moved[0] > 0.5 * SPEED * FORWARD_OPERATOR_TIME, moved
+    assert moved[0] < SPEED * FORWARD_OPERATOR_TIME + 0.005, moved
+    assert np.linalg.norm(moved[1:]) < 0.3 * moved[0], moved
+    assert metrics["max_axis_distance"] < 1e-4
+    assert metrics["contact_steps"] == 0
+    assert 0 < stopped < STOP_BAR
+    assert metrics["end_time"] - metrics["last_motion_time"] > 0.5  # the sim saw it stay still
     _check_flippers(procs, metrics)

@@ -1,7 +1,12 @@
 r"""The constrained Jacobian for many configurations at once (workspace and feasibility maps).
 
-For N configurations, one tight loop calls Pinocchio (the only per-configuration Python
-work) and everything else is stacked NumPy on (N, ·, ·) arrays:
+With the compiled kernel (:mod:`cjik.solvers.kernel`) the whole evaluation runs in C++,
+the configurations split over threads with the GIL released: per configuration the
+kinematics, A = H J_r^B, A^⊤ = QR, Z = Q_2 (an orthonormal basis of null(A)), the singular
+values of J_r = J_e Z (eq. 17, null-space form) and, with twists, the minimum-norm θ̇ =
+Z J_r^† ū. Without it (or with ``compiled=False``), one tight loop calls Pinocchio (the
+only per-configuration Python work) and everything else is stacked NumPy on (N, ·, ·)
+arrays:
 
 .. math::
     A = \Lambda J_{0a}^B,\qquad
@@ -15,7 +20,9 @@ constrained law's θ̇ (drift target b = 0, the minimum-norm solution of
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from weakref import WeakKeyDictionary
 
 import numpy as np
 import numpy.typing as npt
@@ -24,6 +31,7 @@ import pinocchio as pin
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.exceptions import InvalidInputError
 from cjik.model.robot import Robot
+from cjik.solvers import kernel
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 _LOCAL = pin.ReferenceFrame.LOCAL
@@ -87,21 +95,66 @@ def _small_spd(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.linalg.eigvalsh(S), None  # type: ignore[return-value]
 
 
+_KERNELS: WeakKeyDictionary[InsertionConstraint, object] = WeakKeyDictionary()
+
+
+def _compiled(
+    robot: Robot, constraint: InsertionConstraint, qs: np.ndarray, u: np.ndarray | None,
+    threads: int | None,
+) -> BatchResult:  # fmt: skip
+    """The evaluation in the compiled kernel (module docstring)."""
+    k = _KERNELS.get(constraint)
+    if k is None:
+        k = _KERNELS[constraint] = kernel.make_kernel(robot, constraint)
+    n = qs.shape[0]
+    sigma = np.zeros((n, 6))
+    rank = np.zeros(n, dtype=np.intc)
+    constraint_rank = np.zeros(n, dtype=np.intc)
+    qdot = np.zeros((n, robot.nv)) if u is not None else np.zeros((0, robot.nv))
+    k.evaluate(  # type: ignore[attr-defined]
+        np.ascontiguousarray(qs), np.zeros((0, 6)) if u is None else np.ascontiguousarray(u),
+        u is not None, sigma, rank, constraint_rank, qdot, threads or os.cpu_count() or 1,
+    )  # fmt: skip
+    with np.errstate(divide="ignore", invalid="ignore"):
+        condition = np.where(rank == 6, sigma[:, 0] / sigma[:, 5], np.inf)
+    solved = (constraint_rank == constraint.r) & (rank == 6)
+    return BatchResult(
+        sigma, condition, rank.astype(int), constraint_rank.astype(int),
+        qdot if u is not None else None, solved,
+    )  # fmt: skip
+
+
 def evaluate(
     robot: Robot,
     constraint: InsertionConstraint,
     qs: npt.ArrayLike,
     twists: npt.ArrayLike | None = None,
+    *,
+    compiled: bool = True,
+    threads: int | None = None,
 ) -> BatchResult:
     """J_r's singular values, condition and rank — and θ̇ for ``twists`` (N, 6) — at qs.
 
-    The constraint must be a material insertion point (its Λ is constant).
+    The constraint must be a material insertion point (its Λ is constant). ``compiled``
+    uses the compiled kernel where it is installed and covers the robot (nv ≤ 16), on
+    ``threads`` threads (default: every core); False runs the NumPy path.
     """
     qs = np.asarray(qs, dtype=float)
     if qs.ndim != 2 or qs.shape[1] != robot.nv or not np.all(np.isfinite(qs)):
         raise InvalidInputError(f"qs must be a finite (N, {robot.nv}) array, got shape {qs.shape}")
     if type(constraint) is not InsertionConstraint:
         raise InvalidInputError("batch evaluation needs an InsertionConstraint (constant Λ)")
+    u = None
+    if twists is not None:
+        u = np.asarray(twists, dtype=float)
+        if u.shape != (qs.shape[0], 6) or not np.all(np.isfinite(u)):
+            raise InvalidInputError(
+                f"twists must be a finite ({qs.shape[0]}, 6) array, got {u.shape}"
+            )
+    if threads is not None and (not isinstance(threads, int) or threads < 1):
+        raise InvalidInputError(f"threads must be an int >= 1, got {threads!r}")
+    if compiled and kernel.available() and robot.model.nq == robot.nv <= 16:
+        return _compiled(robot, constraint, qs, u, threads)
     J_e, A = jacobians(robot, constraint, qs)
     At = A.transpose(0, 2, 1)
     S = A @ At  # (N, r, r)
@@ -122,12 +175,7 @@ def evaluate(
         condition = np.where(rank == 6, sigma[:, 0] / sigma[:, 5], np.inf)
     qdot = None
     ok = regular & (rank == 6)
-    if twists is not None:
-        u = np.asarray(twists, dtype=float)
-        if u.shape != (qs.shape[0], 6) or not np.all(np.isfinite(u)):
-            raise InvalidInputError(
-                f"twists must be a finite ({qs.shape[0]}, 6) array, got {u.shape}"
-            )
+    if u is not None:
         M = np.concatenate([J_e, A], axis=1)  # (N, 6 + r, nv)
         rhs = np.concatenate([u, np.zeros((u.shape[0], constraint.r))], axis=1)[..., None]
         qdot = np.zeros((qs.shape[0], robot.nv))

@@ -8,7 +8,9 @@ the latency from an operator twist's stamp to the command computed from it).
 
 DDS: in this version the bridge talks over the loopback interface only (127.0.0.1,
 multicast off) unless ``--dds-config FILE`` gives a Cyclone DDS XML configuration for the
-robot's network.
+robot's network. ``--enclave DIR`` (or the config's ``[security]``) turns DDS Security on
+with an SROS2 enclave's certificate, key, CAs and signed documents (it needs a Cyclone DDS
+with the security plugins: ``docs/ros-security.md``).
 """
 
 from __future__ import annotations
@@ -32,6 +34,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--solver", help=f"solver name ({', '.join(available_solvers())}; default qp)")
     p.add_argument("--rate", type=float, help="control rate [Hz] (default: --config's, 40)")
     p.add_argument("--config", type=Path, help="bridge configuration (TOML: topics, QoS, names)")
+    p.add_argument(
+        "--command-type",
+        choices=("trajectory", "position", "velocity"),
+        help="JointTrajectory, or Float64MultiArray positions / velocities for a forward "
+        "controller (default: --config's, trajectory)",
+    )
+    p.add_argument(
+        "--enclave",
+        type=Path,
+        metavar="DIR",
+        help="DDS Security with this SROS2 enclave (cert.pem, key.pem, identity_ca.cert.pem, "
+        "permissions_ca.cert.pem, governance.p7s, permissions.p7s); default: --config's",
+    )
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: never)")
     net = p.add_mutually_exclusive_group()
     net.add_argument(
@@ -76,25 +91,42 @@ def execute(args: argparse.Namespace) -> int:
     from cjik.experiments.taskfile import load_task
     from cjik.ros import messages as m
     from cjik.ros.bridge import Bridge, BridgeConfig
-    from cjik.ros.transport import Participant, domain_from_env, loopback_config
+    from cjik.ros.transport import (
+        Participant,
+        Security,
+        domain_from_env,
+        loopback_config,
+        with_security,
+    )
 
     solver = "qp" if args.solver is None else check_solver_flag("--solver", args.solver)
     check_duration_flag(args.duration)
     if args.rate is not None and not (math.isfinite(args.rate) and 0 < args.rate <= 10_000):
         raise InvalidInputError(f"--rate must be in (0, 10000] Hz, got {args.rate!r}")
-    config = BridgeConfig() if args.config is None else BridgeConfig.from_toml(args.config)
-    rate = config.rate if args.rate is None else float(args.rate)
+    overrides: dict = {}
     if args.rate is not None:
-        import dataclasses
-
-        config = dataclasses.replace(config, rate=rate)
+        overrides["rate"] = float(args.rate)
+    if args.command_type is not None:
+        overrides["command_type"] = args.command_type
+    if args.enclave is not None:
+        try:
+            overrides["security"] = Security.from_enclave(args.enclave)
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"--enclave: {exc}") from None
+    if args.config is None:
+        config = BridgeConfig(**overrides)
+    else:
+        config = BridgeConfig.from_toml(args.config, **overrides)
+    rate = config.rate
     if args.dds_config is not None:
         try:
             dds_config = args.dds_config.read_text()
         except OSError as exc:
             raise InvalidInputError(f"--dds-config: cannot read {args.dds_config}: {exc}") from None
+        if config.security is not None:
+            dds_config = with_security(dds_config, config.security)
     else:
-        dds_config = loopback_config()
+        dds_config = loopback_config(security=config.security)
     domain = args.domain
     if domain is None:
         domain = config.domain if config.domain is not None else domain_from_env()
@@ -116,8 +148,9 @@ def execute(args: argparse.Namespace) -> int:
         if lat
         else ""
     )
+    secure = ", DDS Security on" if config.security is not None else ""
     print(
-        f"bridge: {cycles} cycles at {rate:g} Hz, {bridge.commands_published} commands "
+        f"bridge: {cycles} cycles at {rate:g} Hz{secure}, {bridge.commands_published} commands "
         f"published, final status {level} ({bridge.message}){latency}",
         flush=True,
     )

@@ -92,6 +92,11 @@ def parse_axes(axes: str | Sequence[str]) -> tuple[str, ...]:
     return names
 
 
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
 def selection_matrix(axes: str | Sequence[str]) -> np.ndarray:
     """H ∈ R^{r×6} selecting twist components of F_r ([v; ω]); "xy" gives eq. 13."""
     names = parse_axes(axes)
@@ -184,9 +189,15 @@ class InsertionConstraint:
 
         self.opening: np.ndarray | None = None
         self.reference_rotation: np.ndarray | None = None
-        self._given_opening = None if opening is None else as_vector(opening, 3, "opening")
+        #: counts changes of the opening and the reference rotation (engage, reset): a
+        #: solver's compiled kernel re-reads them when it changes. Both arrays are read-only,
+        #: so they change only by being replaced.
+        self.version = 0
+        self._given_opening = (
+            None if opening is None else _read_only(as_vector(opening, 3, "opening"))
+        )
         if self._given_opening is not None:
-            self.opening = self._given_opening.copy()
+            self.opening = self._given_opening
 
     # -- constant algebra --------------------------------------------------------
     def _null_basis(self) -> tuple[np.ndarray, bool]:
@@ -258,15 +269,17 @@ class InsertionConstraint:
         """Fix the opening's centre (given, or F_r's position at q) and F_r's reference rotation."""
         oMr = self.pose(q)
         if opening is not None:
-            self.opening = as_vector(opening, 3, "opening")
+            self.opening = _read_only(as_vector(opening, 3, "opening"))
         elif self.opening is None:
-            self.opening = oMr.translation.copy()
-        self.reference_rotation = oMr.rotation.copy()
+            self.opening = _read_only(oMr.translation.copy())
+        self.reference_rotation = _read_only(oMr.rotation.copy())
+        self.version += 1
 
     def reset(self) -> None:
         """Forget the engagement (the opening returns to the one given at construction)."""
-        self.opening = None if self._given_opening is None else self._given_opening.copy()
+        self.opening = self._given_opening
         self.reference_rotation = None
+        self.version += 1
 
     def _check_engaged(self) -> None:
         if not self.engaged:

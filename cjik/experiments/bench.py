@@ -14,7 +14,7 @@ A step is everything a control loop pays: kinematics update, build, solve (and c
 
 Entries: each registered cjik solver at its defaults (discrete-time form on), the
 velocity-level variant of "cj" and "qp" (``discrete=False``: the same problem mink
-solves), "cj" and "qp" without their fast paths (``fast=False``: the readable path),
+solves), "cj" and "qp" without their compiled kernel (``fast=False``: the readable path),
 "qp" on commands 40 times larger (the joint speed bounds are reached on every step, so
 the QP calls DAQP), "qp" with every available backend, and mink 1.3's ``solve_ik`` with
 ``cjik.integrations.mink.InsertionTask`` as a hard constraint, a ``FrameTask`` on the end effector (its
@@ -34,6 +34,7 @@ configuration of :func:`cjik.analysis.batch.evaluate` on N configurations at onc
 
 from __future__ import annotations
 
+import os
 import time
 import warnings
 from collections.abc import Callable
@@ -51,7 +52,7 @@ from cjik.control.trajectories import Sine
 from cjik.exceptions import InvalidInputError
 from cjik.limits import bound_violation, step_bounds
 from cjik.model.robot import Robot, load_robot
-from cjik.solvers import available_solvers, make_solver
+from cjik.solvers import available_solvers, kernel, make_solver
 from cjik.solvers.backends import available_backends
 
 DT = 1.0 / 40.0
@@ -72,6 +73,7 @@ class Row:
     violation: float = 0.0
     failures: int = 0
     promise: str = "velocity"  # what the residual measures: "velocity" or "discrete"
+    solver: object = None  # a cjik solver entry (its compiled step counts its handbacks)
 
     def median(self, cold: bool = False) -> float:
         """Median step time [µs] of the warm (or cold) pass (NaN if it has none)."""
@@ -101,7 +103,16 @@ class Row:
             "promise": self.promise,
             "bound_violation": self.violation,
             "failed_steps": self.failures,
+            "kernel_share": self.kernel_share(),
         }
+
+    def kernel_share(self) -> float | None:
+        """Fraction of the steps the compiled kernel answered (None: not a kernel entry)."""
+        fast = getattr(self.solver, "_fast", None)
+        if fast is None:
+            return None
+        steps = len(self.times) + len(self.cold_times)
+        return 1.0 - sum(fast.handbacks.values()) / steps if steps else None
 
 
 def workload(robot: Robot, steps: int) -> tuple[np.ndarray, np.ndarray, list[pin.SE3], np.ndarray]:
@@ -174,6 +185,7 @@ class Bench:
             return sol.qdot, sol.timings, residual
 
         self._add(label, step)
+        self.rows[-1].solver = solver
         if discrete:
             self.rows[-1].promise = "discrete"
 
@@ -276,7 +288,9 @@ class Bench:
                 self.entries[j][1](k, True)
 
     def batch_row(self, configurations: int = 10_000) -> dict[str, object]:
-        """Per-configuration cost of batch evaluation vs the floor loop, same run."""
+        """Per-configuration cost of batch evaluation — the compiled kernel on every core and
+        on one, and the NumPy path — against a Python loop of the floor's Pinocchio calls,
+        interleaved in the same run (best of three each)."""
         robot = self.robot
         rng = np.random.default_rng(0)
         qs = np.array([robot.random_configuration(rng, 0.05) for _ in range(configurations)])
@@ -284,24 +298,34 @@ class Bench:
         c = InsertionConstraint(robot)
         model, data, ee, fa = robot.model, robot.model.createData(), robot.ee_frame_id, c.frame_id
         LWA, LOCAL = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED, pin.ReferenceFrame.LOCAL
-        floor_times, batch_times = [], []
-        for _ in range(3):  # interleaved repeats, best of each
-            t0 = time.perf_counter()
+
+        def floor_loop() -> None:
             for q in qs:
                 pin.computeJointJacobians(model, data, q)
                 pin.getFrameJacobian(model, data, ee, LWA)
                 pin.getFrameJacobian(model, data, fa, LOCAL)
                 pin.updateFramePlacement(model, data, fa)
-            floor_times.append((time.perf_counter() - t0) / configurations)
-            t0 = time.perf_counter()
-            evaluate(robot, c, qs, twists)
-            batch_times.append((time.perf_counter() - t0) / configurations)
-        floor, batch = min(floor_times), min(batch_times)
+
+        entries: dict[str, Callable[[], object]] = {"floor_loop": floor_loop}
+        if kernel.available():
+            entries["kernel"] = lambda: evaluate(robot, c, qs, twists)
+            entries["kernel_one_thread"] = lambda: evaluate(robot, c, qs, twists, threads=1)
+        entries["numpy"] = lambda: evaluate(robot, c, qs, twists, compiled=False)
+        best = {name: np.inf for name in entries}
+        for _ in range(3):
+            for name, run in entries.items():
+                t0 = time.perf_counter()
+                run()
+                best[name] = min(best[name], (time.perf_counter() - t0) / configurations)
+        floor = best["floor_loop"]
+        main = "kernel" if "kernel" in best else "numpy"
         return {
             "configurations": configurations,
-            "per_configuration_us": batch * 1e6,
+            "threads": os.cpu_count() or 1,
+            "per_configuration_us": best[main] * 1e6,
             "floor_loop_us": floor * 1e6,
-            "x_floor": batch / floor,
+            "x_floor": best[main] / floor,
+            "paths_us": {name: t * 1e6 for name, t in best.items() if name != "floor_loop"},
         }
 
 
@@ -314,7 +338,7 @@ def run_bench(steps: int = 1000, batch: int = 10_000, block: int = 20) -> dict[s
             bench.add_solver(name, name)
     bench.add_solver("cj (velocity level)", "cj", discrete=False)
     bench.add_solver("qp (velocity level)", "qp", discrete=False)
-    bench.add_solver("cj (readable path)", "cj", fast=False)  # what the fast paths save
+    bench.add_solver("cj (readable path)", "cj", fast=False)  # what the kernel saves
     bench.add_solver("qp (readable path)", "qp", fast=False)
     bench.add_solver("qp, ū × 40: on a bound", "qp", twist_scale=40.0)  # DAQP every step
     bench.add_solver("qp, ū × 40 (velocity level)", "qp", twist_scale=40.0, discrete=False)
@@ -335,6 +359,7 @@ def run_bench(steps: int = 1000, batch: int = 10_000, block: int = 20) -> dict[s
     return {
         "steps": steps,
         "block": block,
+        "kernel": kernel.status(),
         "floor_us": floor,
         "cold_floor_us": cold_floor,
         "baseline": baseline_row.name if baseline_row else None,
@@ -355,8 +380,8 @@ def format_report(report: dict[str, object]) -> str:
         f"entry on each step): baseline {report['cold_baseline']} "
         f"{report['cold_baseline_us']:.1f} µs, floor {report['cold_floor_us']:.2f} µs.",
         "",
-        "| entry | median µs | p99 µs | max µs | × faster than mink | × floor | cold median µs | cold p99 µs | cold × faster than mink | kinematics / build / solve µs | promise residual | bound violation |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| entry | median µs | p99 µs | max µs | × faster than mink | × floor | cold median µs | cold p99 µs | cold × faster than mink | kinematics / build / solve µs | promise residual | bound violation | kernel answered |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in report["rows"]:  # type: ignore[union-attr]
         split = r["split_us"]
@@ -369,16 +394,18 @@ def format_report(report: dict[str, object]) -> str:
             f"{r['x_mink']:.2f} | {r['x_floor']:.1f} | {r['cold_median_us']:.1f} | "
             f"{r['cold_p99_us']:.1f} | {r['cold_x_mink']:.2f} | {parts} | "
             f"{r['constraint_residual']:.1e} {'m' if r['promise'] == 'discrete' else 'm/s'} | "
-            f"{r['bound_violation']:.1e} |"
+            f"{r['bound_violation']:.1e} | "
+            f"{'–' if r['kernel_share'] is None else format(r['kernel_share'], '.0%')} |"
         )
     b = report.get("batch")
     if b:
+        paths = ", ".join(f"{name.replace('_', ' ')} {t:.2f}" for name, t in b["paths_us"].items())
         lines += [
             "",
             f"batch evaluation of {b['configurations']} configurations (J_r's singular values, "
-            f"condition, rank and θ̇): {b['per_configuration_us']:.2f} µs per configuration, "
-            f"{b['per_configuration_us'] / report['floor_us']:.2f} × the floor row "
-            f"({report['floor_us']:.2f} µs), {b['x_floor']:.2f} × a bare loop of the floor's "
-            f"Pinocchio calls ({b['floor_loop_us']:.2f} µs)",
+            f"condition, rank and θ̇) on {b['threads']} threads: {b['per_configuration_us']:.2f} "
+            f"µs per configuration, {b['x_floor']:.2f} × a Python loop of the floor's Pinocchio "
+            f"calls ({b['floor_loop_us']:.2f} µs); µs per configuration by path: {paths}",
         ]
+    lines += ["", f"compiled kernel: {report['kernel']}"]
     return "\n".join(lines)

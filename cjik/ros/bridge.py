@@ -69,7 +69,7 @@ from cjik.model.flippers import Flipper
 from cjik.model.robot import FLIPPER_JOINT, Robot
 from cjik.ros import messages as m
 from cjik.ros.messages import DEFAULT_QOS, SENSOR_QOS, from_time, to_duration, to_time, topic_name
-from cjik.ros.transport import Participant, _domain
+from cjik.ros.transport import Participant, Security, _domain
 from cjik.solvers import Status
 from cjik.teleop.controller import State, Teleop, TeleopStep
 
@@ -79,6 +79,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 __all__ = [
+    "COMMAND_TOPICS",
     "COMMAND_TYPES",
     "DEFAULT_TOPICS",
     "Bridge",
@@ -98,7 +99,8 @@ DEFAULT_TOPICS: dict[str, str] = {
     "enable": "/cjik/enable",
     "status": "/cjik/status",
 }
-_COMMAND_TOPICS = {
+#: the command topic of each ``command_type``: ros2_control's controllers' defaults
+COMMAND_TOPICS: dict[str, str] = {
     "trajectory": "/joint_trajectory_controller/joint_trajectory",
     "position": "/forward_position_controller/commands",
     "velocity": "/forward_velocity_controller/commands",
@@ -132,6 +134,11 @@ class BridgeConfig:
         domain: the DDS domain (ROS_DOMAIN_ID), None: the environment's (or 0).
         base_frame: one more ``frame_id`` that means the world frame ("" for none).
         stale_periods: joint states older than this many periods are stale.
+        security: DDS Security for the participant (:class:`cjik.ros.Security`), or None.
+            In TOML a ``[security]`` table: ``enclave = "DIR"`` (an SROS2 enclave) or the
+            six files (``identity_certificate``, ``private_key``, ``identity_ca``,
+            ``permissions_ca``, ``governance``, ``permissions``), and optionally
+            ``plugins = "DIR"``; relative paths are relative to the TOML file.
     """
 
     topics: Mapping[str, str] = field(default_factory=dict)
@@ -143,6 +150,7 @@ class BridgeConfig:
     domain: int | None = None
     base_frame: str = ""
     stale_periods: float = 3.0
+    security: Security | None = None
 
     def __post_init__(self) -> None:
         if self.command_type not in COMMAND_TYPES:
@@ -150,7 +158,7 @@ class BridgeConfig:
                 f"command_type must be one of {', '.join(COMMAND_TYPES)}, got "
                 f"{self.command_type!r}{did_you_mean(self.command_type, COMMAND_TYPES)}"
             )
-        topics = dict(DEFAULT_TOPICS, command=_COMMAND_TOPICS[self.command_type])
+        topics = dict(DEFAULT_TOPICS, command=COMMAND_TOPICS[self.command_type])
         topics.update(_table(self.topics, "topics", _ROLES, str))
         for role, name in topics.items():
             try:
@@ -195,6 +203,8 @@ class BridgeConfig:
         sp = self.stale_periods
         if isinstance(sp, bool) or not isinstance(sp, (int, float)) or not sp >= 1:
             raise BridgeConfigError(f"stale_periods must be a number >= 1, got {sp!r}")
+        if self.security is not None and not isinstance(self.security, Security):
+            raise BridgeConfigError(f"security must be a Security, got {self.security!r}")
 
     @property
     def period(self) -> float:
@@ -202,9 +212,12 @@ class BridgeConfig:
         return 1.0 / self.rate
 
     @classmethod
-    def from_toml(cls, path: str | Path) -> BridgeConfig:
-        """Read a TOML file: top-level keys are this class's fields; ``[topics]``, ``[qos]``
-        and ``[joint_names]`` are tables. Raises a one-line :class:`BridgeConfigError`."""
+    def from_toml(cls, path: str | Path, **overrides: Any) -> BridgeConfig:
+        """Read a TOML file: top-level keys are this class's fields; ``[topics]``, ``[qos]``,
+        ``[joint_names]`` and ``[security]`` are tables. ``overrides`` (fields) replace the
+        file's entries before the defaults are filled in (a ``command_type`` override moves
+        the command topic to its default unless the file names one). Raises a one-line
+        :class:`BridgeConfigError`."""
         path = Path(path)
         try:
             with path.open("rb") as f:
@@ -215,14 +228,16 @@ class BridgeConfig:
             raise BridgeConfigError(f"{path}: not UTF-8 text ({exc.reason})") from None
         except OSError as exc:
             raise BridgeConfigError(f"{path}: cannot read: {exc.strerror}") from None
+        doc.update(overrides)
         try:
-            return cls.from_dict(doc)
+            return cls.from_dict(doc, base=path.parent)
         except BridgeConfigError as exc:
             raise BridgeConfigError(f"{path}: {exc}") from None
 
     @classmethod
-    def from_dict(cls, doc: Mapping[str, Any]) -> BridgeConfig:
-        """A config from a TOML-like table (unknown keys: BridgeConfigError)."""
+    def from_dict(cls, doc: Mapping[str, Any], base: str | Path = ".") -> BridgeConfig:
+        """A config from a TOML-like table (unknown keys: BridgeConfigError); relative paths
+        in ``security`` are relative to ``base``."""
         known = [f.name for f in fields(cls)]
         for key in doc:
             if key not in known:
@@ -236,6 +251,11 @@ class BridgeConfig:
             isinstance(doc["domain"], bool) or not isinstance(doc["domain"], int)
         ):
             raise BridgeConfigError(f"domain must be an integer 0..232, got {doc['domain']!r}")
+        if isinstance(doc.get("security"), Mapping):
+            try:
+                doc["security"] = Security.from_dict(doc["security"], base)
+            except InvalidInputError as exc:
+                raise BridgeConfigError(str(exc)) from None
         return cls(**doc)
 
 

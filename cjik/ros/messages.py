@@ -28,9 +28,14 @@ require("cyclonedds", "ros", "cjik.ros")
 
 from cyclonedds.core import Policy, Qos  # noqa: E402
 from cyclonedds.idl import IdlStruct  # noqa: E402
+from cyclonedds.idl import types as _types  # noqa: E402
 from cyclonedds.idl.annotations import final  # noqa: E402
-from cyclonedds.idl.types import byte, float64, int32, sequence, uint32  # noqa: E402
+from cyclonedds.idl.types import float64, int32, sequence, uint32  # noqa: E402
 from cyclonedds.util import duration  # noqa: E402
+
+# IDL octet (ROS ``byte``): cyclonedds 11 calls it ``byte``; 0.10 has no ``byte`` and its
+# ``uint8`` is the octet (TypeObject TK_BYTE), so it stands in there
+byte = getattr(_types, "byte", _types.uint8)
 
 __all__ = [
     "DEFAULT_QOS",

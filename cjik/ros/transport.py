@@ -15,19 +15,31 @@ kept on this machine)::
 
 Topic names are ROS names (``/joint_states``), mapped to their DDS topics
 (``rt/joint_states``) by :func:`cjik.ros.messages.topic_name`.
+
+**DDS Security** (authentication, access control, encryption, as SROS2 sets them up):
+``loopback_config(security=Security.from_enclave(DIR))`` adds the ``<Security>`` element
+with an SROS2 enclave's files. It needs a Cyclone DDS library that carries the security
+plugins (``libdds_security_{auth,ac,crypto}``): the PyPI wheel of cyclonedds does not;
+Debian's Cyclone DDS 0.10 with cyclonedds-python 0.10.5 built against it does
+(``docs/ros-security.md``). cjik runs on cyclonedds 11 (the wheel) and on 0.10.5.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Generic, TypeVar
+from xml.sax.saxutils import escape, quoteattr
 
-from cjik.exceptions import InvalidInputError
+from cjik.exceptions import InvalidInputError, did_you_mean
 from cjik.optional import require
 
 require("cyclonedds", "ros", "cjik.ros")
 
-from cyclonedds.core import Qos  # noqa: E402
+from cyclonedds.core import DDSException, Qos  # noqa: E402
 from cyclonedds.domain import Domain, DomainParticipant  # noqa: E402
 from cyclonedds.idl import IdlStruct  # noqa: E402
 from cyclonedds.pub import DataWriter  # noqa: E402
@@ -36,12 +48,22 @@ from cyclonedds.topic import Topic  # noqa: E402
 
 from cjik.ros.messages import DEFAULT_QOS, topic_name  # noqa: E402
 
-__all__ = ["Participant", "Publisher", "Subscriber", "domain_from_env", "loopback_config"]
+__all__ = [
+    "SECURITY_PLUGINS",
+    "Participant",
+    "Publisher",
+    "Security",
+    "Subscriber",
+    "domain_from_env",
+    "find_security_plugins",
+    "loopback_config",
+    "with_security",
+]
 
 M = TypeVar("M", bound=IdlStruct)
 
 
-def loopback_config(address: str = "127.0.0.1") -> str:
+def loopback_config(address: str = "127.0.0.1", security: Security | None = None) -> str:
     """A Cyclone DDS configuration that keeps all DDS traffic on one host address.
 
     It uses only the interface with ``address`` (loopback by default), turns multicast off
@@ -50,16 +72,227 @@ def loopback_config(address: str = "127.0.0.1") -> str:
     packets are then sent from and to ``address`` only. (Cyclone DDS still binds its
     unicast *receive* sockets to the wildcard address, as it always does; nothing is sent
     anywhere but ``address``.)
+
+    With ``security`` (:class:`Security`) the ``<Security>`` element is added: the
+    participant then authenticates with its certificate, obeys the signed governance and
+    permissions, and talks only to participants the governance admits.
     """
+    a = quoteattr(address)
     return (
         "<CycloneDDS><Domain><General>"
-        f"<Interfaces><NetworkInterface address='{address}'/></Interfaces>"
+        f"<Interfaces><NetworkInterface address={a}/></Interfaces>"
         "<AllowMulticast>false</AllowMulticast>"
         "</General><Discovery>"
-        f"<Peers><Peer address='{address}'/></Peers>"
+        f"<Peers><Peer address={a}/></Peers>"
         "<ParticipantIndex>auto</ParticipantIndex>"
-        "</Discovery></Domain></CycloneDDS>"
+        "</Discovery>" + ("" if security is None else security.xml()) + "</Domain></CycloneDDS>"
     )
+
+
+def with_security(config: str, security: Security) -> str:
+    """A Cyclone DDS configuration (XML text) with ``security``'s ``<Security>`` added.
+
+    Cyclone reads a list of configuration fragments separated by commas, later ones adding
+    to the earlier ones, so the element goes in a fragment of its own after ``config``.
+    """
+    return f"{config.strip()},<CycloneDDS><Domain>{security.xml()}</Domain></CycloneDDS>"
+
+
+SECURITY_PLUGINS = ("auth", "ac", "crypto")
+"""The three DDS Security plugins, ``libdds_security_<name>.so``."""
+_PLUGIN_FUNCTIONS = {
+    "auth": ("init_authentication", "finalize_authentication"),
+    "ac": ("init_access_control", "finalize_access_control"),
+    "crypto": ("init_crypto", "finalize_crypto"),
+}
+
+
+def _loaded_libddsc() -> Path | None:
+    """The Cyclone DDS C library (libddsc) this process's cyclonedds binding runs on."""
+    try:
+        with open("/proc/self/maps") as maps:
+            for line in maps:
+                path = line.split()[-1]
+                if Path(path).name.startswith("libddsc"):
+                    return Path(path).resolve()
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    from cyclonedds.internal import DDS
+
+    name = getattr(DDS._dll_handle, "_name", "")
+    return Path(name).resolve() if os.path.isabs(name) else None
+
+
+def find_security_plugins() -> Path | None:
+    """The directory of the DDS Security plugins that go with this process's libddsc.
+
+    Looked for beside the libddsc the cyclonedds binding loaded (a source build, ROS's
+    install) and in its ``libddsc0debian/`` subdirectory (Debian's package); None when they
+    are not there (the PyPI wheel of cyclonedds: it has no plugins). Plugins of another
+    Cyclone DDS build must not be used: they link their own libddsc.
+    """
+    lib = _loaded_libddsc()
+    if lib is None:
+        return None
+    for folder in (lib.parent, lib.parent / "libddsc0debian"):
+        if all((folder / f"libdds_security_{p}.so").is_file() for p in SECURITY_PLUGINS):
+            return folder
+    return None
+
+
+#: an SROS2 enclave's files, by Security field
+ENCLAVE_FILES = {
+    "identity_certificate": "cert.pem",
+    "private_key": "key.pem",
+    "identity_ca": "identity_ca.cert.pem",
+    "permissions_ca": "permissions_ca.cert.pem",
+    "governance": "governance.p7s",
+    "permissions": "permissions.p7s",
+}
+
+
+@dataclass(frozen=True)
+class Security:
+    """The files of one DDS Security identity, as an SROS2 enclave holds them.
+
+    Attributes:
+        identity_certificate: this participant's X.509 certificate (PEM), signed by the
+            identity CA (SROS2: ``cert.pem``).
+        private_key: its private key (PEM; SROS2: ``key.pem``).
+        identity_ca: the CA certificate that authenticates participants
+            (``identity_ca.cert.pem``).
+        permissions_ca: the CA certificate that signs governance and permissions
+            (``permissions_ca.cert.pem``).
+        governance: the domain's governance document, S/MIME signed by the permissions CA
+            (``governance.p7s``).
+        permissions: this identity's permissions document, signed likewise
+            (``permissions.p7s``).
+        plugins: the directory of ``libdds_security_{auth,ac,crypto}.so``; None: the one
+            :func:`find_security_plugins` finds for the running Cyclone DDS.
+
+    Paths are made absolute; every file must exist.
+    """
+
+    identity_certificate: Path
+    private_key: Path
+    identity_ca: Path
+    permissions_ca: Path
+    governance: Path
+    permissions: Path
+    plugins: Path | None = None
+
+    def __post_init__(self) -> None:
+        for name in ENCLAVE_FILES:
+            value = getattr(self, name)
+            if not isinstance(value, (str, os.PathLike)) or not str(value):
+                raise InvalidInputError(f"security {name} must be a file path, got {value!r}")
+            path = Path(value).expanduser().absolute()
+            if not path.is_file():
+                raise InvalidInputError(f"security {name}: no such file {path}")
+            object.__setattr__(self, name, path)
+        if self.plugins is not None:
+            folder = Path(self.plugins).expanduser().absolute()
+            missing = [p for p in SECURITY_PLUGINS if not (folder / _plugin(p)).is_file()]
+            if missing:
+                names = ", ".join(_plugin(p) for p in missing)
+                raise InvalidInputError(f"security plugins: {folder} lacks {names}")
+            object.__setattr__(self, "plugins", folder)
+
+    @classmethod
+    def from_enclave(
+        cls, enclave: str | os.PathLike, plugins: str | os.PathLike | None = None
+    ) -> Security:
+        """The identity of an SROS2 enclave directory (``<keystore>/enclaves/<name>``, with
+        ``cert.pem``, ``key.pem``, ``identity_ca.cert.pem``, ``permissions_ca.cert.pem``,
+        ``governance.p7s``, ``permissions.p7s``)."""
+        folder = Path(enclave).expanduser().absolute()
+        if not folder.is_dir():
+            raise InvalidInputError(f"security enclave: no such directory {folder}")
+        missing = [f for f in ENCLAVE_FILES.values() if not (folder / f).is_file()]
+        if missing:
+            raise InvalidInputError(
+                f"security enclave {folder} lacks {', '.join(missing)} (an SROS2 enclave has "
+                f"{', '.join(ENCLAVE_FILES.values())})"
+            )
+        files = {name: folder / f for name, f in ENCLAVE_FILES.items()}
+        return cls(**files, plugins=None if plugins is None else Path(plugins))
+
+    @classmethod
+    def from_dict(cls, table: Mapping[str, Any], base: str | os.PathLike = ".") -> Security:
+        """From a TOML table: ``enclave = DIR`` or the six files by field name, and optionally
+        ``plugins = DIR``; relative paths are relative to ``base``."""
+        if not isinstance(table, Mapping):
+            raise InvalidInputError(f"security must be a table, got {table!r}")
+        known = ["enclave", *ENCLAVE_FILES, "plugins"]
+        for key, value in table.items():
+            if key not in known:
+                raise InvalidInputError(
+                    f"unknown key security.{key}{did_you_mean(key, known)}; valid: "
+                    f"{', '.join(known)}"
+                )
+            if not isinstance(value, str) or not value:
+                raise InvalidInputError(f"security.{key} must be a path, got {value!r}")
+        paths = {k: Path(base) / Path(v).expanduser() for k, v in table.items()}
+        plugins = paths.pop("plugins", None)
+        if "enclave" in paths:
+            if len(paths) > 1:
+                extra = ", ".join(k for k in paths if k != "enclave")
+                raise InvalidInputError(f"security: give enclave or the files, not both ({extra})")
+            return cls.from_enclave(paths["enclave"], plugins)
+        missing = [k for k in ENCLAVE_FILES if k not in paths]
+        if missing:
+            raise InvalidInputError(
+                f"security needs enclave = DIR or all of {', '.join(ENCLAVE_FILES)}; "
+                f"missing {', '.join(missing)}"
+            )
+        return cls(**paths, plugins=plugins)
+
+    def plugin_folder(self) -> Path:
+        """:attr:`plugins`, or the one found for the running Cyclone DDS (InvalidInputError:
+        none)."""
+        if self.plugins is not None:
+            return self.plugins
+        found = find_security_plugins()
+        if found is None:
+            lib = _loaded_libddsc()
+            raise InvalidInputError(
+                f"DDS Security: the Cyclone DDS library this cyclonedds binding runs on "
+                f"({lib or 'unknown'}) has no security plugins (libdds_security_auth.so, "
+                "_ac.so, _crypto.so) beside it; the PyPI wheel of cyclonedds lacks them (see "
+                "docs/ros-security.md: Debian's Cyclone DDS 0.10 with cyclonedds 0.10.5)"
+            )
+        return found
+
+    def xml(self) -> str:
+        """The ``<Security>`` element of a Cyclone DDS configuration (under ``<Domain>``)."""
+        folder = self.plugin_folder()
+
+        def library(plugin: str) -> str:
+            init, finalize = _PLUGIN_FUNCTIONS[plugin]
+            path = quoteattr(str(folder / _plugin(plugin)))
+            return (
+                f"<Library path={path} initFunction={quoteattr(init)} "
+                f"finalizeFunction={quoteattr(finalize)}/>"
+            )
+
+        def uri(path: Path) -> str:
+            return escape(f"file:{path}")
+
+        return (
+            f"<Security><Authentication>{library('auth')}"
+            f"<IdentityCertificate>{uri(self.identity_certificate)}</IdentityCertificate>"
+            f"<IdentityCA>{uri(self.identity_ca)}</IdentityCA>"
+            f"<PrivateKey>{uri(self.private_key)}</PrivateKey>"
+            f"</Authentication><AccessControl>{library('ac')}"
+            f"<PermissionsCA>{uri(self.permissions_ca)}</PermissionsCA>"
+            f"<Governance>{uri(self.governance)}</Governance>"
+            f"<Permissions>{uri(self.permissions)}</Permissions>"
+            f"</AccessControl><Cryptographic>{library('crypto')}</Cryptographic></Security>"
+        )
+
+
+def _plugin(name: str) -> str:
+    return f"libdds_security_{name}.so"
 
 
 def domain_from_env(default: int = 0) -> int:
@@ -77,6 +310,48 @@ def _domain(domain: int) -> int:
     if isinstance(domain, bool) or not isinstance(domain, int) or not 0 <= domain <= 232:
         raise InvalidInputError(f"a DDS domain id is an integer 0..232, got {domain!r}")
     return domain
+
+
+def _matched(endpoint: DataWriter | DataReader) -> int:
+    """How many remote endpoints match a writer or reader.
+
+    cyclonedds 11 lists them (``get_matched_subscriptions`` / ``get_matched_publications``);
+    0.10 has neither, so there the C library's matched status is asked (``current_count``).
+    """
+    if isinstance(endpoint, DataWriter):
+        listing = getattr(endpoint, "get_matched_subscriptions", None)
+        status_type, function = "publication_matched_status", "dds_get_publication_matched_status"
+    else:
+        listing = getattr(endpoint, "get_matched_publications", None)
+        status_type, function = "subscription_matched_status", "dds_get_subscription_matched_status"
+    if listing is not None:
+        return len(listing())
+    import ctypes
+
+    from cyclonedds.internal import DDS, dds_c_t
+
+    status = getattr(dds_c_t, status_type)()
+    call = DDS._dll_handle[function]  # [] gives a function object of our own (no shared argtypes)
+    call.argtypes = [dds_c_t.entity, ctypes.POINTER(type(status))]
+    call.restype = dds_c_t.returnv
+    rc = call(endpoint._ref, ctypes.byref(status))
+    if rc != 0:
+        raise InvalidInputError(f"{function} failed (DDS return code {rc})")
+    return int(status.current_count)
+
+
+@contextmanager
+def _permission(topic: str, action: str) -> Iterator[None]:
+    """DDS Security's refusal to create an endpoint as a one-line error naming the topic."""
+    try:
+        yield
+    except DDSException as exc:
+        if "NOT_ALLOWED_BY_SECURITY" not in str(exc):
+            raise
+        raise InvalidInputError(
+            f"DDS Security: this participant's permissions do not let it {action} "
+            f"{'to' if action == 'subscribe' else 'on'} {topic} (DDS topic {topic_name(topic)})"
+        ) from None
 
 
 def _delete(entity: Any) -> None:
@@ -102,7 +377,7 @@ class Publisher(Generic[M]):
 
     def matched(self) -> int:
         """How many subscribers (here or remote) currently match this publisher."""
-        return len(self._writer.get_matched_subscriptions())
+        return _matched(self._writer)
 
     def __repr__(self) -> str:
         return f"Publisher({self.topic!r}, {self.message_type.__name__})"
@@ -127,7 +402,7 @@ class Subscriber(Generic[M]):
 
     def matched(self) -> int:
         """How many publishers (here or remote) currently match this subscriber."""
-        return len(self._reader.get_matched_publications())
+        return _matched(self._reader)
 
     def __repr__(self) -> str:
         return f"Subscriber({self.topic!r}, {self.message_type.__name__})"
@@ -152,8 +427,23 @@ class Participant:
         self.domain_id = _domain(domain)
         self.config = config
         # the Domain entity carries the configuration; it must exist before the participant
-        self._domain = Domain(self.domain_id, config) if config is not None else None
-        self._participant = DomainParticipant(self.domain_id)
+        self._domain: Domain | None = None
+        try:
+            if config is not None:
+                self._domain = Domain(self.domain_id, config)
+            self._participant = DomainParticipant(self.domain_id)
+        except DDSException as exc:
+            if self._domain is not None:
+                _delete(self._domain)
+            if config is None or "<Security>" not in config:
+                raise
+            raise InvalidInputError(
+                f"DDS Security: the participant could not be created ({exc}); Cyclone DDS "
+                "prints why on stderr (a key that is not the certificate's, a certificate "
+                "the identity CA did not sign, a governance or permissions document the "
+                "permissions CA did not sign or cannot parse, a permissions subject that is "
+                "not the certificate's)"
+            ) from None
         self._topics: dict[str, Topic] = {}
         self._endpoints: list[Any] = []
         self._closed = False
@@ -174,7 +464,8 @@ class Participant:
 
     def publisher(self, topic: str, message_type: type[M], qos: Qos = DEFAULT_QOS) -> Publisher[M]:
         """A publisher of ``message_type`` on the ROS topic ``topic`` (e.g. ``/joint_states``)."""
-        writer = DataWriter(self._participant, self._topic(topic, message_type), qos=qos)
+        with _permission(topic, "publish"):
+            writer = DataWriter(self._participant, self._topic(topic, message_type), qos=qos)
         self._endpoints.append(writer)
         return Publisher(writer, topic, message_type)
 
@@ -182,7 +473,8 @@ class Participant:
         self, topic: str, message_type: type[M], qos: Qos = DEFAULT_QOS
     ) -> Subscriber[M]:
         """A subscriber to ``message_type`` on the ROS topic ``topic``."""
-        reader = DataReader(self._participant, self._topic(topic, message_type), qos=qos)
+        with _permission(topic, "subscribe"):
+            reader = DataReader(self._participant, self._topic(topic, message_type), qos=qos)
         self._endpoints.append(reader)
         return Subscriber(reader, topic, message_type)
 

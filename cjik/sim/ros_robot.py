@@ -23,8 +23,23 @@ r"""The simulated conveyor scene as a robot on the ROS 2 wire (Cyclone DDS, no R
   their mean speed ᾱ̇ to ḣ = −l_f sin α ᾱ̇ at the flippers' measured angle α (eq. 5; the
   drives move the four in sync). A command with an unknown or missing joint or a non-finite
   value is rejected (counted, the last command stays).
-- the robot-side watchdog: no command for ``hold_after`` (0.1 s) → θ̇ = 0, the servos hold
-  q_ref (the position reached).
+- or, with ``command_type="position"`` / ``"velocity"`` (the bridge's ``command_type``), in
+  ``/forward_position_controller/commands`` / ``/forward_velocity_controller/commands``
+  (std_msgs/Float64MultiArray, as ros2_control's forward command controllers take them):
+  one value per joint on the wire, in :attr:`SimRobot.wire_names` order (the bridge's
+  ``ros_joint_names``; the layout is not read, as those controllers do not read it).
+  *Velocities* θ̇ go to the servos as a trajectory's do (q_ref += θ̇ δt, velocity
+  feed-forward θ̇, θ̇ clipped to the velocity limits), q_ref starting from the measured
+  position when the first command arrives. *Positions* are setpoints the drives
+  interpolate to: from where q_ref is, q_ref ramps to the latest setpoint in the smoothed
+  interval between setpoints (the ramp's speed, at most the velocity limits, fed forward to
+  the velocity servos), then stays there until the next one.
+  Flipper angles: their mean angle is the height's setpoint, their mean speed the height's
+  speed (as above). A command of the wrong length, with a value that is not finite, a
+  flipper angle outside [0°, 90°] or (positions) a joint outside its range is rejected
+  (counted, the last command stays);
+- the robot-side watchdog: no command for ``hold_after`` (0.1 s) → θ̇ = 0 (positions: the ramp
+  stops where q_ref is), the servos hold q_ref (the position reached).
 
 Physics runs at the MJCF's timestep (1 ms) in simulated time paced to the wall clock: the
 loop steps MuJoCo until the simulated time has caught up with the wall clock, then sleeps.
@@ -45,17 +60,19 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Mapping
 from typing import Any
 
 import mujoco
 import numpy as np
 import numpy.typing as npt
+from cyclonedds.core import Qos
 
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.exceptions import FlipperRangeError, InvalidInputError, ModelError
 from cjik.model.robot import FLIPPER_JOINT, Robot
 from cjik.ros import messages as m
-from cjik.ros.bridge import flipper_command, flipper_height
+from cjik.ros.bridge import COMMAND_TOPICS, COMMAND_TYPES, flipper_command, flipper_height
 from cjik.ros.messages import DEFAULT_QOS, SENSOR_QOS, to_time
 from cjik.ros.transport import Participant
 from cjik.sim.scene import Scene
@@ -100,6 +117,12 @@ class SimRobot:
         motion_threshold: |q̇| above this [rad/s or m/s] counts as motion.
         flipper_joints: the four flipper joint names published in place of
             ``flipper_height`` (module docstring), or () to publish ``flipper_height``.
+        command_type: ``"trajectory"``, ``"position"`` or ``"velocity"``, as the bridge's.
+        command_topic: the command topic; None: the default of ``command_type``
+            (:data:`cjik.ros.bridge.COMMAND_TOPICS`).
+        joint_names: robot joint name → name on the wire, for joints named differently
+            (the bridge's ``joint_names``).
+        state_qos, command_qos: the QoS of the two topics (ROS's sensor-data and default).
     """
 
     def __init__(
@@ -114,9 +137,18 @@ class SimRobot:
         hold_after: float = 0.1,
         motion_threshold: float = 1e-4,
         state_topic: str = STATE_TOPIC,
-        command_topic: str = COMMAND_TOPIC,
+        command_topic: str | None = None,
         flipper_joints: tuple[str, ...] | list[str] = FLIPPER_JOINTS,
+        command_type: str = "trajectory",
+        joint_names: Mapping[str, str] | None = None,
+        state_qos: Qos = SENSOR_QOS,
+        command_qos: Qos = DEFAULT_QOS,
     ) -> None:
+        if command_type not in COMMAND_TYPES:
+            raise InvalidInputError(
+                f"command_type must be one of {', '.join(COMMAND_TYPES)}, got {command_type!r}"
+            )
+        self.command_type = command_type
         self.robot, self.scene, self.constraint = robot, scene, constraint
         self.q0 = robot.check_q(q0, "q0")
         self.model = scene.model
@@ -147,13 +179,25 @@ class SimRobot:
                 )
         self.flipper_joints = flippers
         self._fi = robot.flipper_index if flippers else None
-        self._index = {name: i for i, name in enumerate(robot.joint_names) if i != self._fi}
+        renamed = dict(joint_names or {})
+        for name in renamed:
+            if name not in robot.joint_names:
+                raise InvalidInputError(f"joint_names: {robot.name} has no joint {name!r}")
+        self._index = {
+            renamed.get(name, name): i for i, name in enumerate(robot.joint_names) if i != self._fi
+        }
         names: list[str] = []
         for i, name in enumerate(robot.joint_names):
-            names.extend(flippers if i == self._fi else [name])
+            names.extend(flippers if i == self._fi else [renamed.get(name, name)])
+        if len(set(names)) != len(names):
+            raise InvalidInputError(f"the joint names on the wire are not distinct: {names}")
         self.wire_names = names  #: the joint names on the wire, in robot order
-        self._states = participant.publisher(state_topic, m.JointState, SENSOR_QOS)
-        self._commands = participant.subscriber(command_topic, m.JointTrajectory, DEFAULT_QOS)
+        self._states = participant.publisher(state_topic, m.JointState, state_qos)
+        if command_topic is None:
+            command_topic = COMMAND_TOPICS[command_type]
+        kind = m.JointTrajectory if command_type == "trajectory" else m.Float64MultiArray
+        self._commands = participant.subscriber(command_topic, kind, command_qos)
+        self._lower, self._upper = (np.asarray(x, dtype=float) for x in robot.position_limits)
         self.data = mujoco.MjData(self.model)
         self._reset()
 
@@ -164,6 +208,8 @@ class SimRobot:
         mujoco.mj_forward(self.model, data)
         self.q_ref = self.q0.copy()
         self.qdot_cmd = np.zeros(self.robot.nv)
+        self.q_cmd: np.ndarray | None = None  # position commands: the latest setpoint
+        self.command_interval = math.nan  # position commands: the smoothed interval [s]
         self.constraint.reset()
         self.constraint.engage(self.q0, opening=np.array(self.scene.opening_centre))
         self.steps = 0
@@ -185,6 +231,7 @@ class SimRobot:
         self.flipper_alpha_max = -math.inf
         self.start_time = math.nan
         self.end_time = math.nan
+        self._monitor = self.scene.monitor
 
     # -- commands ---------------------------------------------------------------------------
     def _command_of(self, msg: m.JointTrajectory) -> np.ndarray:
@@ -218,29 +265,102 @@ class SimRobot:
             where = [names.index(n) for n in self.flipper_joints]
             if point.positions:  # the target angles: their mean must be a height
                 flipper_height(flipper, [point.positions[k] for k in where])
-            rate = sum(point.velocities[k] for k in where) / 4.0
-            lo, hi = flipper.height_range
-            h = min(max(float(self.data.qpos[self.scene.qpos_index[self._fi]]), lo), hi)
-            qdot[self._fi] = -flipper.length * math.sin(flipper.alpha(h)) * rate  # eq. 5
+            qdot[self._fi] = self._flipper_rate([point.velocities[k] for k in where])
         limits = np.asarray(self.robot.velocity_limits, dtype=float)
         return np.clip(qdot, -limits, limits)
+
+    def _flipper_rate(self, rates: list[float]) -> float:
+        """ḣ of the four flippers' speeds: −l_f sin α ᾱ̇ at the measured α (eq. 5)."""
+        flipper = self.robot.flipper
+        assert flipper is not None and self._fi is not None
+        lo, hi = flipper.height_range
+        h = min(max(float(self.data.qpos[self.scene.qpos_index[self._fi]]), lo), hi)
+        return -flipper.length * math.sin(flipper.alpha(h)) * sum(rates) / len(rates)
+
+    def _array_of(self, msg: m.Float64MultiArray) -> list[float]:
+        data = [float(x) for x in msg.data]
+        if len(data) != len(self.wire_names):
+            raise InvalidInputError(
+                f"{len(data)} values for the {len(self.wire_names)} joints "
+                f"({', '.join(self.wire_names)})"
+            )
+        if not all(math.isfinite(v) for v in data):
+            raise InvalidInputError("a command with a value that is not finite")
+        return data
+
+    def _velocities_of(self, msg: m.Float64MultiArray) -> np.ndarray:
+        """θ̇ (robot order, clipped to the speed limits) of a forward velocity command."""
+        data = self._array_of(msg)
+        qdot = np.zeros(self.robot.nv)
+        for k, name in enumerate(self.wire_names):
+            if name in self._index:
+                qdot[self._index[name]] = data[k]
+        if self._fi is not None:
+            where = [self.wire_names.index(n) for n in self.flipper_joints]
+            qdot[self._fi] = self._flipper_rate([data[k] for k in where])
+        limits = np.asarray(self.robot.velocity_limits, dtype=float)
+        return np.clip(qdot, -limits, limits)
+
+    def _positions_of(self, msg: m.Float64MultiArray) -> np.ndarray:
+        """q (robot order) of a forward position command; outside a joint's range: rejected."""
+        data = self._array_of(msg)
+        q = np.zeros(self.robot.nv)
+        for k, name in enumerate(self.wire_names):
+            if name in self._index:
+                q[self._index[name]] = data[k]
+        if self._fi is not None:
+            assert self.robot.flipper is not None
+            where = [self.wire_names.index(n) for n in self.flipper_joints]
+            q[self._fi] = flipper_height(self.robot.flipper, [data[k] for k in where])
+        outside = (q < self._lower) | (q > self._upper)
+        if np.any(outside):
+            bad = [self.robot.joint_names[i] for i in np.flatnonzero(outside)]
+            raise InvalidInputError(f"a position outside the joint range: {', '.join(bad)}")
+        return q
 
     def _take_commands(self, wall: float) -> None:
         for msg in self._commands.take(_TAKE_LIMIT):
             self.commands_received += 1
             try:
-                qdot = self._command_of(msg)
+                if self.command_type == "trajectory":
+                    value = self._command_of(msg)
+                elif self.command_type == "velocity":
+                    value = self._velocities_of(msg)
+                else:
+                    value = self._positions_of(msg)
             except (InvalidInputError, FlipperRangeError) as exc:
                 self.commands_rejected += 1
                 if len(self.rejections) < 10:
                     self.rejections.append(str(exc))
                 continue
-            self.qdot_cmd = qdot
-            self.last_command_time = wall
-            if np.any(qdot):
-                self.last_moving_command_time = wall
+            previous = self.last_command_time
             if math.isnan(self.first_command_time):
                 self.first_command_time = wall
+                if self.command_type == "velocity":  # integrate from where the arm is
+                    self.q_ref = self.data.qpos[self.scene.qpos_index].copy()
+            self.last_command_time = wall
+            if self.command_type == "position":
+                value = self._ramp(value, wall - previous)
+            self.qdot_cmd = value
+            if self.command_type == "position":  # (a setpoint is rarely exactly q_ref)
+                moving = float(np.max(np.abs(value))) > self.motion_threshold
+            else:
+                moving = bool(np.any(value))
+            if moving:
+                self.last_moving_command_time = wall
+
+    def _ramp(self, q_cmd: np.ndarray, interval: float) -> np.ndarray:
+        """A position setpoint → the speed of the reference's ramp to it (the drives
+        interpolate: the reference moves from where it is to ``q_cmd`` in the smoothed
+        interval between setpoints, at most at the speed limits)."""
+        if math.isfinite(interval):
+            interval = min(max(interval, self.timestep), self.hold_after)
+            old = self.command_interval
+            self.command_interval = interval if math.isnan(old) else 0.7 * old + 0.3 * interval
+        span = self.command_interval if math.isfinite(self.command_interval) else self.hold_after
+        self.q_cmd = q_cmd
+        limits = np.asarray(self.robot.velocity_limits, dtype=float)
+        return np.clip((q_cmd - self.q_ref) / span, -limits, limits)
 
     # -- output -----------------------------------------------------------------------------
     def publish_state(self, wall: float) -> None:
@@ -276,11 +396,19 @@ class SimRobot:
             self.holds += 1
             self.q_hold = self.data.qpos[self.scene.qpos_index].copy()
         data = self.data
+        speed = self.qdot_cmd
         if np.any(self.qdot_cmd):
-            self.q_ref += self.qdot_cmd * self.timestep
+            step = self.qdot_cmd * self.timestep
+            if self.q_cmd is not None:  # a position ramp ends at its setpoint
+                left = self.q_cmd - self.q_ref
+                done = np.abs(left) <= np.abs(step)
+                step = np.where(done, left, step)
+                speed = step / self.timestep  # the reference's speed over this step
+                self.qdot_cmd = np.where(done, 0.0, self.qdot_cmd)
+            self.q_ref += step
             self.last_reference_change_time = wall
         data.ctrl[self._pos_act] = self.q_ref
-        data.ctrl[self._vel_act] = self.qdot_cmd
+        data.ctrl[self._vel_act] = speed
         mujoco.mj_step(self.model, data)
         self.steps += 1
         if self._monitor.count(data) > 0:
@@ -300,7 +428,6 @@ class SimRobot:
         until ``stop``); returns :meth:`metrics`."""
         stop = threading.Event() if stop is None else stop
         self._reset()
-        self._monitor = self.scene.monitor
         dt = self.timestep
         total = int(math.floor(float(duration) / dt + 1e-9))
         start = time.monotonic()
@@ -341,6 +468,7 @@ class SimRobot:
             "rejections": list(self.rejections),
             "watchdog_holds": int(self.holds),
             "hold_after": self.hold_after,
+            "command_type": self.command_type,
             "joint_names": list(self.robot.joint_names),
             "wire_joint_names": list(self.wire_names),
             "flipper_joints": list(self.flipper_joints),

@@ -183,34 +183,6 @@ class Solution:
         return self.status is Status.OK
 
 
-class LazySolution(Solution):
-    """A Solution whose ``sigma_min`` and ``constraint_sigma_min`` are computed on first read
-    (the fast paths: an exact σ_min costs an eigen-solve a control loop rarely reads). Give
-    them as zero-argument callables; reading one calls it once."""
-
-    @property  # type: ignore[override]
-    def sigma_min(self) -> float:
-        return self._lazy("_sigma_min")
-
-    @sigma_min.setter
-    def sigma_min(self, value: float | Callable[[], float]) -> None:
-        self.__dict__["_sigma_min"] = value
-
-    @property  # type: ignore[override]
-    def constraint_sigma_min(self) -> float:
-        return self._lazy("_constraint_sigma_min")
-
-    @constraint_sigma_min.setter
-    def constraint_sigma_min(self, value: float | Callable[[], float]) -> None:
-        self.__dict__["_constraint_sigma_min"] = value
-
-    def _lazy(self, key: str) -> float:
-        value = self.__dict__[key]
-        if callable(value):
-            value = self.__dict__[key] = float(value())
-        return value
-
-
 @dataclass
 class Step:
     """Everything one solve needs at q (computed once per step).
@@ -280,6 +252,61 @@ class Attempt:
 
 
 _LINE_SEARCH = (1.0, 0.5, 0.25, 0.125)
+#: the options a compiled step (cjik.solvers.kernel.CompiledStep.OPTIONS) keeps a copy of
+KERNEL_OPTIONS = frozenset(
+    {"drift_gain", "constraint_tol", "discrete", "discrete_iterations", "discrete_tol",
+     "singular_threshold", "damping", "weights"}
+)  # fmt: skip
+
+
+# -- the conditions' texts (one place: the readable path and the compiled kernel's
+# Solutions say the same words for the same numbers) -----------------------------------------
+def note_on_bound(joints: Sequence[str]) -> str:
+    return f"on a bound: {', '.join(joints)} (tracking reduced)"
+
+
+def note_twist_missed(miss: float, rank: int) -> str:
+    return (
+        f"twist missed by {miss:.3g} with no bound active: J_r "
+        f"(rank {rank}) cannot track it (least squares)"
+    )
+
+
+def note_relaxed(residual: float) -> str:
+    return f"the bounds allow the drift correction only to within {residual:.3g}"
+
+
+def note_decay(predicted: float, standing: float, promised: float) -> str:
+    return (
+        f"the bounds keep the opening error from its promised decay: predicted "
+        f"|c(q⁺)| = {predicted:.3g} (|c(q)| = {standing:.3g}, promised {promised:.3g})"
+    )
+
+
+def _scale(s: float) -> str:
+    # (a scale of a few 1e-16 is round-off on a zero one: the bound leaves no motion)
+    return "0" if s < 1e-12 else f"{s:.4g}"
+
+
+def note_no_growth(scale: float) -> str:
+    return f"speeds scaled by {_scale(scale)} so the opening error does not grow"
+
+
+def note_scaled(scale: float) -> str:
+    return f"speeds scaled by {_scale(scale)} to meet the bounds"
+
+
+def note_scaled_all(scale: float) -> str:
+    return f"speeds scaled by {_scale(scale)} (drift correction included) to meet the bounds"
+
+
+def conditions_and_message(
+    notes: dict[Status, list[str]], info: Sequence[str] = ()
+) -> tuple[tuple[Status, ...], str]:
+    """(conditions most severe first, the message joining their details)."""
+    conditions = tuple(s for s in SEVERITY if s in notes) or (Status.OK,)
+    details = [d for s in SEVERITY if s in notes for d in notes[s]] + list(info)
+    return conditions, "; ".join(details)
 
 
 class Solver(ABC):
@@ -307,8 +334,8 @@ class Solver(ABC):
             first solve or :meth:`reset` (0: at once).
         singular_threshold: σ_min(J_r) below which the step is SINGULAR (the analytic law
             also starts damping there).
-        fast: use the solver's fast path (:mod:`cjik.solvers.fast`) where it applies; it
-            gives the readable path's numbers and hands every other case back to it.
+        fast: use the compiled step kernel (:mod:`cjik.solvers.kernel`) where it applies;
+            it gives the readable path's numbers and hands every other case back to it.
     """
 
     name = "solver"
@@ -370,9 +397,17 @@ class Solver(ABC):
         if not isinstance(fast, bool):
             raise InvalidInputError(f"fast must be True or False, got {fast!r}")
         self.fast = fast
-        self._fast = None  # a solver's fast path object (cjik.solvers.fast), if it has one
+        self._fast = None  # the solver's compiled step (cjik.solvers.kernel), if it has one
         self.data = robot.model.createData()
         self._next_data = robot.model.createData()  # kinematics at the predicted q⁺
+
+    def __setattr__(self, name: str, value: object) -> None:
+        # the compiled step holds a copy of the options: re-send them when one changes
+        object.__setattr__(self, name, value)
+        if name in KERNEL_OPTIONS:
+            fast = self.__dict__.get("_fast")
+            if fast is not None:
+                fast.sync_options()
 
     @staticmethod
     def _check_task(task: object) -> tuple[str, np.ndarray | None]:
@@ -495,7 +530,7 @@ class Solver(ABC):
         tol = self.constraint_tol * max(1.0, float(np.linalg.norm(step.twist)))
         if attempt.relaxed:
             attempt.notes.setdefault(Status.CORRECTION_LIMITED, []).insert(
-                0, f"the bounds allow the drift correction only to within {residual:.3g}"
+                0, note_relaxed(residual)
             )
         elif residual > tol:
             attempt.note(
@@ -552,9 +587,7 @@ class Solver(ABC):
                 attempt, predicted, residual = self._no_growth(step, attempt, goal, ceiling)
             attempt.note(
                 Status.CORRECTION_LIMITED,
-                f"the bounds keep the opening error from its promised decay: predicted "
-                f"|c(q⁺)| = {predicted:.3g} (|c(q)| = {standing:.3g}, promised "
-                f"{float(np.linalg.norm(goal)):.3g})",
+                note_decay(predicted, standing, float(np.linalg.norm(goal))),
             )
         return attempt, residual, predicted
 
@@ -575,10 +608,7 @@ class Solver(ABC):
         else:
             s, c_next = 0.0, step.error
         attempt = replace(attempt, qdot=s * attempt.qdot, relaxed=True, notes=dict(attempt.notes))
-        attempt.note(
-            Status.CORRECTION_LIMITED,
-            f"speeds scaled by {s:.4g} so the opening error does not grow",
-        )
+        attempt.note(Status.CORRECTION_LIMITED, note_no_growth(s))
         return attempt, float(np.linalg.norm(c_next)), _max_abs(c_next - goal)
 
     # -- the status rule ---------------------------------------------------------------
@@ -603,17 +633,12 @@ class Solver(ABC):
             )
         active = active_bounds(qdot, step.lower, step.upper, self.robot.joint_names)
         if active and Status.LIMITS_EXCEEDED not in notes:
-            notes.setdefault(Status.LIMITED, []).insert(
-                0, f"on a bound: {', '.join(active)} (tracking reduced)"
-            )
+            notes.setdefault(Status.LIMITED, []).insert(0, note_on_bound(active))
         if not active and Status.LIMITS_EXCEEDED not in notes:
             miss = float(np.linalg.norm(step.J_task @ qdot - step.twist_task))
             tracking = TRACKING_TOL if step.qdot0 is None else SECONDARY_TRACKING_TOL
             if miss > tracking * max(1.0, twist_norm) and Status.SINGULAR not in notes:
-                notes[Status.SINGULAR] = [
-                    f"twist missed by {miss:.3g} with no bound active: J_r "
-                    f"(rank {attempt.rank}) cannot track it (least squares)"
-                ]
+                notes[Status.SINGULAR] = [note_twist_missed(miss, attempt.rank)]
         return notes, active
 
     def _solution(
@@ -622,9 +647,7 @@ class Solver(ABC):
         """The Solution of ``attempt``, reported against the velocity-level promise at q
         (``step``) and the discrete one."""
         notes, active = self._classify(step, attempt)
-        conditions = tuple(s for s in SEVERITY if s in notes) or (Status.OK,)
-        details = [d for s in SEVERITY if s in notes for d in notes[s]] + attempt.info
-        message = "; ".join(details)
+        conditions, message = conditions_and_message(notes, attempt.info)
         qdot = attempt.qdot
         achieved = step.A @ qdot
         return Solution(

@@ -47,8 +47,16 @@ from cjik.exceptions import InvalidInputError
 from cjik.limits import largest_feasible_scale
 from cjik.linalg import damped_least_squares
 from cjik.model.robot import Robot
-from cjik.solvers.base import BOUND_TOL, Attempt, Solver, Status, Step
-from cjik.solvers.fast import FastCJ, eligible
+from cjik.solvers.base import (
+    BOUND_TOL,
+    Attempt,
+    Solver,
+    Status,
+    Step,
+    note_scaled,
+    note_scaled_all,
+)
+from cjik.solvers.kernel import compiled_step
 from cjik.validation import as_positive
 
 VARIANTS = ("nullspace", "paper")
@@ -101,8 +109,8 @@ class ConstrainedJacobianSolver(Solver):
         self.guards_opening = on_limit == "scale"  # "report" leaves bounds, "clip" the constraint
         self.max_damping = as_positive(max_damping, "max_damping", allow_zero=True)
         self.name = "cj" if variant == "nullspace" else "cj-paper"
-        if self.fast and variant == "nullspace" and on_limit == "scale" and eligible(self):
-            self._fast = FastCJ(self)
+        if self.fast and variant == "nullspace" and on_limit == "scale":
+            self._fast = compiled_step(self, qp=False)
 
     def _split_parameterisation(
         self, step: Step
@@ -189,15 +197,12 @@ class ConstrainedJacobianSolver(Solver):
                 # (A θ̇ = s b then: the drift is corrected more slowly)
                 s = largest_feasible_scale(np.zeros_like(qdot), qdot, step.lower, step.upper)
                 attempt.qdot, attempt.relaxed = s * qdot, True
-                attempt.note(
-                    Status.CORRECTION_LIMITED,
-                    f"speeds scaled by {s:.4g} (drift correction included) to meet the bounds",
-                )
+                attempt.note(Status.CORRECTION_LIMITED, note_scaled_all(s))
             else:
                 base = np.clip(base, step.lower, step.upper)
                 s = largest_feasible_scale(base, homogeneous, step.lower, step.upper)
                 attempt.qdot = base + s * homogeneous
-                attempt.note(Status.LIMITED, f"speeds scaled by {s:.4g} to meet the bounds")
+                attempt.note(Status.LIMITED, note_scaled(s))
         elif self.on_limit == "clip":
             attempt.qdot = np.clip(qdot, step.lower, step.upper)
             attempt.note(Status.LIMITED, "speeds clipped joint by joint")

@@ -1,0 +1,37 @@
+# cjik's compiled step kernel: a nanobind module on the Pinocchio C++ of the `pin` wheel the
+# package depends on (its headers, shared libraries and CMake config under cmeel.prefix).
+# Built by scikit-build-core from pyproject.toml; see cjik/solvers/kernel.py.
+cmake_minimum_required(VERSION 3.18...3.31)
+project(cjik_step LANGUAGES CXX)
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+find_package(Python 3.10 COMPONENTS Interpreter Development.Module REQUIRED)
+# every cmeel.prefix on the interpreter's path (the build environment's pin, cmeel-eigen,
+# cmeel-urdfdom-headers, cmeel-boost): Pinocchio's CMake config and what it finds
+execute_process(
+  COMMAND "${Python_EXECUTABLE}" -c
+    "import os, sys; print(';'.join(sorted({os.path.join(p, 'cmeel.prefix') for p in sys.path if os.path.isdir(os.path.join(p, 'cmeel.prefix'))})))"
+  OUTPUT_VARIABLE CMEEL_PREFIXES OUTPUT_STRIP_TRAILING_WHITESPACE)
+list(PREPEND CMAKE_PREFIX_PATH ${CMEEL_PREFIXES})
+execute_process(
+  COMMAND "${Python_EXECUTABLE}" -m nanobind --cmake_dir
+  OUTPUT_VARIABLE nanobind_ROOT OUTPUT_STRIP_TRAILING_WHITESPACE)
+
+find_package(nanobind CONFIG REQUIRED)
+find_package(pinocchio CONFIG REQUIRED)
+message(STATUS "cjik kernel: Pinocchio ${pinocchio_VERSION} from ${pinocchio_DIR}")
+
+nanobind_add_module(_step NOMINSIZE step.cpp)
+target_link_libraries(_step PRIVATE pinocchio::pinocchio)
+target_compile_definitions(_step PRIVATE CJIK_PINOCCHIO_BUILT="${pinocchio_VERSION}")
+# installed next to the cjik package in site-packages: the pin wheel's libraries are in
+# site-packages/cmeel.prefix/lib (importing pinocchio first loads them too)
+set_target_properties(_step PROPERTIES INSTALL_RPATH "$ORIGIN/../cmeel.prefix/lib")
+install(TARGETS _step LIBRARY DESTINATION cjik)
+# the shipped robots and tasks inside the wheel (a source checkout reads them in place)
+install(DIRECTORY "${CMAKE_CURRENT_SOURCE_DIR}/../../robots/" DESTINATION cjik/_data/robots)
+install(DIRECTORY "${CMAKE_CURRENT_SOURCE_DIR}/../../tasks/" DESTINATION cjik/_data/tasks)

@@ -1,0 +1,988 @@
+// The compiled step kernel of cjik: one call does the whole default step of the "cj" and
+// "qp" solvers (cjik/solvers/kernel.py wraps it; cjik/solvers/{base,cj,qp}.py are the
+// readable reference whose numbers it reproduces).
+//
+// Per step, at q (seed paper's notation; twists [v; ω]):
+//   kinematics   J_e (world-aligned, end effector), J_r^B (F_r, body: Ad_{g_ra} J_0a^B, eq. 8),
+//                c = H [d; log3(R_refᵀ R_r)], d = R_rᵀ (p_r − o)  (the opening error)
+//                A = H J_r^B (eq. 11), J_c = H [[I, [d]×], [0, Jlog3]] J_r^B (exact ∂c/∂q)
+//   bounds       max(−v, min(0, (q_min − q)/T)) ≤ θ̇ ≤ min(v, max(0, (q_max − q)/T)), the
+//                flipper height's exact per-step bounds (cjik.limits)
+//   equality     A θ̇ = −k c (velocity level), or in the discrete-time form the sequential
+//                linearisation of c(q + θ̇T) = (1 − min(kT, 1)) c(q), with backtracking and
+//                the no-growth guard (cjik.solvers.base)
+//   cj           θ̇ = x_p + Z ν, x_p = A^† b, Z an orthonormal basis of null(A), ν = B^† (ū − J_e x_p),
+//                B = J_e Z = J_r (eq. 17-20, null-space form); on a bound: the scaling of
+//                cjik.solvers.cj ("scale")
+//   qp           min ½‖W^½(J_e θ̇ − ū)‖² + ½λ‖θ̇‖² s.t. A θ̇ = b, bounds: the null-space
+//                method, y = Bᵀ(BBᵀ + λI)⁻¹ d (no bound active: closed form); with bounds
+//                active a primal-dual active-set iteration whose every subproblem is that
+//                exact solve, accepted only at a verified KKT point; infeasible: the
+//                bounded least squares of the equality, then the QP at the reachable target
+//                (cjik.solvers.qp)
+// Anything else (a singular or nearly singular configuration, a failed or unverified
+// active set, an unexpected condition) returns HANDBACK and the readable path computes it.
+
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/string.h>
+
+#include <pinocchio/algorithm/frames.hpp>
+#include <pinocchio/algorithm/jacobian.hpp>
+#include <pinocchio/algorithm/kinematics.hpp>
+#include <pinocchio/multibody/data.hpp>
+#include <pinocchio/multibody/model.hpp>
+#include <pinocchio/serialization/model.hpp>
+#include <pinocchio/spatial/explog.hpp>
+#include <pinocchio/spatial/skew.hpp>
+
+#include <Eigen/Cholesky>
+#include <Eigen/QR>
+#include <Eigen/SVD>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <string>
+#include <thread>
+#include <vector>
+
+namespace nb = nanobind;
+
+namespace {
+
+constexpr int NMAX = 16;  // most joints the kernel takes (stack storage, no allocation)
+using Mat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, NMAX, NMAX>;
+using Vec = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, NMAX, 1>;
+using Mat6x = Eigen::Matrix<double, 6, Eigen::Dynamic, 0, 6, NMAX>;
+using Mat6 = Eigen::Matrix<double, 6, 6>;
+using Vec6 = Eigen::Matrix<double, 6, 1>;
+using Mat3 = Eigen::Matrix3d;
+using Vec3 = Eigen::Vector3d;
+using Clock = std::chrono::steady_clock;
+
+constexpr double NaN = std::numeric_limits<double>::quiet_NaN();
+constexpr double INF = std::numeric_limits<double>::infinity();
+constexpr double TRACKING_TOL = 1e-6;  // cjik.solvers.base.TRACKING_TOL
+constexpr double BOUND_TOL = 1e-12;    // cjik.solvers.base.BOUND_TOL
+constexpr double ACTIVE_TOL = 1e-9;    // cjik.limits.active_bounds
+constexpr double LS_REGULARISATION = 1e-10;  // cjik.solvers.qp.LEAST_SQUARES_REGULARISATION
+constexpr double A_REGULAR = 1e-6;     // σ_min(A) certified above this (readable: rank at 1e-9)
+constexpr int CORRECTION_ROUNDS = 3;   // cjik.solvers.qp._CORRECTION_ROUNDS
+const double LINE_SEARCH[4] = {1.0, 0.5, 0.25, 0.125};
+
+// result codes (flags of the record; see cjik/solvers/kernel.py)
+enum Flag : int {
+  HANDBACK = 1,
+  LIMITED_SCALE = 2,     // cj: homogeneous part scaled (LIMITED)
+  SCALE_ALL = 4,         // cj: all of θ̇ scaled, drift included (CORRECTION_LIMITED)
+  RELAXED = 8,           // the equality met only to within the bounds' reach (CORRECTION_LIMITED)
+  NO_GROWTH = 16,        // discrete: θ̇ scaled so |c| does not grow (CORRECTION_LIMITED)
+  DECAY = 32,            // discrete: promise not met (CORRECTION_LIMITED)
+  ACTIVE = 64,           // a bound is active (LIMITED)
+  MISSED = 128,          // twist missed with no bound active (SINGULAR)
+};
+
+// why the last step was handed back (kernel.py: HANDBACK_REASONS)
+enum Reason : int {
+  R_NONE,
+  R_INPUT,        // bad or non-finite input, or the constraint not engaged
+  R_SINGULAR,     // σ_min(J_r) not certified above 2 · singular_threshold, or k < 6
+  R_CONSTRAINT,   // A (or A on the free joints) not certified regular
+  R_ACTIVE_SET,   // no verified optimum within 3n + 3 active-set iterations
+  R_REACHABLE,    // the bounded least squares or the QP at its target not verified
+  R_RESIDUAL,     // the equality broken beyond constraint_tol
+  R_LIMITS,       // a speed beyond its bound (LIMITS_EXCEEDED)
+};
+
+// record layout: the Python side reads it by these offsets (kernel.py: _Layout)
+enum Scalar : int {
+  S_FLAGS,
+  S_CONSTRAINT_RESIDUAL,
+  S_BOUND_VIOLATION,
+  S_DISCRETE_RESIDUAL,
+  S_PREDICTED,
+  S_KINEMATICS_TIME,
+  S_TOTAL_TIME,
+  S_LIMITED_SCALE,
+  S_SCALE_ALL,
+  S_RELAX_RESIDUAL,
+  S_NO_GROWTH_SCALE,
+  S_STANDING,
+  S_PROMISED,
+  S_MISS,
+  S_RANK,
+  S_CONSTRAINT_RANK,
+  S_COUNT
+};
+
+double max_abs(const Vec& x) { return x.size() ? x.cwiseAbs().maxCoeff() : 0.0; }
+
+// ---------------------------------------------------------------------------------------
+// The equality-constrained least squares every problem of the kernel reduces to.
+//
+//   min ½‖B_w y − d‖² + ½λ‖x_F‖² over x_F = x_p + Z y, A_F x_F = b'     (null-space method)
+//
+// A_Fᵀ = Q R (Householder), x_p = Q_1 R⁻ᵀ b', Z = Q_2; B = W^½ J_F Z; y = Bᵀ(BBᵀ + λI)⁻¹ d when
+// Z has ≥ 6 columns (the 6×6 Gram: well conditioned where J_r is regular, whatever λ), else
+// (BᵀB + λI)⁻¹ Bᵀ d. Multipliers: ν = −R⁻¹ Q_1ᵀ g_F, z = g + Aᵀν (the reduced gradient whose
+// sign on a fixed variable tells whether the bound holds it).
+struct Subproblem {
+  Vec x;      // (n) full solution (fixed entries at their values)
+  Vec z;      // (n) reduced gradient g + Aᵀν (filled when asked)
+  Mat6x B;    // (6×k) unweighted J_e Z of the full free set (for σ_min(J_r))
+  double certificate = 0.0;  // lower bound of σ_min(J_e Z) (full free set only)
+  double sigma_A = 0.0;      // lower bound of σ_min(A_F)
+};
+
+}  // namespace
+
+class StepKernel {
+ public:
+  StepKernel(const std::string& model_text, int ee, int frame_a,
+             nb::ndarray<const double, nb::shape<4, 4>, nb::c_contig, nb::device::cpu> placement,
+             nb::ndarray<const double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu> H,
+             nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu> vlim,
+             nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu> qmin,
+             nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu> qmax,
+             int flipper_index, double flipper_length, double alpha_min, double alpha_max,
+             double flipper_speed, bool qp) {
+    model_.loadFromString(model_text);
+    n_ = model_.nv;
+    if (n_ > NMAX || model_.nq != model_.nv)
+      throw std::invalid_argument("the step kernel takes at most 16 joints, one coordinate each");
+    if (ee < 0 || ee >= (int)model_.nframes || frame_a < 0 || frame_a >= (int)model_.nframes)
+      throw std::invalid_argument("frame index out of range");
+    ee_ = ee;
+    Eigen::Map<const Eigen::Matrix<double, 4, 4, Eigen::RowMajor>> P(placement.data());
+    const pinocchio::SE3 ar(Mat3(P.block<3, 3>(0, 0)), Vec3(P.block<3, 1>(0, 3)));
+    const auto& fa = model_.frames[frame_a];
+    fr_ = (int)model_.addFrame(pinocchio::Frame("cjik_insertion_frame", fa.parentJoint, frame_a,
+                                                fa.placement * ar, pinocchio::OP_FRAME));
+    data_ = pinocchio::Data(model_);
+    next_ = pinocchio::Data(model_);
+    r_ = (int)H.shape(0);
+    if (r_ < 1 || r_ > 6) throw std::invalid_argument("H must have 1 to 6 rows");
+    H_.resize(r_, 6);
+    for (int i = 0; i < r_; ++i)
+      for (int j = 0; j < 6; ++j) H_(i, j) = H(i, j);
+    rotation_rows_ = H_.rightCols<3>().cwiseAbs().maxCoeff() > 0.0;
+    // H rows that pick a position axis of F_r (the paper's hole): A = rows of J_r^B
+    unit_rows_ = true;
+    for (int i = 0; i < r_; ++i) {
+      int hits = 0, at = -1;
+      for (int j = 0; j < 6; ++j)
+        if (H_(i, j) != 0.0) ++hits, at = j;
+      if (hits != 1 || H_(i, at) != 1.0) unit_rows_ = false;
+      rows_[i] = at;
+    }
+    if ((int)vlim.shape(0) != n_ || (int)qmin.shape(0) != n_ || (int)qmax.shape(0) != n_)
+      throw std::invalid_argument("limits must have nv entries");
+    vlim_.resize(n_), qmin_.resize(n_), qmax_.resize(n_);
+    for (int i = 0; i < n_; ++i) vlim_[i] = vlim(i), qmin_[i] = qmin(i), qmax_[i] = qmax(i);
+    flip_ = flipper_index;
+    lf_ = flipper_length, amin_ = alpha_min, amax_ = alpha_max, aspeed_ = flipper_speed;
+    qp_ = qp;
+    sqrt_w_.setOnes();
+    Je_.setZero(6, n_);
+    Jr_.setZero(6, n_);
+    Jn_.setZero(6, n_);
+    opening_.setZero();
+    Rref_.setIdentity();
+  }
+
+  int nv() const { return n_; }
+  int r() const { return r_; }
+
+  void set_opening(nb::ndarray<const double, nb::shape<3>, nb::device::cpu> o,
+                   nb::ndarray<const double, nb::shape<3, 3>, nb::device::cpu> R, bool has_R) {
+    for (int i = 0; i < 3; ++i) opening_[i] = o(i);
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) Rref_(i, j) = R(i, j);
+    has_ref_ = has_R;
+    engaged_ = true;
+  }
+
+  void set_options(double drift_gain, double constraint_tol, bool discrete, int iterations,
+                   double discrete_tol, double singular_threshold, double damping,
+                   nb::ndarray<const double, nb::shape<6>, nb::device::cpu> weights) {
+    k_ = drift_gain, ctol_ = constraint_tol, discrete_ = discrete && drift_gain > 0.0;
+    iterations_ = iterations, dtol_ = discrete_tol, threshold_ = singular_threshold;
+    damping_ = damping;
+    weighted_ = false;
+    for (int i = 0; i < 6; ++i) {
+      sqrt_w_[i] = std::sqrt(weights(i));
+      if (weights(i) != 1.0) weighted_ = true;
+    }
+  }
+
+  // The whole step. ``out`` receives the record (kernel.py: _Layout); returns the flags.
+  int solve(nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu> q_in,
+            nb::ndarray<const double, nb::shape<6>, nb::c_contig, nb::device::cpu> u_in, double T,
+            nb::ndarray<double, nb::shape<-1>, nb::c_contig, nb::device::cpu> out) {
+    const auto t0 = Clock::now();
+    reason_ = R_INPUT;
+    if ((int)q_in.shape(0) != n_ || (int)out.shape(0) < record_size() || !engaged_) return HANDBACK;
+    if (!(T > 0.0 && T < INF)) return HANDBACK;
+    q_ = Eigen::Map<const Eigen::VectorXd>(q_in.data(), n_);
+    u_ = Eigen::Map<const Vec6>(u_in.data());
+    if (!q_.allFinite() || !u_.allFinite()) return HANDBACK;
+    reason_ = R_NONE;
+    T_ = T;
+    unorm_ = u_.norm();
+    tol_ = ctol_ * std::max(1.0, unorm_);
+
+    // kinematics at q: J_e, J_r^B, c, A
+    kinematics(data_, q_);
+    Je_ = jacobian_e_;
+    Jr_ = jacobian_r_;
+    c0_ = error_;
+    A0_ = constraint_rows(Jr_);
+    bounds();
+    const auto t1 = Clock::now();
+
+    Attempt att;
+    double residual = NaN, predicted = NaN, standing = NaN, promised = NaN;
+    int flags = 0;
+    if (discrete_) {
+      if (!solve_discrete(att, residual, predicted, standing, promised, flags)) return HANDBACK;
+    } else {
+      Vec b = -k_ * c0_;
+      if (!attempt(A0_, b, att)) return HANDBACK;
+    }
+    return finish(att, residual, predicted, standing, promised, flags, t0, t1, out);
+  }
+
+  int handback_reason() const { return reason_; }
+
+  int record_size() const { return S_COUNT + n_ + r_ + r_ + 6 + n_ + 6 * (n_ - r_) + r_ * n_; }
+
+  // Batch: J_r's singular values (and θ̇ for twists, b = 0) at N configurations, threads
+  // over the rows, the GIL released (cjik.analysis.batch.evaluate).
+  void evaluate(nb::ndarray<const double, nb::shape<-1, -1>, nb::c_contig, nb::device::cpu> qs,
+                nb::ndarray<const double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu> twists,
+                bool with_twists,
+                nb::ndarray<double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu> sigma,
+                nb::ndarray<int, nb::shape<-1>, nb::c_contig, nb::device::cpu> rank,
+                nb::ndarray<int, nb::shape<-1>, nb::c_contig, nb::device::cpu> constraint_rank,
+                nb::ndarray<double, nb::shape<-1, -1>, nb::c_contig, nb::device::cpu> qdot,
+                int threads) {
+    const size_t N = qs.shape(0);
+    if ((int)qs.shape(1) != n_ || sigma.shape(0) != N || rank.shape(0) != N ||
+        constraint_rank.shape(0) != N || (with_twists && (twists.shape(0) != N ||
+                                                          qdot.shape(0) != N ||
+                                                          (int)qdot.shape(1) != n_)))
+      throw std::invalid_argument("batch arrays have inconsistent shapes");
+    const double* Q = qs.data();
+    const double* U = twists.data();
+    double* S = sigma.data();
+    int* R = rank.data();
+    int* CR = constraint_rank.data();
+    double* X = qdot.data();
+    auto work = [&](size_t begin, size_t end) {
+      pinocchio::Data data(model_);
+      Mat6x Je(6, n_), Jr(6, n_);
+      for (size_t i = begin; i < end; ++i) {
+        Eigen::Map<const Eigen::VectorXd> q(Q + i * n_, n_);
+        pinocchio::computeJointJacobians(model_, data, q);
+        Je.setZero(), Jr.setZero();
+        pinocchio::getFrameJacobian(model_, data, ee_, pinocchio::LOCAL_WORLD_ALIGNED, Je);
+        pinocchio::getFrameJacobian(model_, data, fr_, pinocchio::LOCAL, Jr);
+        Mat A = H_ * Jr;
+        // rank of A as the readable batch counts it: σ² > 1e-18 max(1, σ_max²)
+        Eigen::JacobiSVD<Mat> svdA(A);
+        const auto& sA = svdA.singularValues();
+        int cr = 0;
+        for (int j = 0; j < sA.size(); ++j)
+          if (sA[j] * sA[j] > 1e-18 * std::max(1.0, sA[0] * sA[0])) ++cr;
+        CR[i] = cr;
+        for (int j = 0; j < 6; ++j) S[i * 6 + j] = 0.0;
+        R[i] = 0;
+        if (with_twists)
+          for (int j = 0; j < n_; ++j) X[i * n_ + j] = 0.0;
+        if (cr < r_) continue;
+        Eigen::HouseholderQR<Mat> qr(A.transpose());
+        Mat Qm = qr.householderQ();
+        const int k = n_ - r_;
+        Mat6x B = Je * Qm.rightCols(k);
+        Eigen::JacobiSVD<Mat6x> svd(B, with_twists ? (Eigen::ComputeThinU | Eigen::ComputeThinV) : 0);
+        const auto& s = svd.singularValues();
+        int rk = 0;
+        for (int j = 0; j < s.size(); ++j) {
+          S[i * 6 + j] = s[j];
+          if (s[j] > 1e-9 * std::max(s[0], 1e-300)) ++rk;
+        }
+        R[i] = rk;
+        if (with_twists && rk == 6) {
+          Vec6 u = Eigen::Map<const Vec6>(U + i * 6);
+          Vec y = svd.solve(u);  // minimum norm (rank 6: exact)
+          Vec x = Qm.rightCols(k) * y;
+          for (int j = 0; j < n_; ++j) X[i * n_ + j] = x[j];
+        }
+      }
+    };
+    threads = std::max(1, std::min<int>(threads, (int)std::max<size_t>(N / 64, 1)));
+    nb::gil_scoped_release release;
+    if (threads == 1) {
+      work(0, N);
+      return;
+    }
+    std::vector<std::thread> pool;
+    const size_t chunk = (N + threads - 1) / threads;
+    for (int t = 0; t < threads; ++t) {
+      const size_t b = t * chunk, e = std::min(N, b + chunk);
+      if (b < e) pool.emplace_back(work, b, e);
+    }
+    for (auto& th : pool) th.join();
+  }
+
+ private:
+  struct Attempt {
+    Vec qdot;
+    bool relaxed = false;
+    double limited_scale = NaN, scale_all = NaN, relax_residual = NaN;
+    Mat6x B;  // J_e Z of the attempt's equality (σ_min(J_r))
+    Mat A;    // the attempt's equality rows (σ_min(A))
+  };
+
+  bool fail(int reason) const {
+    if (reason_ == R_NONE) reason_ = reason;  // the first cause
+    return false;
+  }
+
+  // -- kinematics ------------------------------------------------------------------------
+  // At q into ``data``: J_e, J_r^B, c and d (J_c needs the joint Jacobians).
+  void kinematics(pinocchio::Data& data, const Vec& q) {
+    pinocchio::computeJointJacobians(model_, data, q);
+    jacobian_r_.setZero(6, n_);
+    pinocchio::getFrameJacobian(model_, data, fr_, pinocchio::LOCAL, jacobian_r_);
+    jacobian_e_.setZero(6, n_);
+    pinocchio::getFrameJacobian(model_, data, ee_, pinocchio::LOCAL_WORLD_ALIGNED, jacobian_e_);
+    error_at(data);
+  }
+
+  // c = H [d; log3(R_refᵀ R_r)] at ``data`` (F_r's placement computed here)
+  void error_at(pinocchio::Data& data) {
+    const pinocchio::SE3& oMr = pinocchio::updateFramePlacement(model_, data, fr_);
+    d_ = oMr.rotation().transpose() * (oMr.translation() - opening_);
+    Vec6 e;
+    e.head<3>() = d_;
+    e.tail<3>().setZero();
+    if (rotation_rows_ && has_ref_) {
+      Rerr_ = Rref_.transpose() * oMr.rotation();
+      e.tail<3>() = pinocchio::log3(Rerr_);
+    }
+    error_ = H_ * e;
+  }
+
+  // c only (forward kinematics): the no-growth guard's trial points
+  void placement_error(const Vec& q) {
+    pinocchio::forwardKinematics(model_, next_, q);
+    error_at(next_);
+  }
+
+  Mat constraint_rows(const Mat6x& J) const {
+    if (unit_rows_) {
+      Mat A(r_, n_);
+      for (int i = 0; i < r_; ++i) A.row(i) = J.row(rows_[i]);
+      return A;
+    }
+    return H_ * J;
+  }
+
+  // J_c = H [[I, [d]×], [0, Jlog3(R_refᵀ R_r)]] J_r^B at the last kinematics
+  Mat error_jacobian() const {
+    Mat6x EJ(6, n_);
+    EJ.topRows<3>() = jacobian_r_.topRows<3>() + pinocchio::skew(d_) * jacobian_r_.bottomRows<3>();
+    if (rotation_rows_ && has_ref_) {
+      Mat3 Jl;
+      pinocchio::Jlog3(Rerr_, Jl);
+      EJ.bottomRows<3>() = Jl * jacobian_r_.bottomRows<3>();
+    } else {
+      EJ.bottomRows<3>() = jacobian_r_.bottomRows<3>();
+    }
+    return constraint_rows(EJ);
+  }
+
+  // -- bounds (cjik.limits.StepBounds) ------------------------------------------------------
+  void bounds() {
+    lo_.resize(n_), hi_.resize(n_);
+    for (int i = 0; i < n_; ++i) {
+      const double v = vlim_[i], x = q_[i];
+      double lo = (qmin_[i] - x) / T_;
+      lo = lo < -v ? -v : (lo > 0.0 ? 0.0 : lo);
+      double hi = (qmax_[i] - x) / T_;
+      hi = hi > v ? v : (hi < 0.0 ? 0.0 : hi);
+      lo_[i] = lo, hi_[i] = hi;
+    }
+    if (flip_ >= 0) {  // Flipper.height_step_bounds
+      const double hmin = lf_ * std::cos(amax_), hmax = lf_ * std::cos(amin_);
+      const double h = std::min(std::max(q_[flip_], hmin), hmax);
+      const double alpha = std::acos(std::min(std::max(h / lf_, -1.0), 1.0));
+      const double swing = aspeed_ * T_, c = std::cos(alpha);
+      const double up = lf_ * (std::cos(std::max(alpha - swing, amin_)) - c) / T_;
+      const double down = lf_ * (std::cos(std::min(alpha + swing, amax_)) - c) / T_;
+      lo_[flip_] = std::max(lo_[flip_], std::min(down, 0.0));
+      hi_[flip_] = std::min(hi_[flip_], std::max(up, 0.0));
+    }
+  }
+
+  bool inside(const Vec& x) const {
+    for (int i = 0; i < n_; ++i)
+      if (!(x[i] <= hi_[i] && x[i] >= lo_[i])) return false;
+    return true;
+  }
+
+  // largest s in [0, 1] with lo ≤ base + s·dir ≤ hi (0 if base is outside): cjik.limits
+  double largest_feasible_scale(const Vec& base, const Vec& dir) const {
+    for (int i = 0; i < n_; ++i)
+      if (base[i] > hi_[i] || base[i] < lo_[i]) return 0.0;
+    double s = 1.0;
+    for (int i = 0; i < n_; ++i) {
+      if (dir[i] > 0) s = std::min(s, (hi_[i] - base[i]) / dir[i]);
+      if (dir[i] < 0) s = std::min(s, (lo_[i] - base[i]) / dir[i]);
+    }
+    return std::max(0.0, s);
+  }
+
+  // -- the equality-constrained solve (see Subproblem) --------------------------------------
+  // free[i]: x_i free; else fixed at fixed[i]. kind 0: cj (λ = 0, W = I, min-norm ν);
+  // 1: the QP's objective; 2: the bounded least squares of the equality (no J_e term).
+  bool subproblem(const Mat& A, const Vec& b, const bool* free, const Vec& fixed, int kind,
+                  bool full, bool gradient, Subproblem& sp) const {
+    int idx[NMAX], nf = 0;
+    for (int i = 0; i < n_; ++i)
+      if (free[i]) idx[nf++] = i;
+    sp.x = fixed;
+    for (int j = 0; j < nf; ++j) sp.x[idx[j]] = 0.0;
+    Vec bp = b - A.lazyProduct(sp.x);  // b' = b − A_X v
+    Mat AF(r_, nf);
+    for (int j = 0; j < nf; ++j) AF.col(j) = A.col(idx[j]);
+    if (kind == 2) {
+      // min ½‖A_F x_F − b'‖² + ½ε‖x_F‖²: x_F = A_Fᵀ(A_F A_Fᵀ + εI)⁻¹ b'
+      const double eps = LS_REGULARISATION * std::max(1.0, A.squaredNorm());
+      Mat G = AF.lazyProduct(AF.transpose());
+      G.diagonal().array() += eps;
+      Eigen::LLT<Mat> llt(G);
+      if (llt.info() != Eigen::Success) return fail(R_CONSTRAINT);
+      Vec xF = AF.transpose().lazyProduct(llt.solve(bp));
+      for (int j = 0; j < nf; ++j) sp.x[idx[j]] = xF[j];
+      if (gradient) sp.z = A.transpose().lazyProduct(A.lazyProduct(sp.x) - b) + eps * sp.x;
+      return true;
+    }
+    if (nf < r_) return fail(R_CONSTRAINT);
+    const int r = r_, k = nf - r_;
+    Eigen::HouseholderQR<Mat> qr(AF.transpose());
+    const Mat& QR = qr.matrixQR();
+    // σ_min(A_F) = σ_min(R) ≥ 1/‖R⁻¹‖_F (back substitution on the r×r triangle)
+    double Rinv[6][6] = {};
+    for (int c = 0; c < r; ++c) {
+      for (int i = c; i >= 0; --i) {
+        double v = i == c ? 1.0 : 0.0;
+        for (int j = i + 1; j <= c; ++j) v -= QR(i, j) * Rinv[j][c];
+        Rinv[i][c] = v / QR(i, i);
+      }
+    }
+    double rinv = 0.0;
+    for (int i = 0; i < r; ++i)
+      for (int c = i; c < r; ++c) rinv += Rinv[i][c] * Rinv[i][c];
+    rinv = std::sqrt(rinv);
+    sp.sigma_A = std::isfinite(rinv) && rinv > 0 ? 1.0 / rinv : 0.0;
+    if (!(sp.sigma_A >= A_REGULAR)) return fail(R_CONSTRAINT);
+    // x_p = Q [R⁻ᵀ b'; 0]; J_F Q = [J_F Q_1, B]: B = J_F Z, and J_F x_p = (J_F Q_1) w
+    Vec v = Vec::Zero(nf);
+    for (int i = 0; i < r; ++i) {
+      double t = 0.0;
+      for (int j = 0; j <= i; ++j) t += Rinv[j][i] * bp[j];
+      v[i] = t;
+    }
+    Mat6x JF(6, nf);
+    for (int j = 0; j < nf; ++j) JF.col(j) = Je_.col(idx[j]);
+    Mat6x JQ = JF * qr.householderQ();
+    Vec6 d = u_ - Je_.lazyProduct(sp.x) - JQ.leftCols(r).lazyProduct(v.head(r));
+    if (k > 0) {
+      const auto B = JQ.rightCols(k);  // unweighted J_e Z
+      const double lam = kind == 1 ? damping_ : 0.0;
+      const bool w = kind == 1 && weighted_;
+      Mat6x Bw = w ? Mat6x(sqrt_w_.asDiagonal() * B) : Mat6x(B);
+      const Vec6 dw = w ? Vec6(sqrt_w_.asDiagonal() * d) : d;
+      if (k >= 6) {
+        Mat6 G = Bw.lazyProduct(Bw.transpose());
+        G.diagonal().array() += lam;
+        Eigen::LLT<Mat6> llt(G);
+        if (llt.info() != Eigen::Success) return fail(R_SINGULAR);
+        v.tail(k) = Bw.transpose().lazyProduct(llt.solve(dw));
+        if (full) {
+          // σ_min(B) ≥ 1/‖L⁻¹‖_F with BBᵀ = LLᵀ; here G = B Bᵀ + λI, so σ_min(B)² ≥ 1/‖L⁻¹‖²_F − λ
+          Mat6 Lw;
+          if (w) {
+            Mat6 G0 = B.lazyProduct(B.transpose());
+            Eigen::LLT<Mat6> l0(G0);
+            if (l0.info() != Eigen::Success) return fail(R_SINGULAR);
+            Lw = l0.matrixL();
+          } else {
+            Lw = llt.matrixL();
+          }
+          double Linv[6][6] = {}, l = 0.0;
+          for (int c = 0; c < 6; ++c) {
+            for (int i = c; i < 6; ++i) {
+              double t = i == c ? 1.0 : 0.0;
+              for (int j = c; j < i; ++j) t -= Lw(i, j) * Linv[j][c];
+              Linv[i][c] = t / Lw(i, i);
+              l += Linv[i][c] * Linv[i][c];
+            }
+          }
+          const double bound = 1.0 / l - (w ? 0.0 : lam);
+          sp.certificate = std::isfinite(bound) && bound > 0 ? std::sqrt(bound) : 0.0;
+          sp.B = B;
+        }
+      } else {
+        if (kind == 0 || full) return fail(R_SINGULAR);  // J_r cannot track 6-D: readable
+        Mat G = Bw.transpose().lazyProduct(Bw);
+        G.diagonal().array() += lam;
+        Eigen::LLT<Mat> llt(G);
+        if (llt.info() != Eigen::Success) return fail(R_SINGULAR);
+        v.tail(k) = llt.solve(Bw.transpose().lazyProduct(dw));
+      }
+    } else if (full) {
+      return fail(R_SINGULAR);
+    }
+    const Vec xF = qr.householderQ() * v;  // x_p + Z y
+    for (int j = 0; j < nf; ++j) sp.x[idx[j]] = xF[j];
+    if (gradient) {
+      // g = Jᵀ W (J x − ū) + λ x; ν = −R⁻¹ (Qᵀ g_F)[:r]; z = g + Aᵀ ν
+      Vec6 res = Je_.lazyProduct(sp.x) - u_;
+      if (weighted_) res = (sqrt_w_.array() * sqrt_w_.array() * res.array()).matrix();
+      Vec g = Je_.transpose().lazyProduct(res) + damping_ * sp.x;
+      Vec gF(nf);
+      for (int j = 0; j < nf; ++j) gF[j] = g[idx[j]];
+      const Vec t = qr.householderQ().adjoint() * gF;
+      Vec nu(r);
+      for (int i = 0; i < r; ++i) {
+        double acc = 0.0;
+        for (int j = i; j < r; ++j) acc += Rinv[i][j] * t[j];
+        nu[i] = -acc;
+      }
+      sp.z = g + A.transpose().lazyProduct(nu);
+    }
+    return true;
+  }
+
+  // -- the solvers' problems ----------------------------------------------------------------
+  // The attempt for one equality A θ̇ = b (Solver._attempt around cj / qp ._solve).
+  bool attempt(const Mat& A, const Vec& b, Attempt& att) {
+    bool all[NMAX];
+    std::fill(all, all + n_, true);
+    Vec zero = Vec::Zero(n_);
+    Subproblem sp;
+    if (!subproblem(A, b, all, zero, qp_ ? 1 : 0, true, false, sp)) return false;
+    // no damping due (cj), no SINGULAR note (qp), rank 6, with a margin over round-off
+    if (!(sp.certificate >= 2.0 * threshold_)) return fail(R_SINGULAR);
+    att.B = sp.B;
+    att.A = A;
+    att.relaxed = false;
+    att.limited_scale = att.scale_all = att.relax_residual = NaN;
+    if (!qp_) {
+      att.qdot = sp.x;
+      if (!inside(att.qdot)) scale(A, b, att);
+    } else if (inside(sp.x)) {
+      att.qdot = sp.x;
+    } else if (!bounded_qp(A, b, sp.x, att)) {
+      return false;
+    }
+    const double residual = max_abs(A * att.qdot - b);
+    if (att.relaxed) {
+      att.relax_residual = residual;
+    } else if (residual > tol_) {
+      return fail(R_RESIDUAL);  // CONSTRAINT_VIOLATED: the readable path says so
+    }
+    return true;
+  }
+
+  // cj's on_limit="scale" (cjik.solvers.cj)
+  void scale(const Mat& A, const Vec& b, Attempt& att) {
+    // base: the minimum-norm particular part x_p = A^† b (zero on the joints after the point)
+    Eigen::HouseholderQR<Mat> qr(A.transpose());
+    Mat Rm = qr.matrixQR().topRows(r_).template triangularView<Eigen::Upper>();
+    Vec w = Rm.transpose().template triangularView<Eigen::Lower>().solve(b);
+    Mat Q = qr.householderQ();
+    Vec base = Q.leftCols(r_) * w;
+    Vec qdot = att.qdot;
+    Vec homogeneous = qdot - base;
+    bool outside = false;
+    for (int i = 0; i < n_; ++i) {
+      const double slack = BOUND_TOL * std::max(1.0, std::max(std::abs(lo_[i]), std::abs(hi_[i])));
+      if (base[i] > hi_[i] + slack || base[i] < lo_[i] - slack) outside = true;
+    }
+    if (outside) {
+      const double s = largest_feasible_scale(Vec::Zero(n_), qdot);
+      att.qdot = s * qdot;
+      att.relaxed = true;
+      att.scale_all = s;
+    } else {
+      for (int i = 0; i < n_; ++i) base[i] = std::min(std::max(base[i], lo_[i]), hi_[i]);
+      const double s = largest_feasible_scale(base, homogeneous);
+      att.qdot = base + s * homogeneous;
+      att.limited_scale = s;
+    }
+  }
+
+  // Active set on the bounds (QP: kind 1; bounded least squares: kind 2), from the guess in
+  // lower/upper: each iteration solves the subproblem exactly, then fixes the free speed
+  // furthest beyond its bound, or else frees the fixed one whose multiplier has the wrong
+  // sign (the one most wrong); true at a verified KKT point (free speeds inside their
+  // bounds, fixed ones held by their bound: the unique optimum).
+  bool active_set(const Mat& A, const Vec& b, int kind, bool* lower, bool* upper, Vec& x,
+                  bool& infeasible) const {
+    infeasible = false;
+    bool free[NMAX];
+    Vec fixed(n_);
+    Subproblem sp;
+    for (int i = 0; i < n_; ++i)
+      if (lo_[i] == hi_[i]) lower[i] = true, upper[i] = false;  // a pinned speed stays fixed
+    for (int it = 0; it < 3 * n_ + 3; ++it) {
+      reason_ = R_NONE;
+      for (int i = 0; i < n_; ++i) {
+        free[i] = !(lower[i] || upper[i]);
+        fixed[i] = lower[i] ? lo_[i] : (upper[i] ? hi_[i] : 0.0);
+      }
+      if (!subproblem(A, b, free, fixed, kind, false, true, sp)) {
+        infeasible = true;
+        return false;
+      }
+      int beyond = -1, held = -1;
+      double worst = 0.0, wrong = 0.0;
+      for (int i = 0; i < n_; ++i) {
+        const double scale = std::max(1.0, std::max(std::abs(lo_[i]), std::abs(hi_[i])));
+        if (free[i]) {
+          const double excess = std::max(sp.x[i] - hi_[i], lo_[i] - sp.x[i]) / scale;
+          if (excess > worst) worst = excess, beyond = i;
+        } else if (lo_[i] != hi_[i]) {
+          // the bound must push back: z ≥ 0 at a lower bound, z ≤ 0 at an upper one
+          const double pull = (lower[i] ? -sp.z[i] : sp.z[i]) / scale;
+          if (pull > wrong) wrong = pull, held = i;
+        }
+      }
+      if (beyond >= 0) {
+        if (sp.x[beyond] > hi_[beyond]) upper[beyond] = true;
+        else lower[beyond] = true;
+      } else if (held >= 0) {
+        lower[held] = upper[held] = false;
+      } else {
+        x = sp.x;
+        return true;
+      }
+    }
+    return fail(R_ACTIVE_SET);
+  }
+
+  // Primal active set (the textbook method, from a feasible x): each iteration solves the
+  // subproblem with the working set W fixed where x is, steps towards its optimum as far as
+  // the bounds allow (the first bound met joins W: [A; E_W] stays independent, so A_F keeps
+  // full rank), and at the optimum of W frees the fixed speed whose multiplier has the wrong
+  // sign. True at a verified KKT point.
+  bool primal_active_set(const Mat& A, const Vec& b, int kind, Vec& x) const {
+    bool fixedset[NMAX], free[NMAX];
+    for (int i = 0; i < n_; ++i) fixedset[i] = lo_[i] == hi_[i];  // pinned speeds stay fixed
+    // x's speeds on a bound join W while A_F keeps full rank (greedy, in joint order)
+    for (int i = 0; i < n_; ++i) {
+      if (fixedset[i] || !(x[i] <= lo_[i] || x[i] >= hi_[i])) continue;
+      fixedset[i] = true;
+      int idx[NMAX], nf = 0;
+      for (int j = 0; j < n_; ++j)
+        if (!fixedset[j]) idx[nf++] = j;
+      bool regular = nf >= r_;
+      if (regular) {
+        Mat AF(r_, nf);
+        for (int j = 0; j < nf; ++j) AF.col(j) = A.col(idx[j]);
+        Eigen::JacobiSVD<Mat> svd(AF);
+        regular = svd.singularValues()[r_ - 1] >= A_REGULAR;
+      }
+      if (!regular) fixedset[i] = false;
+    }
+    Subproblem sp;
+    for (int it = 0; it < 4 * n_ + 4; ++it) {
+      reason_ = R_NONE;
+      for (int i = 0; i < n_; ++i) free[i] = !fixedset[i];
+      if (!subproblem(A, b, free, x, kind, false, true, sp)) return false;
+      Vec p = sp.x - x;
+      double alpha = 1.0;
+      int block = -1;
+      for (int i = 0; i < n_; ++i) {
+        if (!free[i]) continue;
+        if (p[i] > 0.0 && x[i] + p[i] > hi_[i]) {
+          const double a = (hi_[i] - x[i]) / p[i];
+          if (a < alpha) alpha = a, block = i;
+        } else if (p[i] < 0.0 && x[i] + p[i] < lo_[i]) {
+          const double a = (lo_[i] - x[i]) / p[i];
+          if (a < alpha) alpha = a, block = i;
+        }
+      }
+      if (block >= 0) {
+        x += std::max(alpha, 0.0) * p;
+        x[block] = p[block] > 0.0 ? hi_[block] : lo_[block];
+        for (int i = 0; i < n_; ++i) x[i] = std::min(std::max(x[i], lo_[i]), hi_[i]);
+        fixedset[block] = true;
+        continue;
+      }
+      x = sp.x;
+      int held = -1;
+      double wrong = 0.0;
+      for (int i = 0; i < n_; ++i) {
+        if (free[i] || lo_[i] == hi_[i]) continue;
+        const double scale = std::max(1.0, std::max(std::abs(lo_[i]), std::abs(hi_[i])));
+        const bool at_lower = x[i] <= lo_[i];
+        const double pull = (at_lower ? -sp.z[i] : sp.z[i]) / scale;
+        if (pull > wrong) wrong = pull, held = i;
+      }
+      if (held < 0) return true;
+      fixedset[held] = false;
+    }
+    return fail(R_ACTIVE_SET);
+  }
+
+  // The QP with bounds active (cjik.solvers.qp: the backend, then _best_reachable)
+  bool bounded_qp(const Mat& A, const Vec& b, const Vec& closed, Attempt& att) {
+    bool lower[NMAX], upper[NMAX];
+    // from the closed form (all free): the speed furthest beyond its bound is fixed first
+    std::fill(lower, lower + n_, false);
+    std::fill(upper, upper + n_, false);
+    Vec x;
+    bool infeasible = false;
+    if (active_set(A, b, 1, lower, upper, x, infeasible)) {
+      att.qdot = x;
+      return true;
+    }
+    // (a guess that fixed too much, or a cycle): the textbook method from a feasible point,
+    // which the bounded least squares of the equality gives when there is one
+    reason_ = R_NONE;
+    // the bounded least squares of the equality: the target the bounds can reach
+    Vec xls = Vec::Zero(n_);  // (zero is inside the bounds)
+    if (!primal_active_set(A, b, 2, xls)) return fail(R_REACHABLE);
+    if (!enforce(A, b, xls)) return fail(R_REACHABLE);  // (readable: keeps x_ls; rare)
+    Vec reached = A * xls;
+    const bool relaxed = max_abs(reached - b) > tol_;
+    const Vec& target = relaxed ? reached : b;
+    x = xls;
+    if (!primal_active_set(A, target, 1, x)) return fail(R_REACHABLE);
+    att.qdot = x;
+    att.relaxed = relaxed;
+    return true;
+  }
+
+  // cjik.solvers.qp.enforce: clip, restore A x = b on the free joints (minimum-norm steps)
+  bool enforce(const Mat& A, const Vec& b, Vec& x) const {
+    for (int i = 0; i < n_; ++i) x[i] = std::min(std::max(x[i], lo_[i]), hi_[i]);
+    Vec residual = b - A * x;
+    double worst = max_abs(residual);
+    for (int round = 0; round < CORRECTION_ROUNDS; ++round) {
+      if (worst <= 1e-3 * tol_) break;
+      int idx[NMAX], nf = 0;
+      for (int i = 0; i < n_; ++i)
+        if (x[i] > lo_[i] && x[i] < hi_[i]) idx[nf++] = i;
+      if (nf == 0) break;
+      Mat AF(r_, nf);
+      for (int j = 0; j < nf; ++j) AF.col(j) = A.col(idx[j]);
+      Eigen::JacobiSVD<Mat> svd(AF, Eigen::ComputeThinU | Eigen::ComputeThinV);
+      svd.setThreshold(std::numeric_limits<double>::epsilon() * std::max(r_, nf));
+      Vec delta = svd.solve(residual);
+      for (int j = 0; j < nf; ++j) x[idx[j]] += delta[j];
+      for (int i = 0; i < n_; ++i) x[i] = std::min(std::max(x[i], lo_[i]), hi_[i]);
+      residual = b - A * x;
+      worst = max_abs(residual);
+    }
+    return worst <= tol_;
+  }
+
+  // -- the discrete-time form (Solver._solve_discrete) --------------------------------------
+  bool solve_discrete(Attempt& att, double& residual, double& predicted, double& standing,
+                      double& promised, int& flags) {
+    const double kT = std::min(k_ * T_, 1.0);
+    const Vec goal = (1.0 - kT) * c0_;
+    Mat J = error_jacobian();  // at q (the last kinematics is at q)
+    Vec b = (goal - c0_) / T_;
+    if (!attempt(J, b, att)) return false;
+    placement_error(Vec(q_ + att.qdot * T_));
+    Vec c = error_;
+    residual = max_abs(c - goal);
+    for (int it = 0; it < iterations_; ++it) {
+      if (residual <= dtol_) break;
+      // J_c at the accepted q⁺: its placements are the last computed (next_), the joint
+      // Jacobians follow from them
+      pinocchio::computeJointJacobians(model_, next_);
+      jacobian_r_.setZero(6, n_);
+      pinocchio::getFrameJacobian(model_, next_, fr_, pinocchio::LOCAL, jacobian_r_);
+      J = error_jacobian();
+      b = (goal - c) / T_ + J * att.qdot;
+      Attempt trial;
+      if (!attempt(J, b, trial)) return false;  // (readable: keeps θ̇_j and reports; rare)
+      const Vec direction = trial.qdot - att.qdot;
+      bool found = false;
+      double alpha = 1.0, trial_residual = NaN;
+      Vec qdot, trial_c;
+      for (double a : LINE_SEARCH) {
+        alpha = a;
+        qdot = a < 1.0 ? Vec(att.qdot + a * direction) : trial.qdot;
+        placement_error(Vec(q_ + qdot * T_));
+        trial_c = error_;
+        trial_residual = max_abs(trial_c - goal);
+        if (trial_residual < residual) {
+          found = true;
+          break;
+        }
+      }
+      if (!found) break;  // no step along the iterate gets closer: keep θ̇_j
+      if (alpha < 1.0) trial.qdot = qdot;
+      att = trial;
+      c = trial_c;
+      residual = trial_residual;
+    }
+    predicted = c.norm();
+    if (residual > dtol_) {
+      standing = c0_.norm();
+      promised = goal.norm();
+      const double ceiling = std::max(standing, dtol_ / kT);
+      if (predicted > ceiling) {
+        // θ̇ scaled by the largest 2⁻ʲ (j ≤ 20, else 0) with |c(q + sθ̇T)| ≤ ceiling
+        double s = 1.0;
+        bool met = false;
+        for (int j = 0; j < 20; ++j) {
+          s *= 0.5;
+          placement_error(Vec(q_ + s * att.qdot * T_));
+          if (error_.norm() <= ceiling) {
+            met = true;
+            break;
+          }
+        }
+        Vec cn = error_;
+        if (!met) s = 0.0, cn = c0_;
+        att.qdot = s * att.qdot;
+        att.relaxed = true;
+        no_growth_scale_ = s;
+        flags |= NO_GROWTH;
+        predicted = cn.norm();
+        residual = max_abs(cn - goal);
+      }
+      flags |= DECAY;
+    }
+    return true;
+  }
+
+  // -- the Solution's numbers (Solver._classify, Solver._solution) ----------------------------
+  int finish(Attempt& att, double residual, double predicted, double standing, double promised,
+             int flags, Clock::time_point t0, Clock::time_point t1,
+             nb::ndarray<double, nb::shape<-1>, nb::c_contig, nb::device::cpu>& out) {
+    const Vec& x = att.qdot;
+    if (!x.allFinite()) {
+      reason_ = R_RESIDUAL;
+      return HANDBACK;
+    }
+    double violation = 0.0;
+    bool active = false;
+    double* o = out.data();
+    double* act = o + S_COUNT + n_ + 2 * r_ + 6;
+    for (int i = 0; i < n_; ++i) {
+      const double scale = std::max(1.0, std::max(std::abs(lo_[i]), std::abs(hi_[i])));
+      const double excess = std::max(x[i] - hi_[i], lo_[i] - x[i]);
+      if (excess > BOUND_TOL * scale) {  // LIMITS_EXCEEDED: not the kernel's
+        reason_ = R_LIMITS;
+        return HANDBACK;
+      }
+      violation = std::max(violation, excess);
+      const double t = ACTIVE_TOL * scale;
+      const bool on = x[i] >= hi_[i] - t || x[i] <= lo_[i] + t;
+      act[i] = on ? 1.0 : 0.0;
+      active = active || on;
+    }
+    Vec6 twist_error = Je_ * x - u_;
+    double miss = NaN;
+    if (active) {
+      flags |= ACTIVE;
+    } else {
+      miss = twist_error.norm();
+      if (miss > TRACKING_TOL * std::max(1.0, unorm_)) flags |= MISSED;
+    }
+    if (!std::isnan(att.limited_scale)) flags |= LIMITED_SCALE;
+    if (!std::isnan(att.scale_all)) flags |= SCALE_ALL;
+    if (!std::isnan(att.relax_residual)) flags |= RELAXED;
+    Vec achieved = A0_ * x;
+    Vec target = -k_ * c0_;
+    o[S_CONSTRAINT_RESIDUAL] = max_abs(achieved - target);
+    o[S_BOUND_VIOLATION] = std::max(0.0, violation);
+    o[S_DISCRETE_RESIDUAL] = residual;
+    o[S_PREDICTED] = predicted;
+    o[S_LIMITED_SCALE] = att.limited_scale;
+    o[S_SCALE_ALL] = att.scale_all;
+    o[S_RELAX_RESIDUAL] = att.relax_residual;
+    o[S_NO_GROWTH_SCALE] = (flags & NO_GROWTH) ? no_growth_scale_ : NaN;
+    o[S_STANDING] = standing;
+    o[S_PROMISED] = promised;
+    o[S_MISS] = miss;
+    o[S_RANK] = 6;
+    o[S_CONSTRAINT_RANK] = r_;
+    double* p = o + S_COUNT;
+    for (int i = 0; i < n_; ++i) *p++ = x[i];
+    for (int i = 0; i < r_; ++i) *p++ = achieved[i];
+    for (int i = 0; i < r_; ++i) *p++ = target[i];
+    for (int i = 0; i < 6; ++i) *p++ = twist_error[i];
+    p += n_;  // the active mask, written above
+    for (int j = 0; j < n_ - r_; ++j)
+      for (int i = 0; i < 6; ++i) *p++ = att.B(i, j);  // column-major (6, n − r)
+    for (int j = 0; j < n_; ++j)
+      for (int i = 0; i < r_; ++i) *p++ = att.A(i, j);  // column-major (r, n)
+    const auto t2 = Clock::now();
+    o[S_KINEMATICS_TIME] = std::chrono::duration<double>(t1 - t0).count();
+    o[S_TOTAL_TIME] = std::chrono::duration<double>(t2 - t0).count();
+    o[S_FLAGS] = flags;
+    return flags;
+  }
+
+  pinocchio::Model model_;
+  pinocchio::Data data_, next_;
+  int n_ = 0, r_ = 0, ee_ = 0, fr_ = 0, flip_ = -1;
+  Eigen::Matrix<double, Eigen::Dynamic, 6, 0, 6, 6> H_;
+  int rows_[6] = {0, 0, 0, 0, 0, 0};
+  bool unit_rows_ = false, rotation_rows_ = false, qp_ = false;
+  Vec vlim_, qmin_, qmax_;
+  double lf_ = 0, amin_ = 0, amax_ = 0, aspeed_ = 0;
+  Vec3 opening_;
+  Mat3 Rref_;
+  bool has_ref_ = false, engaged_ = false;
+  // options
+  double k_ = 10.0, ctol_ = 1e-9, dtol_ = 5e-8, threshold_ = 1e-3, damping_ = 1e-10;
+  bool discrete_ = true, weighted_ = false;
+  int iterations_ = 4;
+  Vec6 sqrt_w_;
+  // the step
+  Vec q_, lo_, hi_, c0_, error_;
+  Vec6 u_;
+  double T_ = 0.0, unorm_ = 0.0, tol_ = 0.0, no_growth_scale_ = NaN;
+  mutable int reason_ = R_NONE;
+  Mat6x Je_, Jr_, Jn_, jacobian_e_, jacobian_r_;
+  Mat A0_;
+  Vec3 d_;
+  Mat3 Rerr_;
+};
+
+NB_MODULE(_step, m) {
+  m.doc() = "cjik's compiled step kernel (see cjik.solvers.kernel)";
+  m.attr("PINOCCHIO_VERSION") = CJIK_PINOCCHIO_BUILT;
+  m.attr("NMAX") = NMAX;
+  nb::class_<StepKernel>(m, "StepKernel")
+      .def(nb::init<const std::string&, int, int,
+                    nb::ndarray<const double, nb::shape<4, 4>, nb::c_contig, nb::device::cpu>,
+                    nb::ndarray<const double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu>,
+                    nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu>,
+                    nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu>,
+                    nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu>, int,
+                    double, double, double, double, bool>())
+      .def_prop_ro("nv", &StepKernel::nv)
+      .def_prop_ro("r", &StepKernel::r)
+      .def_prop_ro("record_size", &StepKernel::record_size)
+      .def_prop_ro("handback_reason", &StepKernel::handback_reason)
+      .def("set_opening", &StepKernel::set_opening)
+      .def("set_options", &StepKernel::set_options)
+      .def("solve", &StepKernel::solve)
+      .def("evaluate", &StepKernel::evaluate);
+}

@@ -1,0 +1,415 @@
+r"""The compiled step kernel: the whole default step of "cj" and "qp" in one C++ call.
+
+Most of a readable step is Python, NumPy and Pinocchio call overhead, not arithmetic. The
+kernel (``cjik/_kernel/step.cpp``, nanobind on the Pinocchio C++ of the ``pin`` wheel
+cjik depends on, built when cjik is installed) does in one call what the readable solvers
+do in about forty: the kinematics at q, the step's exact bounds (:mod:`cjik.limits`), the
+discrete-time form (sequential linearisation of c(q + θ̇T) = g with backtracking and the
+no-growth guard, :mod:`cjik.solvers.base`) and, for every linearisation, the solver's own
+problem by the null-space method — A^⊤ = QR, x_p = Q_1 R^{-⊤} b, Z = Q_2, B = J_e Z = J_r:
+
+- **cj**: θ̇ = x_p + Z B^⊤(BB^⊤)^{-1}(ū − J_e x_p) (eq. 17-20 in null-space form: the
+  minimum-norm ν of eq. 18 whatever the basis), then the scaling of ``on_limit="scale"``
+  when a bound is left (:mod:`cjik.solvers.cj`);
+- **qp**: with no bound active the closed form y = B_w^⊤(B_w B_w^⊤ + λI)^{-1} d_w (B_w = W^½B),
+  exact whatever λ (the 6×6 Gram matrix is well conditioned where J_r is regular); with
+  bounds active a primal-dual active-set iteration on the bounds whose every subproblem is
+  that exact solve, accepted only at a verified KKT point (free speeds inside their bounds,
+  the multipliers of the fixed ones of the right sign: the unique optimum, λ > 0); when the
+  equality and the bounds cannot hold together, the bounded least squares of the equality
+  and the QP at the target the bounds reach (:mod:`cjik.solvers.qp`).
+
+What the kernel covers: an :class:`~cjik.InsertionConstraint` (any axes, H, point,
+rotation), the full 6-D task, no secondary objective, n ≥ 6 + r joints (at most 16, one
+coordinate each), "cj" with ``variant="nullspace", on_limit="scale"`` and "qp" with the
+direct DAQP backend (the defaults), the discrete-time form or the velocity level. Anything
+else goes to the readable Python path, as does every step the kernel cannot certify: bad or
+non-finite input, the first solve (it engages the constraint), J_r with σ_min below twice
+``singular_threshold`` (the readable path damps or reports SINGULAR there), A nearly
+singular, an active set not verified within 3n + 3 iterations, an equality the step breaks.
+The kernel's Solution has the readable path's numbers, statuses and messages (the tests
+compare them step by step); its ``sigma_min`` and ``constraint_sigma_min`` are computed on
+first read, from J_r and A the kernel stored.
+
+If the extension cannot be imported (cjik installed without a compiler, or a ``pin``
+other than the one it was built against), :func:`status` says why, one warning says it
+once, and the solvers run the readable path: slower, the same numbers.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections import Counter
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from cjik.constraints.insertion import InsertionConstraint
+from cjik.solvers.base import (
+    KERNEL_OPTIONS,
+    Solution,
+    Status,
+    conditions_and_message,
+    note_decay,
+    note_no_growth,
+    note_on_bound,
+    note_relaxed,
+    note_scaled,
+    note_scaled_all,
+    note_twist_missed,
+)
+
+if TYPE_CHECKING:
+    from cjik.constraints.insertion import InsertionConstraint as _Constraint
+    from cjik.model.robot import Robot
+    from cjik.solvers.base import Solver
+
+
+def _load() -> tuple[object | None, str]:
+    try:
+        import pinocchio  # loads the pin wheel's libraries the extension links to
+
+        import cjik._step as _step
+    except ImportError as exc:
+        return None, f"the compiled step kernel cannot be imported ({exc})"
+    if _step.PINOCCHIO_VERSION != pinocchio.__version__:
+        return None, (
+            f"the compiled step kernel was built against Pinocchio {_step.PINOCCHIO_VERSION}, "
+            f"this environment has {pinocchio.__version__}"
+        )
+    return _step, ""
+
+
+_step, _WHY = _load()
+_WARNED: list[bool] = []  # (one warning per process)
+
+# flags of the kernel's record (step.cpp: Flag)
+HANDBACK, LIMITED_SCALE, SCALE_ALL, RELAXED = 1, 2, 4, 8
+NO_GROWTH, DECAY, ACTIVE, MISSED = 16, 32, 64, 128
+# scalars at the head of the record (step.cpp: Scalar)
+(
+    _FLAGS,
+    _CONSTRAINT_RESIDUAL,
+    _BOUND_VIOLATION,
+    _DISCRETE_RESIDUAL,
+    _PREDICTED,
+    _KINEMATICS_TIME,
+    _TOTAL_TIME,
+    _LIMITED_SCALE,
+    _SCALE_ALL,
+    _RELAX_RESIDUAL,
+    _NO_GROWTH_SCALE,
+    _STANDING,
+    _PROMISED,
+    _MISS,
+    _RANK,
+    _CONSTRAINT_RANK,
+    _SCALARS,
+) = range(17)
+#: why a step went to the readable path (StepKernel.handback_reason; step.cpp: Reason)
+HANDBACK_REASONS = (
+    "none",
+    "input (bad, non-finite, or the constraint not engaged)",
+    "J_r near singular (or fewer than 6 + r joints free)",
+    "A near singular",
+    "active set not verified",
+    "bounded least squares not verified",
+    "equality broken",
+    "speed beyond a bound",
+)
+_OK = (Status.OK,)
+_new = object.__new__
+
+
+def status() -> str:
+    """ "available", or why the compiled kernel is not (the solvers then run the readable path)."""
+    return "available" if _step is not None else _WHY
+
+
+def available() -> bool:
+    return _step is not None
+
+
+def _unavailable() -> None:
+    if not _WARNED:
+        _WARNED.append(True)
+        warnings.warn(
+            f"cjik: {_WHY}; the solvers run the readable Python path (the same numbers, about "
+            "10× slower). Reinstall cjik where a C++17 compiler is present to build it.",
+            RuntimeWarning,
+            stacklevel=4,
+        )
+
+
+def eligible(solver: Solver) -> bool:
+    """Whether the kernel covers this solver's configuration (module docstring)."""
+    robot, c = solver.robot, solver.constraint
+    return (
+        type(c) is InsertionConstraint
+        and solver.task == "full"
+        and not solver.secondary
+        and robot.model.nq == robot.nv
+        and 6 + c.r <= robot.nv <= 16
+    )
+
+
+def make_kernel(robot: Robot, constraint: _Constraint, qp: bool = False) -> object:
+    """A ``StepKernel`` for a robot and a material insertion point (its opening unset)."""
+    assert _step is not None
+    lower, upper = robot.position_limits
+    flipper, index = robot.flipper, robot.flipper_index
+    return _step.StepKernel(
+        robot.model.saveToString(),
+        int(robot.ee_frame_id),
+        int(constraint.frame_id),
+        np.ascontiguousarray(constraint.placement.homogeneous),
+        np.ascontiguousarray(constraint.H, dtype=float),
+        np.ascontiguousarray(robot.velocity_limits, dtype=float),
+        np.ascontiguousarray(lower, dtype=float),
+        np.ascontiguousarray(upper, dtype=float),
+        -1 if flipper is None or index is None else int(index),
+        *((0.0, 0.0, 0.0, 0.0) if flipper is None else (
+            flipper.length, flipper.alpha_min, flipper.alpha_max, flipper.speed_limit,
+        )),
+        bool(qp),
+    )  # fmt: skip
+
+
+class _Layout:
+    """Where a Solution's fields sit in the kernel's record (step.cpp: finish)."""
+
+    def __init__(self, n: int, r: int, names: tuple[str, ...]) -> None:
+        at = _SCALARS
+        self.qdot = slice(at, at + n)
+        self.constraint_velocity = slice(at + n, at + n + r)
+        self.constraint_target = slice(at + n + r, at + n + 2 * r)
+        self.twist_error = slice(at + n + 2 * r, at + n + 2 * r + 6)
+        start = at + n + 2 * r + 6
+        self.active = slice(start, start + n)
+        self.B = slice(start + n, start + n + 6 * (n - r))
+        self.A = slice(start + n + 6 * (n - r), start + n + 6 * (n - r) + r * n)
+        self.n, self.r, self.names = n, r, names
+        self.size = self.A.stop
+
+
+class _FromRecord:
+    """A Solution field computed from the kernel's record on first read, then kept (a
+    non-data descriptor: the instance's own value, once set, is read directly)."""
+
+    def __init__(self, compute) -> None:  # type: ignore[no-untyped-def]
+        self.compute = compute
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj, cls=None):  # type: ignore[no-untyped-def]
+        if obj is None:
+            return self
+        value = obj.__dict__[self.name] = self.compute(obj.__dict__["_record"], obj._layout)
+        return value
+
+
+def _array(part: str):  # type: ignore[no-untyped-def]
+    return _FromRecord(lambda rec, lay: rec[getattr(lay, part)])
+
+
+def _scalar(index: int):  # type: ignore[no-untyped-def]
+    return _FromRecord(lambda rec, lay: float(rec[index]))
+
+
+def _integer(index: int):  # type: ignore[no-untyped-def]
+    return _FromRecord(lambda rec, lay: int(rec[index]))
+
+
+def _sigma_min(rec: np.ndarray, lay: _Layout) -> float:
+    B = rec[lay.B].reshape((6, lay.n - lay.r), order="F")
+    return float(np.linalg.svd(B, compute_uv=False)[-1])
+
+
+def _constraint_sigma_min(rec: np.ndarray, lay: _Layout) -> float:
+    A = rec[lay.A].reshape((lay.r, lay.n), order="F")
+    return float(np.linalg.svd(A, compute_uv=False)[-1])
+
+
+def _active(rec: np.ndarray, lay: _Layout) -> tuple[str, ...]:
+    return tuple(name for name, on in zip(lay.names, rec[lay.active].tolist(), strict=True) if on)
+
+
+def _timings(rec: np.ndarray, lay: _Layout) -> dict[str, float]:
+    kinematics = float(rec[_KINEMATICS_TIME])
+    return {"kinematics": kinematics, "solve": float(rec[_TOTAL_TIME]) - kinematics}
+
+
+class KernelSolution(Solution):
+    """A :class:`Solution` made by the compiled kernel: its fields are read from the kernel's
+    record when first asked for (a control loop reads θ̇ and the status; the rest costs
+    nothing until read, σ_min an SVD of the stored J_r)."""
+
+    qdot = _array("qdot")
+    constraint_velocity = _array("constraint_velocity")
+    constraint_target = _array("constraint_target")
+    twist_error = _array("twist_error")
+    constraint_residual = _scalar(_CONSTRAINT_RESIDUAL)
+    bound_violation = _scalar(_BOUND_VIOLATION)
+    discrete_residual = _scalar(_DISCRETE_RESIDUAL)
+    predicted_error = _scalar(_PREDICTED)
+    solve_time = _scalar(_TOTAL_TIME)
+    rank = _integer(_RANK)
+    constraint_rank = _integer(_CONSTRAINT_RANK)
+    active_bounds = _FromRecord(_active)
+    timings = _FromRecord(_timings)
+    sigma_min = _FromRecord(_sigma_min)
+    constraint_sigma_min = _FromRecord(_constraint_sigma_min)
+
+    def __reduce__(self):  # type: ignore[no-untyped-def]
+        # a plain Solution with every field read (pickles without the record)
+        from dataclasses import fields
+
+        return (Solution, tuple(getattr(self, f.name) for f in fields(Solution)))
+
+
+def _notes(flags: int, rec: np.ndarray, lay: _Layout) -> dict[Status, list[str]]:
+    """The conditions of a kernel step, in the order the readable path notes them
+    (Solver._attempt, ConstrainedJacobianSolver._solve, Solver._solve_discrete, _classify)."""
+    notes: dict[Status, list[str]] = {}
+    if flags & SCALE_ALL:
+        notes[Status.CORRECTION_LIMITED] = [note_scaled_all(float(rec[_SCALE_ALL]))]
+    if flags & LIMITED_SCALE:
+        notes[Status.LIMITED] = [note_scaled(float(rec[_LIMITED_SCALE]))]
+    if flags & RELAXED:
+        notes.setdefault(Status.CORRECTION_LIMITED, []).insert(
+            0, note_relaxed(float(rec[_RELAX_RESIDUAL]))
+        )
+    if flags & NO_GROWTH:
+        notes.setdefault(Status.CORRECTION_LIMITED, []).append(
+            note_no_growth(float(rec[_NO_GROWTH_SCALE]))
+        )
+    if flags & DECAY:
+        notes.setdefault(Status.CORRECTION_LIMITED, []).append(
+            note_decay(float(rec[_PREDICTED]), float(rec[_STANDING]), float(rec[_PROMISED]))
+        )
+    if flags & ACTIVE:
+        notes.setdefault(Status.LIMITED, []).insert(0, note_on_bound(_active(rec, lay)))
+    if flags & MISSED:
+        notes[Status.SINGULAR] = [note_twist_missed(float(rec[_MISS]), int(rec[_RANK]))]
+    return notes
+
+
+class CompiledStep:
+    """A solver's compiled step: the kernel, kept in step with the solver's options and its
+    constraint's opening; :meth:`solve` returns a :class:`KernelSolution`, or None to hand
+    the step to the readable path.
+
+    Args:
+        solver: a "cj" or "qp" solver the kernel covers (:func:`eligible`).
+        qp: solve the QP (else the constrained-Jacobian law).
+    """
+
+    #: the solver's attributes the kernel holds a copy of (Solver.__setattr__ re-sends them)
+    OPTIONS = KERNEL_OPTIONS
+
+    def __init__(self, solver: Solver, qp: bool) -> None:
+        self.solver, self.constraint, self.qp = solver, solver.constraint, qp
+        self.kernel = make_kernel(solver.robot, solver.constraint, qp)
+        self.layout = _Layout(solver.robot.nv, solver.constraint.r, solver.robot.joint_names)
+        assert self.layout.size == self.kernel.record_size
+        self.version = -1  # the constraint's opening not sent yet
+        #: steps handed to the readable path, by reason (HANDBACK_REASONS)
+        self.handbacks: Counter[str] = Counter()
+        self.sync_options()
+
+    # (the compiled object does not pickle: a copy of the solver builds its own at its first
+    # solve, once the solver it belongs to is whole again)
+    def __getstate__(self) -> dict[str, object]:
+        return {"solver": self.solver, "qp": self.qp}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self.solve = self._rebuilt_solve  # type: ignore[method-assign]
+
+    def _rebuilt_solve(self, q: object, twist: object, dt: object) -> Solution | None:
+        del self.solve
+        self.__init__(self.solver, self.qp)  # type: ignore[misc]
+        return self.solve(q, twist, dt)
+
+    def sync_options(self) -> None:
+        s = self.solver
+        weights = getattr(s, "weights", None)
+        self.kernel.set_options(
+            float(s.drift_gain),
+            float(s.constraint_tol),
+            bool(s.discrete),
+            int(s.discrete_iterations),
+            float(s.discrete_tol),
+            float(s.singular_threshold),
+            float(getattr(s, "damping", 0.0)),
+            np.ones(6) if weights is None else np.ascontiguousarray(weights, dtype=float),
+        )
+
+    def _sync_opening(self) -> bool:
+        c = self.constraint
+        if not c.engaged:
+            return False
+        R = c.reference_rotation
+        self.kernel.set_opening(
+            np.asarray(c.opening, dtype=float),
+            np.eye(3) if R is None else np.asarray(R, dtype=float),
+            R is not None,
+        )
+        self.version = c.version
+        return True
+
+    def solve(self, q: object, twist: object, dt: object) -> Solution | None:
+        """The whole step (module docstring), or None for the readable path."""
+        if self.constraint.version != self.version and not self._sync_opening():
+            self.handbacks[HANDBACK_REASONS[1]] += 1
+            return None
+        lay = self.layout
+        record = np.empty(lay.size)
+        try:
+            flags = self.kernel.solve(q, twist, dt, record)
+        except (TypeError, ValueError):  # not float arrays: converted once, else readable
+            try:
+                flags = self.kernel.solve(
+                    np.ascontiguousarray(q, dtype=float),
+                    np.ascontiguousarray(twist, dtype=float),
+                    float(dt),  # type: ignore[arg-type]
+                    record,
+                )
+            except (TypeError, ValueError):
+                self.handbacks[HANDBACK_REASONS[1]] += 1
+                return None
+        if flags & HANDBACK:
+            self.handbacks[HANDBACK_REASONS[self.kernel.handback_reason]] += 1
+            return None
+        solution = _new(KernelSolution)
+        d = solution.__dict__
+        d["_record"], d["_layout"] = record, lay
+        if not flags:  # the clean step
+            d["status"], d["conditions"], d["message"] = Status.OK, _OK, ""
+        else:
+            conditions, d["message"] = conditions_and_message(_notes(flags, record, lay))
+            d["status"], d["conditions"] = conditions[0], conditions
+        return solution
+
+
+def compiled_step(solver: Solver, qp: bool) -> CompiledStep | None:
+    """The solver's compiled step, or None (the kernel does not cover it, or is missing:
+    then one warning says so)."""
+    if not eligible(solver):
+        return None
+    if _step is None:
+        _unavailable()
+        return None
+    return CompiledStep(solver, qp)
+
+
+__all__ = [
+    "CompiledStep",
+    "KernelSolution",
+    "available",
+    "compiled_step",
+    "eligible",
+    "make_kernel",
+    "status",
+]
