@@ -94,6 +94,7 @@ enum Reason : int {
   R_REACHABLE,    // the bounded least squares or the QP at its target not verified
   R_RESIDUAL,     // the equality broken beyond constraint_tol
   R_LIMITS,       // a speed beyond its bound (LIMITS_EXCEEDED)
+  R_NEAR_BOUND,   // cj: a speed within round-off of a bound (scaled or not: the readable path)
 };
 
 // record layout: the Python side reads it by these offsets (kernel.py: _Layout)
@@ -584,8 +585,11 @@ class StepKernel {
     att.relaxed = false;
     att.limited_scale = att.scale_all = att.relax_residual = NaN;
     if (!qp_) {
+      // the law's θ̇, scaled if it leaves a bound; a speed within round-off of a bound makes
+      // "inside or not" (and the scale) a toss-up the readable path must call itself
       att.qdot = sp.x;
-      if (!inside(att.qdot)) scale(A, b, att);
+      if (near_a_bound(att.qdot)) return fail(R_NEAR_BOUND);
+      if (!inside(att.qdot) && !scale(A, b, att)) return fail(R_NEAR_BOUND);
     } else if (inside(sp.x)) {
       att.qdot = sp.x;
     } else if (!bounded_qp(A, b, sp.x, att)) {
@@ -601,7 +605,17 @@ class StepKernel {
   }
 
   // cj's on_limit="scale" (cjik.solvers.cj)
-  void scale(const Mat& A, const Vec& b, Attempt& att) {
+  bool near_a_bound(const Vec& x) const {
+    for (int i = 0; i < n_; ++i) {
+      const double m = 2e-9 * std::max(1.0, std::max(std::abs(lo_[i]), std::abs(hi_[i])));
+      if (std::abs(x[i] - hi_[i]) <= m || std::abs(x[i] - lo_[i]) <= m) return true;
+    }
+    return false;
+  }
+
+  // false where a round-off-sized part of θ̇ meets a bound it sits on (the scale is then 0
+  // or not by the sign of round-off)
+  bool scale(const Mat& A, const Vec& b, Attempt& att) {
     // base: the minimum-norm particular part x_p = A^† b (zero on the joints after the point)
     Eigen::HouseholderQR<Mat> qr(A.transpose());
     Mat Rm = qr.matrixQR().topRows(r_).template triangularView<Eigen::Upper>();
@@ -615,17 +629,26 @@ class StepKernel {
       const double slack = BOUND_TOL * std::max(1.0, std::max(std::abs(lo_[i]), std::abs(hi_[i])));
       if (base[i] > hi_[i] + slack || base[i] < lo_[i] - slack) outside = true;
     }
+    Vec from = Vec::Zero(n_), dir = qdot;
+    if (!outside) {
+      for (int i = 0; i < n_; ++i) base[i] = std::min(std::max(base[i], lo_[i]), hi_[i]);
+      from = base;
+      dir = homogeneous;
+    }
+    for (int i = 0; i < n_; ++i) {
+      const double m = 1e-12 * std::max(1.0, std::max(std::abs(lo_[i]), std::abs(hi_[i])));
+      if (std::abs(dir[i]) <= m && (hi_[i] - from[i] <= m || from[i] - lo_[i] <= m)) return false;
+    }
+    const double s = largest_feasible_scale(from, dir);
     if (outside) {
-      const double s = largest_feasible_scale(Vec::Zero(n_), qdot);
       att.qdot = s * qdot;
       att.relaxed = true;
       att.scale_all = s;
     } else {
-      for (int i = 0; i < n_; ++i) base[i] = std::min(std::max(base[i], lo_[i]), hi_[i]);
-      const double s = largest_feasible_scale(base, homogeneous);
       att.qdot = base + s * homogeneous;
       att.limited_scale = s;
     }
+    return true;
   }
 
   // Active set on the bounds (QP: kind 1; bounded least squares: kind 2), from the guess in
@@ -745,15 +768,20 @@ class StepKernel {
   // The QP with bounds active (cjik.solvers.qp: the backend, then _best_reachable)
   bool bounded_qp(const Mat& A, const Vec& b, const Vec& closed, Attempt& att) {
     bool lower[NMAX], upper[NMAX];
-    // from the closed form (all free): the speed furthest beyond its bound is fixed first
-    std::fill(lower, lower + n_, false);
-    std::fill(upper, upper + n_, false);
     Vec x;
     bool infeasible = false;
-    if (active_set(A, b, 1, lower, upper, x, infeasible)) {
-      att.qdot = x;
-      return true;
+    // warm start: the active set of the last bounded solve (the discrete-time form's next
+    // linearisation, the next control step: usually the same bounds); then from the closed
+    // form (all free), the speed furthest beyond its bound fixed first. Either way the
+    // answer is the verified, unique optimum.
+    if (warm_) {
+      std::copy(warm_lower_, warm_lower_ + n_, lower);
+      std::copy(warm_upper_, warm_upper_ + n_, upper);
+      if (active_set(A, b, 1, lower, upper, x, infeasible)) return keep_active(x, att);
     }
+    std::fill(lower, lower + n_, false);
+    std::fill(upper, upper + n_, false);
+    if (active_set(A, b, 1, lower, upper, x, infeasible)) return keep_active(x, att);
     // (a guess that fixed too much, or a cycle): the textbook method from a feasible point,
     // which the bounded least squares of the equality gives when there is one
     reason_ = R_NONE;
@@ -768,6 +796,16 @@ class StepKernel {
     if (!primal_active_set(A, target, 1, x)) return fail(R_REACHABLE);
     att.qdot = x;
     att.relaxed = relaxed;
+    return true;
+  }
+
+  bool keep_active(const Vec& x, Attempt& att) {
+    att.qdot = x;
+    for (int i = 0; i < n_; ++i) {
+      warm_lower_[i] = lo_[i] < hi_[i] ? x[i] <= lo_[i] : true;
+      warm_upper_[i] = lo_[i] < hi_[i] && x[i] >= hi_[i];
+    }
+    warm_ = true;
     return true;
   }
 
@@ -959,6 +997,7 @@ class StepKernel {
   Vec6 u_;
   double T_ = 0.0, unorm_ = 0.0, tol_ = 0.0, no_growth_scale_ = NaN;
   mutable int reason_ = R_NONE;
+  bool warm_ = false, warm_lower_[NMAX] = {}, warm_upper_[NMAX] = {};
   Mat6x Je_, Jr_, Jn_, jacobian_e_, jacobian_r_;
   Mat A0_;
   Vec3 d_;

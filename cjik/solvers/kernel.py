@@ -116,6 +116,7 @@ HANDBACK_REASONS = (
     "bounded least squares not verified",
     "equality broken",
     "speed beyond a bound",
+    "a speed within round-off of a bound (cj: scaled or not)",
 )
 _OK = (Status.OK,)
 _new = object.__new__
