@@ -26,7 +26,12 @@ find_package(pinocchio CONFIG REQUIRED)
 message(STATUS "cjik kernel: Pinocchio ${pinocchio_VERSION} from ${pinocchio_DIR}")
 
 nanobind_add_module(_step NOMINSIZE step.cpp)
-target_link_libraries(_step PRIVATE pinocchio::pinocchio)
+# the algorithms and serialisation only (not the parsers, collision or visualisers)
+target_link_libraries(_step PRIVATE pinocchio::pinocchio_default)
+# (errno is never read: sqrt and friends need not set it; results are unchanged). No -march:
+# Eigen's alignment must match the pin wheel's libpinocchio (an AVX build of this module
+# lays out pinocchio::Data differently from the library and crashes).
+target_compile_options(_step PRIVATE -fno-math-errno)
 target_compile_definitions(_step PRIVATE CJIK_PINOCCHIO_BUILT="${pinocchio_VERSION}")
 # installed next to the cjik package in site-packages: the pin wheel's libraries are in
 # site-packages/cmeel.prefix/lib (importing pinocchio first loads them too)

@@ -37,6 +37,7 @@
 #include <pinocchio/spatial/skew.hpp>
 
 #include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
 #include <Eigen/QR>
 #include <Eigen/SVD>
 
@@ -162,7 +163,6 @@ class StepKernel {
     fr_ = (int)model_.addFrame(pinocchio::Frame("cjik_insertion_frame", fa.parentJoint, frame_a,
                                                 fa.placement * ar, pinocchio::OP_FRAME));
     data_ = pinocchio::Data(model_);
-    next_ = pinocchio::Data(model_);
     r_ = (int)H.shape(0);
     if (r_ < 1 || r_ > 6) throw std::invalid_argument("H must have 1 to 6 rows");
     H_.resize(r_, 6);
@@ -277,7 +277,7 @@ class StepKernel {
       throw std::invalid_argument("batch arrays have inconsistent shapes");
     const double* Q = qs.data();
     const double* U = twists.data();
-    double* S = sigma.data();
+    double* S6 = sigma.data();
     int* R = rank.data();
     int* CR = constraint_rank.data();
     double* X = qdot.data();
@@ -291,34 +291,58 @@ class StepKernel {
         pinocchio::getFrameJacobian(model_, data, ee_, pinocchio::LOCAL_WORLD_ALIGNED, Je);
         pinocchio::getFrameJacobian(model_, data, fr_, pinocchio::LOCAL, Jr);
         Mat A = H_ * Jr;
-        // rank of A as the readable batch counts it: σ² > 1e-18 max(1, σ_max²)
-        Eigen::JacobiSVD<Mat> svdA(A);
-        const auto& sA = svdA.singularValues();
+        // rank of A as the readable batch counts it: eigenvalues of AAᵀ (σ²) above
+        // 1e-18 · max(1, σ_max²)
+        Mat S = A.lazyProduct(A.transpose());
+        double sA[6];  // ascending (closed forms for r ≤ 2, as the NumPy path)
+        if (r_ == 1) {
+          sA[0] = S(0, 0);
+        } else if (r_ == 2) {
+          const double h = 0.5 * (S(0, 0) + S(1, 1));
+          const double det = S(0, 0) * S(1, 1) - S(0, 1) * S(0, 1);
+          const double root = std::sqrt(std::max(h * h - det, 0.0));
+          sA[0] = h - root, sA[1] = h + root;
+        } else {
+          Eigen::SelfAdjointEigenSolver<Mat> eigA(S, Eigen::EigenvaluesOnly);
+          for (int j = 0; j < r_; ++j) sA[j] = eigA.eigenvalues()[j];
+        }
         int cr = 0;
-        for (int j = 0; j < sA.size(); ++j)
-          if (sA[j] * sA[j] > 1e-18 * std::max(1.0, sA[0] * sA[0])) ++cr;
+        for (int j = 0; j < r_; ++j)
+          if (sA[j] > 1e-18 * std::max(1.0, sA[r_ - 1])) ++cr;
         CR[i] = cr;
-        for (int j = 0; j < 6; ++j) S[i * 6 + j] = 0.0;
+        for (int j = 0; j < 6; ++j) S6[i * 6 + j] = 0.0;
         R[i] = 0;
         if (with_twists)
           for (int j = 0; j < n_; ++j) X[i * n_ + j] = 0.0;
         if (cr < r_) continue;
+        // Z from Aᵀ = QR; J_r J_rᵀ = B Bᵀ, B = J_e Z: its eigenvalues are σ_i(J_r)²
         Eigen::HouseholderQR<Mat> qr(A.transpose());
-        Mat Qm = qr.householderQ();
         const int k = n_ - r_;
-        Mat6x B = Je * Qm.rightCols(k);
-        Eigen::JacobiSVD<Mat6x> svd(B, with_twists ? (Eigen::ComputeThinU | Eigen::ComputeThinV) : 0);
-        const auto& s = svd.singularValues();
+        Mat6x JQ = Je * qr.householderQ();
+        const auto B = JQ.rightCols(k);
+        Mat6 G = B.lazyProduct(B.transpose());
+        Eigen::SelfAdjointEigenSolver<Mat6> eig(G, Eigen::EigenvaluesOnly);
+        const Vec6 ev = eig.eigenvalues();  // ascending
+        double s[6];
+        for (int j = 0; j < 6; ++j) s[j] = std::sqrt(std::max(ev[5 - j], 0.0));  // descending
         int rk = 0;
-        for (int j = 0; j < s.size(); ++j) {
-          S[i * 6 + j] = s[j];
+        for (int j = 0; j < 6; ++j) {
+          S6[i * 6 + j] = s[j];
           if (s[j] > 1e-9 * std::max(s[0], 1e-300)) ++rk;
         }
         R[i] = rk;
         if (with_twists && rk == 6) {
+          // the minimum-norm θ̇ of [J_e; A] θ̇ = [ū; 0]: θ̇ = Z y, y the minimum-norm solution
+          // of B y = ū from Bᵀ = Q_B R_B (y = Q_B R_B⁻ᵀ ū: accurate to cond(J_r) ε, where
+          // the Gram matrix would square it)
           Vec6 u = Eigen::Map<const Vec6>(U + i * 6);
-          Vec y = svd.solve(u);  // minimum norm (rank 6: exact)
-          Vec x = Qm.rightCols(k) * y;
+          Eigen::HouseholderQR<Mat> qb(B.transpose());
+          Vec6 w = qb.matrixQR().topRows(6).template triangularView<Eigen::Upper>().transpose().solve(u);
+          Vec yb = Vec::Zero(k);
+          yb.head(6) = w;
+          Vec v = Vec::Zero(n_);
+          v.tail(k) = qb.householderQ() * yb;
+          Vec x = qr.householderQ() * v;
           for (int j = 0; j < n_; ++j) X[i * n_ + j] = x[j];
         }
       }
@@ -379,8 +403,8 @@ class StepKernel {
 
   // c only (forward kinematics): the no-growth guard's trial points
   void placement_error(const Vec& q) {
-    pinocchio::forwardKinematics(model_, next_, q);
-    error_at(next_);
+    pinocchio::forwardKinematics(model_, data_, q);
+    error_at(data_);
   }
 
   Mat constraint_rows(const Mat6x& J) const {
@@ -846,11 +870,11 @@ class StepKernel {
     residual = max_abs(c - goal);
     for (int it = 0; it < iterations_; ++it) {
       if (residual <= dtol_) break;
-      // J_c at the accepted q⁺: its placements are the last computed (next_), the joint
+      // J_c at the accepted q⁺: its placements are the last computed (data_), the joint
       // Jacobians follow from them
-      pinocchio::computeJointJacobians(model_, next_);
+      pinocchio::computeJointJacobians(model_, data_);
       jacobian_r_.setZero(6, n_);
-      pinocchio::getFrameJacobian(model_, next_, fr_, pinocchio::LOCAL, jacobian_r_);
+      pinocchio::getFrameJacobian(model_, data_, fr_, pinocchio::LOCAL, jacobian_r_);
       J = error_jacobian();
       b = (goal - c) / T_ + J * att.qdot;
       Attempt trial;
@@ -977,7 +1001,9 @@ class StepKernel {
   }
 
   pinocchio::Model model_;
-  pinocchio::Data data_, next_;
+  // one Data for q and the predicted q⁺ (what the step needs at q is copied out first: a
+  // smaller working set for the first step after other code ran)
+  pinocchio::Data data_;
   int n_ = 0, r_ = 0, ee_ = 0, fr_ = 0, flip_ = -1;
   Eigen::Matrix<double, Eigen::Dynamic, 6, 0, 6, 6> H_;
   int rows_[6] = {0, 0, 0, 0, 0, 0};

@@ -58,7 +58,10 @@ from cjik.solvers.backends import available_backends
 DT = 1.0 / 40.0
 DRIFT_GAIN = 10.0
 
-StepFunction = Callable[[int], tuple[np.ndarray, dict[str, float], float | None]]
+#: one timed step: what the clock covers returns a result, which ``unpack`` (after the clock
+#: stops) turns into (θ̇, the entry's own split of the time, its reported residual)
+StepFunction = Callable[[int], object]
+Unpack = Callable[[object], tuple[np.ndarray, dict[str, float], float | None]]
 
 
 @dataclass
@@ -179,12 +182,16 @@ class Bench:
 
         discrete = solver.discrete and solver.drift_gain > 0.0
 
-        def step(k: int) -> tuple[np.ndarray, dict[str, float], float]:
+        def step(k: int) -> object:
             sol = solver.solve(self.qs[k], twists[k], DT)
-            residual = sol.discrete_residual if discrete else sol.constraint_residual
-            return sol.qdot, sol.timings, residual
+            sol.qdot  # noqa: B018  (what a control loop reads of every step: inside the clock)
+            return sol
 
-        self._add(label, step)
+        def unpack(sol: object) -> tuple[np.ndarray, dict[str, float], float]:
+            residual = sol.discrete_residual if discrete else sol.constraint_residual  # type: ignore[attr-defined]
+            return sol.qdot, sol.timings, residual  # type: ignore[attr-defined]
+
+        self._add(label, step, unpack=unpack)
         self.rows[-1].solver = solver
         if discrete:
             self.rows[-1].promise = "discrete"
@@ -239,20 +246,23 @@ class Bench:
         step: StepFunction,
         check: bool = True,
         residual: Callable[[int, np.ndarray], float] | None = None,
+        unpack: Unpack | None = None,
     ) -> None:
-        """Time ``step``; ``residual(k, θ̇)``, if given, computes the constraint residual
-        after the clock stops (for entries that do not report one)."""
+        """Time ``step``; ``unpack`` (default: the step returned the tuple itself) and
+        ``residual(k, θ̇)`` (for entries that report none) run after the clock stops."""
         row = Row(label)
         self.rows.append(row)
 
         def timed(k: int, cold: bool) -> None:
             t0 = time.perf_counter()
             try:
-                qdot, splits, reported = step(k)
+                result = step(k)
+                elapsed = time.perf_counter() - t0
+                qdot, splits, reported = unpack(result) if unpack else result  # type: ignore[misc]
             except Exception:  # a backend that fails on a step counts, the run goes on
                 row.failures += 1
                 return
-            (row.cold_times if cold else row.times).append(time.perf_counter() - t0)
+            (row.cold_times if cold else row.times).append(elapsed)
             if not cold:
                 for name, value in splits.items():
                     row.splits.setdefault(name, []).append(value)

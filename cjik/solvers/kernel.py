@@ -119,7 +119,9 @@ HANDBACK_REASONS = (
     "a speed within round-off of a bound (cj: scaled or not)",
 )
 _OK = (Status.OK,)
+_STATUS_OK = Status.OK
 _new = object.__new__
+_empty = np.empty
 
 
 def status() -> str:
@@ -314,6 +316,8 @@ class CompiledStep:
         self.kernel = make_kernel(solver.robot, solver.constraint, qp)
         self.layout = _Layout(solver.robot.nv, solver.constraint.r, solver.robot.joint_names)
         assert self.layout.size == self.kernel.record_size
+        self.size, self.qdot = self.layout.size, self.layout.qdot
+        self._solve = self.kernel.solve
         self.version = -1  # the constraint's opening not sent yet
         #: steps handed to the readable path, by reason (HANDBACK_REASONS)
         self.handbacks: Counter[str] = Counter()
@@ -365,13 +369,12 @@ class CompiledStep:
         if self.constraint.version != self.version and not self._sync_opening():
             self.handbacks[HANDBACK_REASONS[1]] += 1
             return None
-        lay = self.layout
-        record = np.empty(lay.size)
+        record = _empty(self.size)
         try:
-            flags = self.kernel.solve(q, twist, dt, record)
+            flags = self._solve(q, twist, dt, record)
         except (TypeError, ValueError):  # not float arrays: converted once, else readable
             try:
-                flags = self.kernel.solve(
+                flags = self._solve(
                     np.ascontiguousarray(q, dtype=float),
                     np.ascontiguousarray(twist, dtype=float),
                     float(dt),  # type: ignore[arg-type]
@@ -380,17 +383,21 @@ class CompiledStep:
             except (TypeError, ValueError):
                 self.handbacks[HANDBACK_REASONS[1]] += 1
                 return None
+        solution = _new(KernelSolution)
+        if not flags:  # the clean step (θ̇ read now: every control loop reads it)
+            solution.__dict__ = {
+                "_record": record, "_layout": self.layout, "qdot": record[self.qdot],
+                "status": _STATUS_OK, "conditions": _OK, "message": "",
+            }  # fmt: skip
+            return solution
         if flags & HANDBACK:
             self.handbacks[HANDBACK_REASONS[self.kernel.handback_reason]] += 1
             return None
-        solution = _new(KernelSolution)
-        d = solution.__dict__
-        d["_record"], d["_layout"] = record, lay
-        if not flags:  # the clean step
-            d["status"], d["conditions"], d["message"] = Status.OK, _OK, ""
-        else:
-            conditions, d["message"] = conditions_and_message(_notes(flags, record, lay))
-            d["status"], d["conditions"] = conditions[0], conditions
+        conditions, message = conditions_and_message(_notes(flags, record, self.layout))
+        solution.__dict__ = {
+            "_record": record, "_layout": self.layout, "qdot": record[self.qdot],
+            "status": conditions[0], "conditions": conditions, "message": message,
+        }  # fmt: skip
         return solution
 
 
