@@ -401,6 +401,20 @@ class Solver(ABC):
         self.data = robot.model.createData()
         self._next_data = robot.model.createData()  # kinematics at the predicted q⁺
 
+    # a compiled step does not pickle: a copy of the solver attaches its own
+    def __getstate__(self) -> dict[str, object]:
+        state = self.__dict__.copy()
+        state.pop("solve", None)
+        state["_fast"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        kernel = state.get("_kernel")  # (attach, qp) of cjik.solvers.kernel, if it had one
+        if kernel is not None:
+            attach, qp = kernel  # type: ignore[misc]
+            attach(self, qp)
+
     def __setattr__(self, name: str, value: object) -> None:
         # the compiled step holds a copy of the options: re-send them when one changes
         object.__setattr__(self, name, value)
@@ -495,11 +509,15 @@ class Solver(ABC):
 
     # -- template --------------------------------------------------------------
     def solve(self, q: npt.ArrayLike, twist: npt.ArrayLike, dt: float) -> Solution:
-        """Joint speeds for the end-effector twist ū (6,) at q, for a step of dt [s]."""
-        if self._fast is not None:
-            solution = self._fast.solve(q, twist, dt)
-            if solution is not None:
-                return solution
+        """Joint speeds for the end-effector twist ū (6,) at q, for a step of dt [s].
+
+        (A solver the compiled kernel covers answers through it: its ``solve`` is then the
+        compiled step's, which hands what it cannot certify to :meth:`readable_solve`.)
+        """
+        return self.readable_solve(q, twist, dt)
+
+    def readable_solve(self, q: npt.ArrayLike, twist: npt.ArrayLike, dt: float) -> Solution:
+        """:meth:`solve` by the readable Python path, the reference of the compiled kernel."""
         t0 = time.perf_counter()
         step = self.prepare(q, twist, dt)
         t1 = time.perf_counter()

@@ -47,6 +47,7 @@ from cjik.exceptions import InvalidInputError
 from cjik.limits import largest_feasible_scale
 from cjik.linalg import damped_least_squares
 from cjik.model.robot import Robot
+from cjik.solvers import kernel
 from cjik.solvers.base import (
     BOUND_TOL,
     Attempt,
@@ -56,7 +57,6 @@ from cjik.solvers.base import (
     note_scaled,
     note_scaled_all,
 )
-from cjik.solvers.kernel import compiled_step
 from cjik.validation import as_positive
 
 VARIANTS = ("nullspace", "paper")
@@ -110,7 +110,7 @@ class ConstrainedJacobianSolver(Solver):
         self.max_damping = as_positive(max_damping, "max_damping", allow_zero=True)
         self.name = "cj" if variant == "nullspace" else "cj-paper"
         if self.fast and variant == "nullspace" and on_limit == "scale":
-            self._fast = compiled_step(self, qp=False)
+            kernel.attach(self, qp=False)
 
     def _split_parameterisation(
         self, step: Step

@@ -318,24 +318,11 @@ class CompiledStep:
         assert self.layout.size == self.kernel.record_size
         self.size, self.qdot = self.layout.size, self.layout.qdot
         self._solve = self.kernel.solve
+        self.readable = solver.readable_solve
         self.version = -1  # the constraint's opening not sent yet
         #: steps handed to the readable path, by reason (HANDBACK_REASONS)
         self.handbacks: Counter[str] = Counter()
         self.sync_options()
-
-    # (the compiled object does not pickle: a copy of the solver builds its own at its first
-    # solve, once the solver it belongs to is whole again)
-    def __getstate__(self) -> dict[str, object]:
-        return {"solver": self.solver, "qp": self.qp}
-
-    def __setstate__(self, state: dict[str, object]) -> None:
-        self.__dict__.update(state)
-        self.solve = self._rebuilt_solve  # type: ignore[method-assign]
-
-    def _rebuilt_solve(self, q: object, twist: object, dt: object) -> Solution | None:
-        del self.solve
-        self.__init__(self.solver, self.qp)  # type: ignore[misc]
-        return self.solve(q, twist, dt)
 
     def sync_options(self) -> None:
         s = self.solver
@@ -364,11 +351,12 @@ class CompiledStep:
         self.version = c.version
         return True
 
-    def solve(self, q: object, twist: object, dt: object) -> Solution | None:
-        """The whole step (module docstring), or None for the readable path."""
+    def solve(self, q: object, twist: object, dt: object) -> Solution:
+        """The whole step (module docstring); the readable path's where it hands it back.
+        (The solver's ``solve``: :func:`attach`.)"""
         if self.constraint.version != self.version and not self._sync_opening():
             self.handbacks[HANDBACK_REASONS[1]] += 1
-            return None
+            return self.readable(q, twist, dt)
         record = _empty(self.size)
         try:
             flags = self._solve(q, twist, dt, record)
@@ -382,7 +370,7 @@ class CompiledStep:
                 )
             except (TypeError, ValueError):
                 self.handbacks[HANDBACK_REASONS[1]] += 1
-                return None
+                return self.readable(q, twist, dt)
         solution = _new(KernelSolution)
         if not flags:  # the clean step (θ̇ read now: every control loop reads it)
             solution.__dict__ = {
@@ -392,7 +380,7 @@ class CompiledStep:
             return solution
         if flags & HANDBACK:
             self.handbacks[HANDBACK_REASONS[self.kernel.handback_reason]] += 1
-            return None
+            return self.readable(q, twist, dt)
         conditions, message = conditions_and_message(_notes(flags, record, self.layout))
         solution.__dict__ = {
             "_record": record, "_layout": self.layout, "qdot": record[self.qdot],
@@ -412,9 +400,20 @@ def compiled_step(solver: Solver, qp: bool) -> CompiledStep | None:
     return CompiledStep(solver, qp)
 
 
+def attach(solver: Solver, qp: bool) -> None:
+    """Give ``solver`` its compiled step where the kernel covers it (its ``solve`` then
+    answers through the kernel, one Python call); else it keeps the readable path."""
+    step = compiled_step(solver, qp)
+    d = solver.__dict__
+    d["_fast"], d["_kernel"] = step, (attach, qp)
+    if step is not None:
+        d["solve"] = step.solve
+
+
 __all__ = [
     "CompiledStep",
     "KernelSolution",
+    "attach",
     "available",
     "compiled_step",
     "eligible",

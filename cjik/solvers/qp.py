@@ -60,9 +60,9 @@ from cjik.exceptions import InvalidInputError
 from cjik.linalg import constrained_singular_values
 from cjik.model.robot import Robot
 from cjik.optional import require
+from cjik.solvers import kernel
 from cjik.solvers.backends import DEFAULT_BACKEND, backend_settings, check_backend
 from cjik.solvers.base import Attempt, Solver, Status, Step
-from cjik.solvers.kernel import compiled_step
 from cjik.validation import as_positive, as_vector
 
 SINGULAR_RTOL = 1e-9  #: A is singular when σ_min(A) < SINGULAR_RTOL · max(1, σ_max(A))
@@ -221,7 +221,7 @@ class QPSolver(Solver):
             self._qpsolvers = require("qpsolvers", "backends", f"QP backend {self.backend!r}")
         self._check_settings()
         if self.fast and self.direct:
-            self._fast = compiled_step(self, qp=True)
+            kernel.attach(self, qp=True)
 
     # -- setup -----------------------------------------------------------------------
     def reset(self) -> None:
