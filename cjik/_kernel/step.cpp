@@ -474,6 +474,34 @@ class StepKernel {
   // -- the equality-constrained solve (see Subproblem) --------------------------------------
   // free[i]: x_i free; else fixed at fixed[i]. kind 0: cj (λ = 0, W = I, min-norm ν);
   // 1: the QP's objective; 2: the bounded least squares of the equality (no J_e term).
+  // σ_min(B) ≥ 1/‖L⁻¹‖_F with BBᵀ = LLᵀ (from the solve's factor G = B Bᵀ + λI when unweighted:
+  // then σ_min(B)² ≥ 1/‖L⁻¹‖²_F − λ); sets sp.certificate and sp.B (false: no factor)
+  template <typename BType>
+  bool certify(const BType& B, const Eigen::LLT<Mat6>& llt, bool weighted, double lam,
+               Subproblem& sp) const {
+    Mat6 Lw;
+    if (weighted) {
+      Eigen::LLT<Mat6> l0(Mat6(B * B.transpose()));
+      if (l0.info() != Eigen::Success) return false;
+      Lw = l0.matrixL();
+    } else {
+      Lw = llt.matrixL();
+    }
+    double Linv[6][6] = {}, l = 0.0;
+    for (int c = 0; c < 6; ++c) {
+      for (int i = c; i < 6; ++i) {
+        double t = i == c ? 1.0 : 0.0;
+        for (int j = c; j < i; ++j) t -= Lw(i, j) * Linv[j][c];
+        Linv[i][c] = t / Lw(i, i);
+        l += Linv[i][c] * Linv[i][c];
+      }
+    }
+    const double bound = 1.0 / l - (weighted ? 0.0 : lam);
+    sp.certificate = std::isfinite(bound) && bound > 0 ? std::sqrt(bound) : 0.0;
+    sp.B = B;
+    return true;
+  }
+
   bool subproblem(const Mat& A, const Vec& b, const bool* free, const Vec& fixed, int kind,
                   bool full, bool gradient, Subproblem& sp) const {
     int idx[NMAX], nf = 0;
@@ -530,38 +558,26 @@ class StepKernel {
       const auto B = JQ.rightCols(k);  // unweighted J_e Z
       const double lam = kind == 1 ? damping_ : 0.0;
       const bool w = kind == 1 && weighted_;
-      Mat6x Bw = w ? Mat6x(sqrt_w_.asDiagonal() * B) : Mat6x(B);
+      Mat6x Bw;
+      if (k != 6) Bw = w ? Mat6x(sqrt_w_.asDiagonal() * B) : Mat6x(B);
       const Vec6 dw = w ? Vec6(sqrt_w_.asDiagonal() * d) : d;
-      if (k >= 6) {
+      if (k == 6) {
+        // the square case (n = 6 + r free): fixed 6×6 types throughout
+        const Mat6 Bf = JQ.template rightCols<6>();
+        const Mat6 Bwf = w ? Mat6(sqrt_w_.asDiagonal() * Bf) : Bf;
+        Mat6 G = Bwf * Bwf.transpose();
+        G.diagonal().array() += lam;
+        Eigen::LLT<Mat6> llt(G);
+        if (llt.info() != Eigen::Success) return fail(R_SINGULAR);
+        v.tail(6) = Bwf.transpose() * llt.solve(dw);
+        if (full && !certify(Bf, llt, w, lam, sp)) return fail(R_SINGULAR);
+      } else if (k > 6) {
         Mat6 G = Bw.lazyProduct(Bw.transpose());
         G.diagonal().array() += lam;
         Eigen::LLT<Mat6> llt(G);
         if (llt.info() != Eigen::Success) return fail(R_SINGULAR);
         v.tail(k) = Bw.transpose().lazyProduct(llt.solve(dw));
-        if (full) {
-          // σ_min(B) ≥ 1/‖L⁻¹‖_F with BBᵀ = LLᵀ; here G = B Bᵀ + λI, so σ_min(B)² ≥ 1/‖L⁻¹‖²_F − λ
-          Mat6 Lw;
-          if (w) {
-            Mat6 G0 = B.lazyProduct(B.transpose());
-            Eigen::LLT<Mat6> l0(G0);
-            if (l0.info() != Eigen::Success) return fail(R_SINGULAR);
-            Lw = l0.matrixL();
-          } else {
-            Lw = llt.matrixL();
-          }
-          double Linv[6][6] = {}, l = 0.0;
-          for (int c = 0; c < 6; ++c) {
-            for (int i = c; i < 6; ++i) {
-              double t = i == c ? 1.0 : 0.0;
-              for (int j = c; j < i; ++j) t -= Lw(i, j) * Linv[j][c];
-              Linv[i][c] = t / Lw(i, i);
-              l += Linv[i][c] * Linv[i][c];
-            }
-          }
-          const double bound = 1.0 / l - (w ? 0.0 : lam);
-          sp.certificate = std::isfinite(bound) && bound > 0 ? std::sqrt(bound) : 0.0;
-          sp.B = B;
-        }
+        if (full && !certify(B, llt, w, lam, sp)) return fail(R_SINGULAR);
       } else {
         if (kind == 0 || full) return fail(R_SINGULAR);  // J_r cannot track 6-D: readable
         Mat G = Bw.transpose().lazyProduct(Bw);
