@@ -59,3 +59,10 @@ def as_finite(value: object, name: str) -> float:
     if not np.isfinite(number):
         raise InvalidInputError(f"{name} must be finite, got {value!r}")
     return number
+
+
+def read_only(value: npt.ArrayLike) -> np.ndarray:
+    """A read-only float copy of ``value`` (state that changes only by being replaced)."""
+    array = np.array(value, dtype=float)
+    array.setflags(write=False)
+    return array

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -55,3 +60,60 @@ def assert_promise(sol: cjik.Solution, velocity_tol: float = 1e-9, discrete_tol:
         assert sol.constraint_residual <= velocity_tol, sol.message
     else:
         assert sol.discrete_residual <= discrete_tol, sol.message
+
+
+class Procs:
+    """Processes of this interpreter with their output in files (NAME.out, NAME.err in
+    ``folder``), none living past ``bound`` seconds; every one killed at close."""
+
+    def __init__(self, folder: Path, env: dict[str, str], bound: float) -> None:
+        self.folder, self.env, self.bound = folder, env, bound
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.started: dict[str, float] = {}
+
+    def start(self, name: str, args: list[str]) -> subprocess.Popen:
+        with (self.folder / f"{name}.out").open("w") as out:
+            with (self.folder / f"{name}.err").open("w") as err:
+                proc = subprocess.Popen(
+                    [sys.executable, *args], stdout=out, stderr=err, env=self.env, cwd=self.folder
+                )
+        self.procs[name] = proc
+        self.started[name] = time.monotonic()
+        return proc
+
+    def out(self, name: str) -> str:
+        return (self.folder / f"{name}.out").read_text()
+
+    def err(self, name: str) -> str:
+        return (self.folder / f"{name}.err").read_text()
+
+    def wait(self, name: str, timeout: float | None = None) -> int:
+        """Its exit code, within ``timeout`` (default: what is left of the bound)."""
+        if timeout is None:
+            timeout = max(0.1, self.bound - (time.monotonic() - self.started[name]))
+        try:
+            return self.procs[name].wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"{name} still running after {timeout:.1f} s") from None
+
+    def line(self, name: str, prefix: str, timeout: float) -> str:
+        """The first line of its output that starts with ``prefix``, within ``timeout``."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for line in self.out(name).splitlines():
+                if line.startswith(prefix):
+                    return line
+            if self.procs[name].poll() is not None:
+                break
+            time.sleep(0.01)
+        raise AssertionError(f"{name}: no {prefix!r} line: {self.out(name)} {self.err(name)}")
+
+    def close(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.kill()
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:  # pragma: no cover
+                pass

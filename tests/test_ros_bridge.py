@@ -418,3 +418,10 @@ def test_config_names_are_checked_against_the_robot(robot, dds):
         Bridge(robot, c, dds, BridgeConfig(joint_names={"joint_9": "x"}))
     with pytest.raises(BridgeConfigError, match="not distinct"):
         Bridge(robot, c, dds, BridgeConfig(joint_names={"joint_1": "joint_2"}))
+
+
+def test_the_command_line_offers_the_bridges_command_types():
+    from cjik.cli.wire import COMMAND_TYPES as offered
+    from cjik.ros.bridge import COMMAND_TYPES
+
+    assert offered == COMMAND_TYPES

@@ -15,13 +15,11 @@ import json
 import os
 import random
 import signal
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import Procs
 
 pytest.importorskip("cyclonedds")
 
@@ -246,65 +244,9 @@ def _env() -> dict[str, str]:
     return env
 
 
-class Procs:
-    """Processes started with their output in files; all killed at close."""
-
-    def __init__(self, folder: Path) -> None:
-        self.folder = folder
-        self.procs: dict[str, subprocess.Popen] = {}
-        self.started: dict[str, float] = {}
-
-    def start(self, name: str, args: list[str]) -> subprocess.Popen:
-        out = (self.folder / f"{name}.out").open("w")
-        err = (self.folder / f"{name}.err").open("w")
-        proc = subprocess.Popen(
-            [sys.executable, *args], stdout=out, stderr=err, env=_env(), cwd=self.folder
-        )
-        out.close()
-        err.close()
-        self.procs[name] = proc
-        self.started[name] = time.monotonic()
-        return proc
-
-    def out(self, name: str) -> str:
-        return (self.folder / f"{name}.out").read_text()
-
-    def err(self, name: str) -> str:
-        return (self.folder / f"{name}.err").read_text()
-
-    def wait(self, name: str) -> int:
-        proc = self.procs[name]
-        left = PROCESS_BOUND - (time.monotonic() - self.started[name])
-        try:
-            return proc.wait(timeout=max(0.1, left))
-        except subprocess.TimeoutExpired:
-            raise AssertionError(f"{name} still running after {PROCESS_BOUND} s") from None
-
-    def line(self, name: str, prefix: str, timeout: float) -> str:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            for line in self.out(name).splitlines():
-                if line.startswith(prefix):
-                    return line
-            if self.procs[name].poll() is not None:
-                break
-            time.sleep(0.01)
-        raise AssertionError(f"{name}: no {prefix!r} line: {self.out(name)} {self.err(name)}")
-
-    def close(self) -> None:
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.kill()
-        for proc in self.procs.values():
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:  # pragma: no cover
-                pass
-
-
 @pytest.fixture
 def procs(tmp_path):
-    p = Procs(tmp_path)
+    p = Procs(tmp_path, _env(), PROCESS_BOUND)
     try:
         yield p
     finally:

@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import Procs
 
 pytest.importorskip("cyclonedds")
 
@@ -325,58 +326,6 @@ print(md.version("cyclonedds"), _loaded_libddsc(), find_security_plugins())
 """
 
 
-class Procs:
-    """Processes with their output in files; every one killed at close."""
-
-    def __init__(self, folder: Path, secure: Path) -> None:
-        self.folder, self.secure = folder, secure
-        self.procs: dict[str, subprocess.Popen] = {}
-
-    def start(self, name: str, args: list[str]) -> None:
-        with (self.folder / f"{name}.out").open("w") as out:
-            with (self.folder / f"{name}.err").open("w") as err:
-                self.procs[name] = subprocess.Popen(
-                    [sys.executable, *args],
-                    stdout=out,
-                    stderr=err,
-                    env=_env(self.secure),
-                    cwd=self.folder,
-                )
-
-    def out(self, name: str) -> str:
-        return (self.folder / f"{name}.out").read_text()
-
-    def err(self, name: str) -> str:
-        return (self.folder / f"{name}.err").read_text()
-
-    def line(self, name: str, prefix: str, timeout: float) -> str:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            for line in self.out(name).splitlines():
-                if line.startswith(prefix):
-                    return line
-            if self.procs[name].poll() is not None:
-                break
-            time.sleep(0.01)
-        raise AssertionError(f"{name}: no {prefix!r} line: {self.out(name)} {self.err(name)}")
-
-    def wait(self, name: str, timeout: float = PROCESS_BOUND) -> int:
-        try:
-            return self.procs[name].wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            raise AssertionError(f"{name} still running after {timeout} s") from None
-
-    def close(self) -> None:
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.kill()
-        for proc in self.procs.values():
-            try:
-                proc.wait(timeout=5)
-            except subprocess.TimeoutExpired:  # pragma: no cover
-                pass
-
-
 def test_only_an_authorised_operator_moves_the_arm(tmp_path):
     secure = _secure_path()
     probe = subprocess.run(
@@ -402,7 +351,7 @@ def test_only_an_authorised_operator_moves_the_arm(tmp_path):
     loop = build_loop(load_task(TASK), mode="kinematic", duration=1.0)
     robot, q0 = loop.robot, loop.q0
     domain = str(random.randint(1, 230))  # the security documents allow 0..230
-    procs = Procs(tmp_path, secure)
+    procs = Procs(tmp_path, _env(secure), PROCESS_BOUND)
     try:
         bridge_time = 25.0
         procs.start("bridge", ["-m", "cjik.cli", "bridge", TASK, "--domain", domain,

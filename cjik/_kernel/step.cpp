@@ -136,6 +136,15 @@ struct Subproblem {
   Mat6x B;    // (6×k) unweighted J_e Z of the full free set (for σ_min(J_r))
   double certificate = 0.0;  // lower bound of σ_min(J_e Z) (full free set only)
   double sigma_A = 0.0;      // lower bound of σ_min(A_F)
+  Eigen::HouseholderQR<Mat> qr;  // A_Fᵀ = QR
+  Vec v;                         // [R⁻ᵀ b'; y]: x_F = Q v (so x_p = Q [v_1..r; 0])
+
+  // the particular part x_p = A_F^† b' (minimum norm), on the free joints
+  Vec particular(int r) const {
+    Vec w = Vec::Zero(v.size());
+    w.head(r) = v.head(r);
+    return qr.householderQ() * w;
+  }
 };
 
 }  // namespace
@@ -187,14 +196,9 @@ class StepKernel {
     qp_ = qp;
     sqrt_w_.setOnes();
     Je_.setZero(6, n_);
-    Jr_.setZero(6, n_);
-    Jn_.setZero(6, n_);
     opening_.setZero();
     Rref_.setIdentity();
   }
-
-  int nv() const { return n_; }
-  int r() const { return r_; }
 
   void set_opening(nb::ndarray<const double, nb::shape<3>, nb::device::cpu> o,
                    nb::ndarray<const double, nb::shape<3, 3>, nb::device::cpu> R, bool has_R) {
@@ -236,10 +240,8 @@ class StepKernel {
 
     // kinematics at q: J_e, J_r^B, c, A
     kinematics(data_, q_);
-    Je_ = jacobian_e_;
-    Jr_ = jacobian_r_;
     c0_ = error_;
-    A0_ = constraint_rows(Jr_);
+    A0_ = constraint_rows(jacobian_r_);  // (jacobian_r_ is F_r's at q until the first q⁺)
     bounds();
     const auto t1 = Clock::now();
 
@@ -382,8 +384,8 @@ class StepKernel {
     pinocchio::computeJointJacobians(model_, data, q);
     jacobian_r_.setZero(6, n_);
     pinocchio::getFrameJacobian(model_, data, fr_, pinocchio::LOCAL, jacobian_r_);
-    jacobian_e_.setZero(6, n_);
-    pinocchio::getFrameJacobian(model_, data, ee_, pinocchio::LOCAL_WORLD_ALIGNED, jacobian_e_);
+    Je_.setZero(6, n_);
+    pinocchio::getFrameJacobian(model_, data, ee_, pinocchio::LOCAL_WORLD_ALIGNED, Je_);
     error_at(data);
   }
 
@@ -526,7 +528,8 @@ class StepKernel {
     }
     if (nf < r_) return fail(R_CONSTRAINT);
     const int r = r_, k = nf - r_;
-    Eigen::HouseholderQR<Mat> qr(AF.transpose());
+    sp.qr.compute(AF.transpose());
+    const auto& qr = sp.qr;
     const Mat& QR = qr.matrixQR();
     // σ_min(A_F) = σ_min(R) ≥ 1/‖R⁻¹‖_F (back substitution on the r×r triangle)
     double Rinv[6][6] = {};
@@ -544,7 +547,8 @@ class StepKernel {
     sp.sigma_A = std::isfinite(rinv) && rinv > 0 ? 1.0 / rinv : 0.0;
     if (!(sp.sigma_A >= A_REGULAR)) return fail(R_CONSTRAINT);
     // x_p = Q [R⁻ᵀ b'; 0]; J_F Q = [J_F Q_1, B]: B = J_F Z, and J_F x_p = (J_F Q_1) w
-    Vec v = Vec::Zero(nf);
+    Vec& v = sp.v;
+    v.setZero(nf);
     for (int i = 0; i < r; ++i) {
       double t = 0.0;
       for (int j = 0; j <= i; ++j) t += Rinv[j][i] * bp[j];
@@ -629,10 +633,10 @@ class StepKernel {
       // "inside or not" (and the scale) a toss-up the readable path must call itself
       att.qdot = sp.x;
       if (near_a_bound(att.qdot)) return fail(R_NEAR_BOUND);
-      if (!inside(att.qdot) && !scale(A, b, att)) return fail(R_NEAR_BOUND);
+      if (!inside(att.qdot) && !scale(sp.particular(r_), att)) return fail(R_NEAR_BOUND);
     } else if (inside(sp.x)) {
       att.qdot = sp.x;
-    } else if (!bounded_qp(A, b, sp.x, att)) {
+    } else if (!bounded_qp(A, b, att)) {
       return false;
     }
     const double residual = max_abs(A * att.qdot - b);
@@ -655,13 +659,9 @@ class StepKernel {
 
   // false where a round-off-sized part of θ̇ meets a bound it sits on (the scale is then 0
   // or not by the sign of round-off)
-  bool scale(const Mat& A, const Vec& b, Attempt& att) {
-    // base: the minimum-norm particular part x_p = A^† b (zero on the joints after the point)
-    Eigen::HouseholderQR<Mat> qr(A.transpose());
-    Mat Rm = qr.matrixQR().topRows(r_).template triangularView<Eigen::Upper>();
-    Vec w = Rm.transpose().template triangularView<Eigen::Lower>().solve(b);
-    Mat Q = qr.householderQ();
-    Vec base = Q.leftCols(r_) * w;
+  // base: the minimum-norm particular part x_p = A^† b of the law's θ̇ (zero on the joints
+  // after the point), from the all-free subproblem's factorisation
+  bool scale(Vec base, Attempt& att) {
     Vec qdot = att.qdot;
     Vec homogeneous = qdot - base;
     bool outside = false;
@@ -806,7 +806,7 @@ class StepKernel {
   }
 
   // The QP with bounds active (cjik.solvers.qp: the backend, then _best_reachable)
-  bool bounded_qp(const Mat& A, const Vec& b, const Vec& closed, Attempt& att) {
+  bool bounded_qp(const Mat& A, const Vec& b, Attempt& att) {
     bool lower[NMAX], upper[NMAX];
     Vec x;
     bool infeasible = false;
@@ -1040,7 +1040,8 @@ class StepKernel {
   double T_ = 0.0, unorm_ = 0.0, tol_ = 0.0, no_growth_scale_ = NaN;
   mutable int reason_ = R_NONE;
   bool warm_ = false, warm_lower_[NMAX] = {}, warm_upper_[NMAX] = {};
-  Mat6x Je_, Jr_, Jn_, jacobian_e_, jacobian_r_;
+  Mat6x Je_;           // the end effector's world-aligned Jacobian at q
+  Mat6x jacobian_r_;   // F_r's body Jacobian at the last kinematics (q, then q⁺)
   Mat A0_;
   Vec3 d_;
   Mat3 Rerr_;
@@ -1058,8 +1059,6 @@ NB_MODULE(_step, m) {
                     nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu>,
                     nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu>, int,
                     double, double, double, double, bool>())
-      .def_prop_ro("nv", &StepKernel::nv)
-      .def_prop_ro("r", &StepKernel::r)
       .def_prop_ro("record_size", &StepKernel::record_size)
       .def_prop_ro("handback_reason", &StepKernel::handback_reason)
       .def("set_opening", &StepKernel::set_opening)

@@ -18,6 +18,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from cjik.cli.wire import add_wire_arguments
+
 NAME = "bridge"
 HELP = "run the ROS 2 teleoperation bridge for a task's robot (DDS on loopback by default)"
 
@@ -34,19 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--solver", help=f"solver name ({', '.join(available_solvers())}; default qp)")
     p.add_argument("--rate", type=float, help="control rate [Hz] (default: --config's, 40)")
     p.add_argument("--config", type=Path, help="bridge configuration (TOML: topics, QoS, names)")
-    p.add_argument(
-        "--command-type",
-        choices=("trajectory", "position", "velocity"),
-        help="JointTrajectory, or Float64MultiArray positions / velocities for a forward "
-        "controller (default: --config's, trajectory)",
-    )
-    p.add_argument(
-        "--enclave",
-        type=Path,
-        metavar="DIR",
-        help="DDS Security with this SROS2 enclave (cert.pem, key.pem, identity_ca.cert.pem, "
-        "permissions_ca.cert.pem, governance.p7s, permissions.p7s); default: --config's",
-    )
+    add_wire_arguments(p)
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: never)")
     net = p.add_mutually_exclusive_group()
     net.add_argument(

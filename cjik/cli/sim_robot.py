@@ -25,6 +25,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from cjik.cli.wire import add_wire_arguments
+
 NAME = "sim-robot"
 HELP = "the task's simulated scene as a ROS 2 robot (joint states out, commands in), loopback"
 
@@ -42,18 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--config", type=Path, help="the bridge's configuration (TOML), for the same wire"
     )
-    p.add_argument(
-        "--command-type",
-        choices=("trajectory", "position", "velocity"),
-        help="JointTrajectory, or Float64MultiArray positions / velocities of a forward "
-        "controller (default: --config's, trajectory)",
-    )
-    p.add_argument(
-        "--enclave",
-        type=Path,
-        metavar="DIR",
-        help="DDS Security with this SROS2 enclave (default: --config's [security], or none)",
-    )
+    add_wire_arguments(p)
     flippers = p.add_mutually_exclusive_group()
     flippers.add_argument(
         "--flipper-joints",

@@ -31,7 +31,7 @@ import pinocchio as pin
 
 from cjik.exceptions import ConstraintDefinitionError, InvalidInputError
 from cjik.model.robot import Robot
-from cjik.validation import as_matrix, as_vector
+from cjik.validation import as_matrix, as_vector, read_only
 
 AXIS_INDEX = {"x": 0, "y": 1, "z": 2, "rx": 3, "ry": 4, "rz": 5}
 DEFAULT_BODY = "spherical_wrist_1_link"
@@ -90,11 +90,6 @@ def parse_axes(axes: str | Sequence[str]) -> tuple[str, ...]:
     if len(set(names)) != len(names):
         raise ConstraintDefinitionError(f"repeated constraint axes in {', '.join(names)}")
     return names
-
-
-def _read_only(array: np.ndarray) -> np.ndarray:
-    array.setflags(write=False)
-    return array
 
 
 def selection_matrix(axes: str | Sequence[str]) -> np.ndarray:
@@ -194,7 +189,7 @@ class InsertionConstraint:
         #: so they change only by being replaced.
         self.version = 0
         self._given_opening = (
-            None if opening is None else _read_only(as_vector(opening, 3, "opening"))
+            None if opening is None else read_only(as_vector(opening, 3, "opening"))
         )
         if self._given_opening is not None:
             self.opening = self._given_opening
@@ -269,10 +264,10 @@ class InsertionConstraint:
         """Fix the opening's centre (given, or F_r's position at q) and F_r's reference rotation."""
         oMr = self.pose(q)
         if opening is not None:
-            self.opening = _read_only(as_vector(opening, 3, "opening"))
+            self.opening = read_only(as_vector(opening, 3, "opening"))
         elif self.opening is None:
-            self.opening = _read_only(oMr.translation.copy())
-        self.reference_rotation = _read_only(oMr.rotation.copy())
+            self.opening = read_only(oMr.translation)
+        self.reference_rotation = read_only(oMr.rotation)
         self.version += 1
 
     def reset(self) -> None:

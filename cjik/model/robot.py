@@ -24,7 +24,7 @@ import pinocchio as pin
 from cjik.exceptions import ModelError, UnknownNameError
 from cjik.model.flippers import Flipper
 from cjik.model.mjcf import MjcfExtras, read_extras
-from cjik.validation import as_vector
+from cjik.validation import as_vector, read_only
 
 FLIPPER_JOINT = "flipper_height"
 _VELOCITY_LIMIT_PREFIX = "velocity_limit:"
@@ -51,12 +51,6 @@ ROBOTS: dict[str, RobotSpec] = {
     "rosi_gen3": RobotSpec(file="rosi_gen3.xml", ee_site="end_effector"),
     "rosi_gen3_10dof": RobotSpec(file="rosi_gen3_10dof.xml", ee_site="end_effector"),
 }
-
-
-def _frozen(array: np.ndarray) -> np.ndarray:
-    array = np.array(array, dtype=float)
-    array.setflags(write=False)
-    return array
 
 
 class Robot:
@@ -102,16 +96,16 @@ class Robot:
         self.ee_frame_id = self.model.getFrameId(ee_site)
 
         self.flipper, self.flipper_index = self._read_flipper()
-        self.velocity_limits = _frozen(self._read_velocity_limits())
+        self.velocity_limits = read_only(self._read_velocity_limits())
         self.model.velocityLimit = np.array(self.velocity_limits)
         self.position_limits = (
-            _frozen(self.model.lowerPositionLimit),
-            _frozen(self.model.upperPositionLimit),
+            read_only(self.model.lowerPositionLimit),
+            read_only(self.model.upperPositionLimit),
         )
         self.keyframes: dict[str, np.ndarray] = {
-            name: _frozen(self._keyframe_q(name, qpos)) for name, qpos in self._extras.keyframes
+            name: read_only(self._keyframe_q(name, qpos)) for name, qpos in self._extras.keyframes
         }
-        self.q_home = self.keyframes.get("home", _frozen(self._extras.qpos0(self.joint_names)))
+        self.q_home = self.keyframes.get("home", read_only(self._extras.qpos0(self.joint_names)))
 
     # -- loading ---------------------------------------------------------------
     def _check_joints(self) -> None:

@@ -252,8 +252,8 @@ class Attempt:
 
 
 _LINE_SEARCH = (1.0, 0.5, 0.25, 0.125)
-#: the options a compiled step (cjik.solvers.kernel.CompiledStep.OPTIONS) keeps a copy of
-KERNEL_OPTIONS = frozenset(
+#: the options a compiled step (cjik.solvers.kernel.CompiledStep) keeps a copy of
+_KERNEL_OPTIONS = frozenset(
     {"drift_gain", "constraint_tol", "discrete", "discrete_iterations", "discrete_tol",
      "singular_threshold", "damping", "weights"}
 )  # fmt: skip
@@ -418,7 +418,7 @@ class Solver(ABC):
     def __setattr__(self, name: str, value: object) -> None:
         # the compiled step holds a copy of the options: re-send them when one changes
         object.__setattr__(self, name, value)
-        if name in KERNEL_OPTIONS:
+        if name in _KERNEL_OPTIONS:
             fast = self.__dict__.get("_fast")
             if fast is not None:
                 fast.sync_options()

@@ -46,7 +46,6 @@ import numpy as np
 
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.solvers.base import (
-    KERNEL_OPTIONS,
     Solution,
     Status,
     conditions_and_message,
@@ -119,7 +118,6 @@ HANDBACK_REASONS = (
     "a speed within round-off of a bound (cj: scaled or not)",
 )
 _OK = (Status.OK,)
-_STATUS_OK = Status.OK
 _new = object.__new__
 _empty = np.empty
 
@@ -248,7 +246,6 @@ class KernelSolution(Solution):
     record when first asked for (a control loop reads θ̇ and the status; the rest costs
     nothing until read, σ_min an SVD of the stored J_r)."""
 
-    qdot = _array("qdot")
     constraint_velocity = _array("constraint_velocity")
     constraint_target = _array("constraint_target")
     twist_error = _array("twist_error")
@@ -308,16 +305,11 @@ class CompiledStep:
         qp: solve the QP (else the constrained-Jacobian law).
     """
 
-    #: the solver's attributes the kernel holds a copy of (Solver.__setattr__ re-sends them)
-    OPTIONS = KERNEL_OPTIONS
-
     def __init__(self, solver: Solver, qp: bool) -> None:
         self.solver, self.constraint, self.qp = solver, solver.constraint, qp
         self.kernel = make_kernel(solver.robot, solver.constraint, qp)
         self.layout = _Layout(solver.robot.nv, solver.constraint.r, solver.robot.joint_names)
         assert self.layout.size == self.kernel.record_size
-        self.size, self.qdot = self.layout.size, self.layout.qdot
-        self._solve = self.kernel.solve
         self.readable = solver.readable_solve
         self.version = -1  # the constraint's opening not sent yet
         #: steps handed to the readable path, by reason (HANDBACK_REASONS)
@@ -355,38 +347,38 @@ class CompiledStep:
         """The whole step (module docstring); the readable path's where it hands it back.
         (The solver's ``solve``: :func:`attach`.)"""
         if self.constraint.version != self.version and not self._sync_opening():
-            self.handbacks[HANDBACK_REASONS[1]] += 1
-            return self.readable(q, twist, dt)
-        record = _empty(self.size)
+            return self._handback(1, q, twist, dt)
+        lay, kernel = self.layout, self.kernel
+        record = _empty(lay.size)
         try:
-            flags = self._solve(q, twist, dt, record)
+            flags = kernel.solve(q, twist, dt, record)
         except (TypeError, ValueError):  # not float arrays: converted once, else readable
             try:
-                flags = self._solve(
+                flags = kernel.solve(
                     np.ascontiguousarray(q, dtype=float),
                     np.ascontiguousarray(twist, dtype=float),
                     float(dt),  # type: ignore[arg-type]
                     record,
                 )
             except (TypeError, ValueError):
-                self.handbacks[HANDBACK_REASONS[1]] += 1
-                return self.readable(q, twist, dt)
-        solution = _new(KernelSolution)
-        if not flags:  # the clean step (θ̇ read now: every control loop reads it)
-            solution.__dict__ = {
-                "_record": record, "_layout": self.layout, "qdot": record[self.qdot],
-                "status": _STATUS_OK, "conditions": _OK, "message": "",
-            }  # fmt: skip
-            return solution
+                return self._handback(1, q, twist, dt)
         if flags & HANDBACK:
-            self.handbacks[HANDBACK_REASONS[self.kernel.handback_reason]] += 1
-            return self.readable(q, twist, dt)
-        conditions, message = conditions_and_message(_notes(flags, record, self.layout))
-        solution.__dict__ = {
-            "_record": record, "_layout": self.layout, "qdot": record[self.qdot],
+            return self._handback(kernel.handback_reason, q, twist, dt)
+        if flags:
+            conditions, message = conditions_and_message(_notes(flags, record, lay))
+        else:  # the clean step
+            conditions, message = _OK, ""
+        solution = _new(KernelSolution)
+        solution.__dict__ = {  # (θ̇ read now: every control loop reads it)
+            "_record": record, "_layout": lay, "qdot": record[lay.qdot],
             "status": conditions[0], "conditions": conditions, "message": message,
         }  # fmt: skip
         return solution
+
+    def _handback(self, reason: int, q: object, twist: object, dt: object) -> Solution:
+        """The readable path's answer, the reason counted (HANDBACK_REASONS)."""
+        self.handbacks[HANDBACK_REASONS[reason]] += 1
+        return self.readable(q, twist, dt)
 
 
 def compiled_step(solver: Solver, qp: bool) -> CompiledStep | None:

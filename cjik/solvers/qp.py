@@ -63,7 +63,7 @@ from cjik.optional import require
 from cjik.solvers import kernel
 from cjik.solvers.backends import DEFAULT_BACKEND, backend_settings, check_backend
 from cjik.solvers.base import Attempt, Solver, Status, Step
-from cjik.validation import as_positive, as_vector
+from cjik.validation import as_positive, as_vector, read_only
 
 SINGULAR_RTOL = 1e-9  #: A is singular when σ_min(A) < SINGULAR_RTOL · max(1, σ_max(A))
 _CORRECTION_ROUNDS = 3
@@ -205,11 +205,10 @@ class QPSolver(Solver):
         super().__init__(robot, constraint, **options)  # type: ignore[arg-type]
         self.secondary_weight = as_positive(secondary_weight, "secondary_weight")
         self.backend = check_backend(backend)
-        w = np.ones(6) if weights is None else as_vector(weights, 6, "weights").copy()
+        w = np.ones(6) if weights is None else as_vector(weights, 6, "weights")
         if np.any(w <= 0.0):
             raise InvalidInputError(f"weights must be > 0, got {w.tolist()}")
-        w.setflags(write=False)
-        self.weights = w
+        self.weights = read_only(w)
         self.damping = as_positive(damping, "damping", allow_zero=True)
         if settings is not None and not isinstance(settings, Mapping):
             raise InvalidInputError(f"settings must be a mapping, got {type(settings).__name__}")
