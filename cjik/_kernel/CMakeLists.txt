@@ -9,7 +9,7 @@ if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE Release)
 endif()
 
-find_package(Python 3.10 COMPONENTS Interpreter Development.Module REQUIRED)
+find_package(Python 3.10 COMPONENTS Interpreter Development.Module NumPy REQUIRED)
 # every cmeel.prefix on the interpreter's path (the build environment's pin, cmeel-eigen,
 # cmeel-urdfdom-headers, cmeel-boost): Pinocchio's CMake config and what it finds
 execute_process(
@@ -25,9 +25,10 @@ find_package(nanobind CONFIG REQUIRED)
 find_package(pinocchio CONFIG REQUIRED)
 message(STATUS "cjik kernel: Pinocchio ${pinocchio_VERSION} from ${pinocchio_DIR}")
 
-nanobind_add_module(_step NOMINSIZE step.cpp)
-# the algorithms and serialisation only (not the parsers, collision or visualisers)
-target_link_libraries(_step PRIVATE pinocchio::pinocchio_default)
+nanobind_add_module(_step NOMINSIZE step.cpp model_text.cpp)
+# the algorithms and serialisation only (not the parsers, collision or visualisers); NumPy's
+# C API for the step's arguments and record
+target_link_libraries(_step PRIVATE pinocchio::pinocchio_default Python::NumPy)
 # (errno is never read: sqrt and friends need not set it; results are unchanged). No -march:
 # Eigen's alignment must match the pin wheel's libpinocchio (an AVX build of this module
 # lays out pinocchio::Data differently from the library and crashes).

@@ -27,12 +27,18 @@
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/string.h>
 
+// NumPy's C API for the step's own arguments and record: a float64 vector is read and the
+// record made in a few nanoseconds (nanobind's ndarray casts go through DLPack capsules).
+// Built against NumPy 2's headers for the oldest NumPy cjik runs on (pyproject.toml).
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#define NPY_TARGET_VERSION NPY_1_24_API_VERSION
+#include <numpy/arrayobject.h>
+
 #include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/algorithm/kinematics.hpp>
 #include <pinocchio/multibody/data.hpp>
 #include <pinocchio/multibody/model.hpp>
-#include <pinocchio/serialization/model.hpp>
 #include <pinocchio/spatial/explog.hpp>
 #include <pinocchio/spatial/skew.hpp>
 
@@ -50,6 +56,8 @@
 #include <vector>
 
 namespace nb = nanobind;
+
+void cjik_load_model(pinocchio::Model& model, const std::string& text);  // model_text.cpp
 
 namespace {
 
@@ -119,6 +127,17 @@ enum Scalar : int {
   S_COUNT
 };
 
+// the data of a float64 NumPy vector of n entries, C-contiguous, aligned and in native byte
+// order; else nullptr
+const double* vector_data(PyObject* o, int n) {
+  if (!PyArray_Check(o)) return nullptr;
+  auto* a = reinterpret_cast<PyArrayObject*>(o);
+  if (PyArray_TYPE(a) != NPY_DOUBLE || PyArray_NDIM(a) != 1 || PyArray_DIM(a, 0) != n ||
+      !PyArray_ISCARRAY_RO(a))
+    return nullptr;
+  return static_cast<const double*>(PyArray_DATA(a));
+}
+
 double max_abs(const Vec& x) { return x.size() ? x.cwiseAbs().maxCoeff() : 0.0; }
 
 // ---------------------------------------------------------------------------------------
@@ -159,7 +178,7 @@ class StepKernel {
              nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu> qmax,
              int flipper_index, double flipper_length, double alpha_min, double alpha_max,
              double flipper_speed, bool qp) {
-    model_.loadFromString(model_text);
+    cjik_load_model(model_, model_text);
     n_ = model_.nv;
     if (n_ > NMAX || model_.nq != model_.nv)
       throw std::invalid_argument("the step kernel takes at most 16 joints, one coordinate each");
@@ -172,6 +191,8 @@ class StepKernel {
     fr_ = (int)model_.addFrame(pinocchio::Frame("cjik_insertion_frame", fa.parentJoint, frame_a,
                                                 fa.placement * ar, pinocchio::OP_FRAME));
     data_ = pinocchio::Data(model_);
+    for (const pinocchio::JointIndex j : model_.supports[model_.frames[fr_].parentJoint])
+      if (j > 0) chain_.push_back(j);  // (root first: parents before children)
     r_ = (int)H.shape(0);
     if (r_ < 1 || r_ > 6) throw std::invalid_argument("H must have 1 to 6 rows");
     H_.resize(r_, 6);
@@ -222,16 +243,38 @@ class StepKernel {
     }
   }
 
-  // The whole step. ``out`` receives the record (kernel.py: _Layout); returns the flags.
-  int solve(nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu> q_in,
-            nb::ndarray<const double, nb::shape<6>, nb::c_contig, nb::device::cpu> u_in, double T,
-            nb::ndarray<double, nb::shape<-1>, nb::c_contig, nb::device::cpu> out) {
+  // The whole step, from Python: q (nv) and the twist (6) as float64 vectors, C-contiguous,
+  // aligned, native byte order (anything else: None, and the caller converts them once).
+  // Returns (flags, record, θ̇), θ̇ a view of the record (kernel.py: _Layout); on HANDBACK
+  // (flags, None, None) and handback_reason says why.
+  nb::object step(nb::handle q_in, nb::handle u_in, double T) {
+    const double* q = vector_data(q_in.ptr(), n_);
+    const double* u = vector_data(u_in.ptr(), 6);
+    if (q == nullptr || u == nullptr) return nb::none();
+    npy_intp size = record_size();
+    nb::object record = nb::steal(PyArray_SimpleNew(1, &size, NPY_DOUBLE));
+    if (!record.is_valid()) throw nb::python_error();
+    auto* rec = reinterpret_cast<PyArrayObject*>(record.ptr());
+    const int flags = solve(q, u, T, static_cast<double*>(PyArray_DATA(rec)));
+    if (flags & HANDBACK) return nb::make_tuple(flags, nb::none(), nb::none());
+    npy_intp n = n_;
+    nb::object qdot = nb::steal(PyArray_New(&PyArray_Type, 1, &n, NPY_DOUBLE, nullptr,
+                                            PyArray_BYTES(rec) + S_COUNT * sizeof(double), 0,
+                                            NPY_ARRAY_CARRAY, nullptr));
+    if (!qdot.is_valid()) throw nb::python_error();
+    if (PyArray_SetBaseObject(reinterpret_cast<PyArrayObject*>(qdot.ptr()),
+                              record.inc_ref().ptr()) < 0)
+      throw nb::python_error();
+    return nb::make_tuple(flags, record, qdot);
+  }
+
+  // The whole step: ``out`` (record_size doubles) receives the record; returns the flags.
+  int solve(const double* q_in, const double* u_in, double T, double* out) {
     const auto t0 = Clock::now();
     reason_ = R_INPUT;
-    if ((int)q_in.shape(0) != n_ || (int)out.shape(0) < record_size() || !engaged_) return HANDBACK;
-    if (!(T > 0.0 && T < INF)) return HANDBACK;
-    q_ = Eigen::Map<const Eigen::VectorXd>(q_in.data(), n_);
-    u_ = Eigen::Map<const Vec6>(u_in.data());
+    if (!engaged_ || !(T > 0.0 && T < INF)) return HANDBACK;
+    q_ = Eigen::Map<const Eigen::VectorXd>(q_in, n_);
+    u_ = Eigen::Map<const Vec6>(u_in);
     if (!q_.allFinite() || !u_.allFinite()) return HANDBACK;
     reason_ = R_NONE;
     T_ = T;
@@ -403,10 +446,27 @@ class StepKernel {
     error_ = H_ * e;
   }
 
-  // c only (forward kinematics): the no-growth guard's trial points
+  // c only, at a predicted q⁺ (the line search's and the no-growth guard's trial points):
+  // the forward kinematics of F_r's supporting joints only (pinocchio::forwardKinematics,
+  // joint by joint, stopped at F_r's joint)
   void placement_error(const Vec& q) {
-    pinocchio::forwardKinematics(model_, data_, q);
+    using Pass = pinocchio::impl::ForwardKinematicZeroStep<
+        double, 0, pinocchio::JointCollectionDefaultTpl, Vec>;
+    for (const pinocchio::JointIndex i : chain_)
+      Pass::run(model_.joints[i], data_.joints[i], Pass::ArgsType(model_, data_, q));
     error_at(data_);
+  }
+
+  // J_r^B at the last placement_error's q⁺: the supporting joints' columns of data.J from
+  // their placements (pinocchio::computeJointJacobians(model, data), F_r's chain only;
+  // getFrameJacobian reads no other column)
+  void chain_jacobian() {
+    using Pass = pinocchio::impl::JointJacobiansForwardStep2<
+        double, 0, pinocchio::JointCollectionDefaultTpl>;
+    for (const pinocchio::JointIndex i : chain_)
+      Pass::run(model_.joints[i], data_.joints[i], Pass::ArgsType(data_));
+    jacobian_r_.setZero(6, n_);
+    pinocchio::getFrameJacobian(model_, data_, fr_, pinocchio::LOCAL, jacobian_r_);
   }
 
   Mat constraint_rows(const Mat6x& J) const {
@@ -489,12 +549,13 @@ class StepKernel {
     } else {
       Lw = llt.matrixL();
     }
-    double Linv[6][6] = {}, l = 0.0;
+    double Linv[6][6] = {}, inv[6], l = 0.0;
+    for (int i = 0; i < 6; ++i) inv[i] = 1.0 / Lw(i, i);  // (six independent divisions)
     for (int c = 0; c < 6; ++c) {
       for (int i = c; i < 6; ++i) {
         double t = i == c ? 1.0 : 0.0;
         for (int j = c; j < i; ++j) t -= Lw(i, j) * Linv[j][c];
-        Linv[i][c] = t / Lw(i, i);
+        Linv[i][c] = t * inv[i];
         l += Linv[i][c] * Linv[i][c];
       }
     }
@@ -509,11 +570,21 @@ class StepKernel {
     int idx[NMAX], nf = 0;
     for (int i = 0; i < n_; ++i)
       if (free[i]) idx[nf++] = i;
-    sp.x = fixed;
-    for (int j = 0; j < nf; ++j) sp.x[idx[j]] = 0.0;
-    Vec bp = b - A.lazyProduct(sp.x);  // b' = b − A_X v
-    Mat AF(r_, nf);
-    for (int j = 0; j < nf; ++j) AF.col(j) = A.col(idx[j]);
+    // all free (the closed form, every cj step): A_F = A, J_F = J_e, b' = b, no copies
+    const bool all = nf == n_;
+    Vec bp;
+    Mat AFcols;
+    if (all) {
+      sp.x.setZero(n_);
+      bp = b;
+    } else {
+      sp.x = fixed;
+      for (int j = 0; j < nf; ++j) sp.x[idx[j]] = 0.0;
+      bp = b - A.lazyProduct(sp.x);  // b' = b − A_X v
+      AFcols.resize(r_, nf);
+      for (int j = 0; j < nf; ++j) AFcols.col(j) = A.col(idx[j]);
+    }
+    const Mat& AF = all ? A : AFcols;
     if (kind == 2) {
       // min ½‖A_F x_F − b'‖² + ½ε‖x_F‖²: x_F = A_Fᵀ(A_F A_Fᵀ + εI)⁻¹ b'
       const double eps = LS_REGULARISATION * std::max(1.0, A.squaredNorm());
@@ -532,12 +603,13 @@ class StepKernel {
     const auto& qr = sp.qr;
     const Mat& QR = qr.matrixQR();
     // σ_min(A_F) = σ_min(R) ≥ 1/‖R⁻¹‖_F (back substitution on the r×r triangle)
-    double Rinv[6][6] = {};
+    double Rinv[6][6] = {}, rdiag[6];
+    for (int i = 0; i < r; ++i) rdiag[i] = 1.0 / QR(i, i);
     for (int c = 0; c < r; ++c) {
       for (int i = c; i >= 0; --i) {
         double v = i == c ? 1.0 : 0.0;
         for (int j = i + 1; j <= c; ++j) v -= QR(i, j) * Rinv[j][c];
-        Rinv[i][c] = v / QR(i, i);
+        Rinv[i][c] = v * rdiag[i];
       }
     }
     double rinv = 0.0;
@@ -554,10 +626,16 @@ class StepKernel {
       for (int j = 0; j <= i; ++j) t += Rinv[j][i] * bp[j];
       v[i] = t;
     }
-    Mat6x JF(6, nf);
-    for (int j = 0; j < nf; ++j) JF.col(j) = Je_.col(idx[j]);
-    Mat6x JQ = JF * qr.householderQ();
-    Vec6 d = u_ - Je_.lazyProduct(sp.x) - JQ.leftCols(r).lazyProduct(v.head(r));
+    Mat6x JQ;
+    if (all) {
+      JQ = Je_;
+    } else {
+      JQ.resize(6, nf);
+      for (int j = 0; j < nf; ++j) JQ.col(j) = Je_.col(idx[j]);
+    }
+    qr.householderQ().applyThisOnTheRight(JQ);  // J_F Q
+    Vec6 d = u_ - JQ.leftCols(r).lazyProduct(v.head(r));
+    if (!all) d -= Je_.lazyProduct(sp.x);
     if (k > 0) {
       const auto B = JQ.rightCols(k);  // unweighted J_e Z
       const double lam = kind == 1 ? damping_ : 0.0;
@@ -593,8 +671,14 @@ class StepKernel {
     } else if (full) {
       return fail(R_SINGULAR);
     }
-    const Vec xF = qr.householderQ() * v;  // x_p + Z y
-    for (int j = 0; j < nf; ++j) sp.x[idx[j]] = xF[j];
+    if (all) {
+      sp.x = v;
+      qr.householderQ().applyThisOnTheLeft(sp.x);  // x_p + Z y = Q v
+    } else {
+      Vec xF = v;
+      qr.householderQ().applyThisOnTheLeft(xF);
+      for (int j = 0; j < nf; ++j) sp.x[idx[j]] = xF[j];
+    }
     if (gradient) {
       // g = Jᵀ W (J x − ū) + λ x; ν = −R⁻¹ (Qᵀ g_F)[:r]; z = g + Aᵀ ν
       Vec6 res = Je_.lazyProduct(sp.x) - u_;
@@ -888,9 +972,7 @@ class StepKernel {
       if (residual <= dtol_) break;
       // J_c at the accepted q⁺: its placements are the last computed (data_), the joint
       // Jacobians follow from them
-      pinocchio::computeJointJacobians(model_, data_);
-      jacobian_r_.setZero(6, n_);
-      pinocchio::getFrameJacobian(model_, data_, fr_, pinocchio::LOCAL, jacobian_r_);
+      chain_jacobian();
       J = error_jacobian();
       b = (goal - c) / T_ + J * att.qdot;
       Attempt trial;
@@ -949,8 +1031,7 @@ class StepKernel {
 
   // -- the Solution's numbers (Solver._classify, Solver._solution) ----------------------------
   int finish(Attempt& att, double residual, double predicted, double standing, double promised,
-             int flags, Clock::time_point t0, Clock::time_point t1,
-             nb::ndarray<double, nb::shape<-1>, nb::c_contig, nb::device::cpu>& out) {
+             int flags, Clock::time_point t0, Clock::time_point t1, double* o) {
     const Vec& x = att.qdot;
     if (!x.allFinite()) {
       reason_ = R_RESIDUAL;
@@ -958,7 +1039,6 @@ class StepKernel {
     }
     double violation = 0.0;
     bool active = false;
-    double* o = out.data();
     double* act = o + S_COUNT + n_ + 2 * r_ + 6;
     for (int i = 0; i < n_; ++i) {
       const double scale = std::max(1.0, std::max(std::abs(lo_[i]), std::abs(hi_[i])));
@@ -1042,12 +1122,14 @@ class StepKernel {
   bool warm_ = false, warm_lower_[NMAX] = {}, warm_upper_[NMAX] = {};
   Mat6x Je_;           // the end effector's world-aligned Jacobian at q
   Mat6x jacobian_r_;   // F_r's body Jacobian at the last kinematics (q, then q⁺)
+  std::vector<pinocchio::JointIndex> chain_;  // F_r's supporting joints, root first
   Mat A0_;
   Vec3 d_;
   Mat3 Rerr_;
 };
 
 NB_MODULE(_step, m) {
+  if (_import_array() < 0) throw nb::python_error();
   m.doc() = "cjik's compiled step kernel (see cjik.solvers.kernel)";
   m.attr("PINOCCHIO_VERSION") = CJIK_PINOCCHIO_BUILT;
   m.attr("NMAX") = NMAX;
@@ -1063,6 +1145,6 @@ NB_MODULE(_step, m) {
       .def_prop_ro("handback_reason", &StepKernel::handback_reason)
       .def("set_opening", &StepKernel::set_opening)
       .def("set_options", &StepKernel::set_options)
-      .def("solve", &StepKernel::solve)
+      .def("step", &StepKernel::step)
       .def("evaluate", &StepKernel::evaluate);
 }

@@ -119,7 +119,7 @@ HANDBACK_REASONS = (
 )
 _OK = (Status.OK,)
 _new = object.__new__
-_empty = np.empty
+_vector = np.ascontiguousarray
 
 
 def status() -> str:
@@ -311,6 +311,7 @@ class CompiledStep:
         self.layout = _Layout(solver.robot.nv, solver.constraint.r, solver.robot.joint_names)
         assert self.layout.size == self.kernel.record_size
         self.readable = solver.readable_solve
+        self.step = self.kernel.step  # (flags, record, θ̇) or None: step.cpp, StepKernel.step
         self.version = -1  # the constraint's opening not sent yet
         #: steps handed to the readable path, by reason (HANDBACK_REASONS)
         self.handbacks: Counter[str] = Counter()
@@ -348,29 +349,24 @@ class CompiledStep:
         (The solver's ``solve``: :func:`attach`.)"""
         if self.constraint.version != self.version and not self._sync_opening():
             return self._handback(1, q, twist, dt)
-        lay, kernel = self.layout, self.kernel
-        record = _empty(lay.size)
-        try:
-            flags = kernel.solve(q, twist, dt, record)
-        except (TypeError, ValueError):  # not float arrays: converted once, else readable
-            try:
-                flags = kernel.solve(
-                    np.ascontiguousarray(q, dtype=float),
-                    np.ascontiguousarray(twist, dtype=float),
-                    float(dt),  # type: ignore[arg-type]
-                    record,
-                )
-            except (TypeError, ValueError):
-                return self._handback(1, q, twist, dt)
+        try:  # float64 vectors go straight in; anything else is converted once
+            out = self.step(q, twist, dt)
+            if out is None:
+                out = self.step(_vector(q, dtype=float), _vector(twist, dtype=float), float(dt))
+        except (TypeError, ValueError):
+            out = None
+        if out is None:  # (wrong shapes or types: the readable path says what is wrong)
+            return self._handback(1, q, twist, dt)
+        flags, record, qdot = out
         if flags & HANDBACK:
-            return self._handback(kernel.handback_reason, q, twist, dt)
+            return self._handback(self.kernel.handback_reason, q, twist, dt)
         if flags:
-            conditions, message = conditions_and_message(_notes(flags, record, lay))
+            conditions, message = conditions_and_message(_notes(flags, record, self.layout))
         else:  # the clean step
             conditions, message = _OK, ""
         solution = _new(KernelSolution)
         solution.__dict__ = {  # (θ̇ read now: every control loop reads it)
-            "_record": record, "_layout": lay, "qdot": record[lay.qdot],
+            "_record": record, "_layout": self.layout, "qdot": qdot,
             "status": conditions[0], "conditions": conditions, "message": message,
         }  # fmt: skip
         return solution
