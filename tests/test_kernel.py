@@ -306,6 +306,30 @@ def test_kernel_hands_bad_input_to_the_readable_path(robot):
     with pytest.raises(cjik.InvalidInputError, match="dt"):
         solver.solve(robot.q_home, np.zeros(6), float("nan"))
     assert solver._fast.handbacks["input (bad, non-finite, or the constraint not engaged)"] >= 5
+    # vectors the kernel cannot read in place are converted once: the same step
+    q, twist = robot.q_home + 0.01, np.r_[0.01, 0.0, 0.0, 0.0, 0.0, 0.02]
+    reference = solver.solve(q, twist, DT).qdot.copy()
+    for q_other, twist_other in (
+        (np.repeat(q, 2)[::2], np.repeat(twist, 2)[::2]),  # strided views
+        (q.astype(">f8"), twist.astype(">f8")),  # byte-swapped
+        (tuple(q), list(twist)),
+    ):
+        step = solver.solve(q_other, twist_other, DT)
+        assert isinstance(step, KernelSolution) and np.array_equal(step.qdot, reference)
+    with pytest.raises(cjik.InvalidInputError):
+        solver.solve(q[None, :], twist, DT)  # (1, 8): the readable path names the shape
+
+
+def test_kernel_conditions_are_those_of_its_notes():
+    """The wrapper's status from the flags alone (the message written when read) matches the
+    conditions of the full notes, for every combination of flags."""
+    from cjik.solvers.base import conditions_and_message
+
+    lay = kernel._Layout(8, 2, tuple("abcdefgh"))
+    record = np.full(lay.size, 0.5)
+    for flags in range(0, 256, 2):  # (bit 0 is HANDBACK)
+        notes = kernel._notes(flags, record, lay)
+        assert kernel._conditions(flags) == conditions_and_message(notes)[0], flags
 
 
 def test_kernel_solutions_and_solvers_pickle(robot, sequence):

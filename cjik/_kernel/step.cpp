@@ -44,6 +44,7 @@
 
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
+#include <Eigen/LU>
 #include <Eigen/QR>
 #include <Eigen/SVD>
 
@@ -378,15 +379,20 @@ class StepKernel {
         R[i] = rk;
         if (with_twists && rk == 6) {
           // the minimum-norm θ̇ of [J_e; A] θ̇ = [ū; 0]: θ̇ = Z y, y the minimum-norm solution
-          // of B y = ū from Bᵀ = Q_B R_B (y = Q_B R_B⁻ᵀ ū: accurate to cond(J_r) ε, where
-          // the Gram matrix would square it)
-          Vec6 u = Eigen::Map<const Vec6>(U + i * 6);
-          Eigen::HouseholderQR<Mat> qb(B.transpose());
-          Vec6 w = qb.matrixQR().topRows(6).template triangularView<Eigen::Upper>().transpose().solve(u);
-          Vec yb = Vec::Zero(k);
-          yb.head(6) = w;
+          // of B y = ū: B square (n = 6 + r), y = B⁻¹ ū by LU with partial pivoting; else
+          // from Bᵀ = Q_B R_B, y = Q_B R_B⁻ᵀ ū (either accurate to cond(J_r) ε, where the
+          // Gram matrix would square it)
+          const Vec6 u = Eigen::Map<const Vec6>(U + i * 6);
           Vec v = Vec::Zero(n_);
-          v.tail(k) = qb.householderQ() * yb;
+          if (k == 6) {
+            v.tail(6) = Eigen::PartialPivLU<Mat6>(Mat6(B)).solve(u);
+          } else {
+            Eigen::HouseholderQR<Mat> qb(B.transpose());
+            Vec6 w = qb.matrixQR().topRows(6).template triangularView<Eigen::Upper>().transpose().solve(u);
+            Vec yb = Vec::Zero(k);
+            yb.head(6) = w;
+            v.tail(k) = qb.householderQ() * yb;
+          }
           Vec x = qr.householderQ() * v;
           for (int j = 0; j < n_; ++j) X[i * n_ + j] = x[j];
         }
@@ -416,7 +422,9 @@ class StepKernel {
     Mat A;    // the attempt's equality rows (σ_min(A))
   };
 
-  bool fail(int reason) const {
+  // (cold: the failure paths leave the hot code, which a first step after other code has to
+  // fetch line by line)
+  [[gnu::cold]] bool fail(int reason) const {
     if (reason_ == R_NONE) reason_ = reason;  // the first cause
     return false;
   }
@@ -745,7 +753,7 @@ class StepKernel {
   // or not by the sign of round-off)
   // base: the minimum-norm particular part x_p = A^† b of the law's θ̇ (zero on the joints
   // after the point), from the all-free subproblem's factorisation
-  bool scale(Vec base, Attempt& att) {
+  [[gnu::noinline]] bool scale(Vec base, Attempt& att) {
     Vec qdot = att.qdot;
     Vec homogeneous = qdot - base;
     bool outside = false;
@@ -780,7 +788,7 @@ class StepKernel {
   // furthest beyond its bound, or else frees the fixed one whose multiplier has the wrong
   // sign (the one most wrong); true at a verified KKT point (free speeds inside their
   // bounds, fixed ones held by their bound: the unique optimum).
-  bool active_set(const Mat& A, const Vec& b, int kind, bool* lower, bool* upper, Vec& x,
+  [[gnu::noinline]] bool active_set(const Mat& A, const Vec& b, int kind, bool* lower, bool* upper, Vec& x,
                   bool& infeasible) const {
     infeasible = false;
     bool free[NMAX];
@@ -829,7 +837,7 @@ class StepKernel {
   // the bounds allow (the first bound met joins W: [A; E_W] stays independent, so A_F keeps
   // full rank), and at the optimum of W frees the fixed speed whose multiplier has the wrong
   // sign. True at a verified KKT point.
-  bool primal_active_set(const Mat& A, const Vec& b, int kind, Vec& x) const {
+  [[gnu::noinline]] bool primal_active_set(const Mat& A, const Vec& b, int kind, Vec& x) const {
     bool fixedset[NMAX], free[NMAX];
     for (int i = 0; i < n_; ++i) fixedset[i] = lo_[i] == hi_[i];  // pinned speeds stay fixed
     // x's speeds on a bound join W while A_F keeps full rank (greedy, in joint order)
@@ -890,7 +898,7 @@ class StepKernel {
   }
 
   // The QP with bounds active (cjik.solvers.qp: the backend, then _best_reachable)
-  bool bounded_qp(const Mat& A, const Vec& b, Attempt& att) {
+  [[gnu::noinline]] bool bounded_qp(const Mat& A, const Vec& b, Attempt& att) {
     bool lower[NMAX], upper[NMAX];
     Vec x;
     bool infeasible = false;
@@ -934,7 +942,7 @@ class StepKernel {
   }
 
   // cjik.solvers.qp.enforce: clip, restore A x = b on the free joints (minimum-norm steps)
-  bool enforce(const Mat& A, const Vec& b, Vec& x) const {
+  [[gnu::noinline]] bool enforce(const Mat& A, const Vec& b, Vec& x) const {
     for (int i = 0; i < n_; ++i) x[i] = std::min(std::max(x[i], lo_[i]), hi_[i]);
     Vec residual = b - A * x;
     double worst = max_abs(residual);

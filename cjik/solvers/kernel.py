@@ -46,6 +46,7 @@ import numpy as np
 
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.solvers.base import (
+    SEVERITY,
     Solution,
     Status,
     conditions_and_message,
@@ -236,6 +237,10 @@ def _active(rec: np.ndarray, lay: _Layout) -> tuple[str, ...]:
     return tuple(name for name, on in zip(lay.names, rec[lay.active].tolist(), strict=True) if on)
 
 
+def _message(rec: np.ndarray, lay: _Layout) -> str:
+    return conditions_and_message(_notes(int(rec[_FLAGS]), rec, lay))[1]
+
+
 def _timings(rec: np.ndarray, lay: _Layout) -> dict[str, float]:
     kinematics = float(rec[_KINEMATICS_TIME])
     return {"kinematics": kinematics, "solve": float(rec[_TOTAL_TIME]) - kinematics}
@@ -244,8 +249,9 @@ def _timings(rec: np.ndarray, lay: _Layout) -> dict[str, float]:
 class KernelSolution(Solution):
     """A :class:`Solution` made by the compiled kernel: its fields are read from the kernel's
     record when first asked for (a control loop reads θ̇ and the status; the rest costs
-    nothing until read, σ_min an SVD of the stored J_r)."""
+    nothing until read: the message is written, σ_min an SVD of the stored J_r)."""
 
+    message = _FromRecord(_message)
     constraint_velocity = _array("constraint_velocity")
     constraint_target = _array("constraint_target")
     twist_error = _array("twist_error")
@@ -266,6 +272,26 @@ class KernelSolution(Solution):
         from dataclasses import fields
 
         return (Solution, tuple(getattr(self, f.name) for f in fields(Solution)))
+
+
+# the statuses each flag notes (as _notes does)
+_FLAG_STATUS = (
+    (SCALE_ALL, Status.CORRECTION_LIMITED),
+    (LIMITED_SCALE, Status.LIMITED),
+    (RELAXED, Status.CORRECTION_LIMITED),
+    (NO_GROWTH, Status.CORRECTION_LIMITED),
+    (DECAY, Status.CORRECTION_LIMITED),
+    (ACTIVE, Status.LIMITED),
+    (MISSED, Status.SINGULAR),
+)
+_CONDITIONS: dict[int, tuple[Status, ...]] = {}  # flags -> conditions, most severe first
+
+
+def _conditions(flags: int) -> tuple[Status, ...]:
+    """The conditions of a kernel step's flags: those of conditions_and_message(_notes(...)),
+    without writing the message (that waits until it is read)."""
+    noted = {status for flag, status in _FLAG_STATUS if flags & flag}
+    return tuple(s for s in SEVERITY if s in noted) or _OK
 
 
 def _notes(flags: int, rec: np.ndarray, lay: _Layout) -> dict[Status, list[str]]:
@@ -360,14 +386,13 @@ class CompiledStep:
         flags, record, qdot = out
         if flags & HANDBACK:
             return self._handback(self.kernel.handback_reason, q, twist, dt)
-        if flags:
-            conditions, message = conditions_and_message(_notes(flags, record, self.layout))
-        else:  # the clean step
-            conditions, message = _OK, ""
+        conditions = _CONDITIONS.get(flags)
+        if conditions is None:
+            conditions = _CONDITIONS[flags] = _conditions(flags)
         solution = _new(KernelSolution)
         solution.__dict__ = {  # (θ̇ read now: every control loop reads it)
             "_record": record, "_layout": self.layout, "qdot": qdot,
-            "status": conditions[0], "conditions": conditions, "message": message,
+            "status": conditions[0], "conditions": conditions,
         }  # fmt: skip
         return solution
 
