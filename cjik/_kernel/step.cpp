@@ -142,6 +142,75 @@ const double* vector_data(PyObject* o, int n) {
 double max_abs(const Vec& x) { return x.size() ? x.cwiseAbs().maxCoeff() : 0.0; }
 
 // ---------------------------------------------------------------------------------------
+// The Householder QR of A_Fᵀ (m × r, r ≤ 6 ≤ m ≤ 16): A_Fᵀ = Q [R; 0], Q = H_0 ⋯ H_{r−1},
+// H_k = I − τ_k v_k v_kᵀ (v_k zero above k, one at k, its tail in v[k]) — the factorisation
+// and reflectors of Eigen's HouseholderQR (makeHouseholder's choice of sign and τ), on fixed
+// storage: every linearisation factors one, and at these sizes the dynamic-size dispatch
+// cost more than the arithmetic.
+struct SmallQR {
+  int m = 0, r = 0;
+  double v[6][NMAX];  // v[k][j], j > k: the reflectors' tails
+  double tau[6];
+  double R[6][6];     // R[i][j], i ≤ j
+  bool compute(const Mat& AF) {  // AF: r × m, factors AFᵀ
+    r = (int)AF.rows(), m = (int)AF.cols();
+    if (r > 6 || m > NMAX || m < r) return false;
+    double w[6][NMAX];  // the columns of AFᵀ, reduced in place
+    for (int i = 0; i < r; ++i)
+      for (int j = 0; j < m; ++j) w[i][j] = AF(i, j);
+    for (int k = 0; k < r; ++k) {
+      double tail = 0.0;
+      for (int j = k + 1; j < m; ++j) tail += w[k][j] * w[k][j];
+      const double c0 = w[k][k];
+      double beta = c0;
+      if (tail <= std::numeric_limits<double>::min()) {
+        tau[k] = 0.0;
+        for (int j = k + 1; j < m; ++j) v[k][j] = 0.0;
+      } else {
+        beta = std::sqrt(c0 * c0 + tail);
+        if (c0 >= 0.0) beta = -beta;
+        const double scale = 1.0 / (c0 - beta);
+        for (int j = k + 1; j < m; ++j) v[k][j] = w[k][j] * scale;
+        tau[k] = (beta - c0) / beta;
+      }
+      R[k][k] = beta;
+      for (int i = k + 1; i < r; ++i) {  // H_k on the later columns
+        double t = w[i][k];
+        for (int j = k + 1; j < m; ++j) t += v[k][j] * w[i][j];
+        t *= tau[k];
+        w[i][k] -= t;
+        for (int j = k + 1; j < m; ++j) w[i][j] -= t * v[k][j];
+        R[k][i] = w[i][k];
+      }
+    }
+    return true;
+  }
+  // x ← H_k x
+  void reflect(Vec& x, int k) const {
+    double t = x[k];
+    for (int j = k + 1; j < m; ++j) t += v[k][j] * x[j];
+    t *= tau[k];
+    x[k] -= t;
+    for (int j = k + 1; j < m; ++j) x[j] -= t * v[k][j];
+  }
+  void apply_q(Vec& x) const {  // x ← Q x
+    for (int k = r - 1; k >= 0; --k) reflect(x, k);
+  }
+  void apply_qt(Vec& x) const {  // x ← Qᵀ x
+    for (int k = 0; k < r; ++k) reflect(x, k);
+  }
+  void right_q(Mat6x& M) const {  // M ← M Q (six rows at once)
+    for (int k = 0; k < r; ++k) {
+      Vec6 t = M.col(k);
+      for (int j = k + 1; j < m; ++j) t += v[k][j] * M.col(j);
+      t *= tau[k];
+      M.col(k) -= t;
+      for (int j = k + 1; j < m; ++j) M.col(j) -= v[k][j] * t;
+    }
+  }
+};
+
+// ---------------------------------------------------------------------------------------
 // The equality-constrained least squares every problem of the kernel reduces to.
 //
 //   min ½‖B_w y − d‖² + ½λ‖x_F‖² over x_F = x_p + Z y, A_F x_F = b'     (null-space method)
@@ -156,14 +225,15 @@ struct Subproblem {
   Mat6x B;    // (6×k) unweighted J_e Z of the full free set (for σ_min(J_r))
   double certificate = 0.0;  // lower bound of σ_min(J_e Z) (full free set only)
   double sigma_A = 0.0;      // lower bound of σ_min(A_F)
-  Eigen::HouseholderQR<Mat> qr;  // A_Fᵀ = QR
-  Vec v;                         // [R⁻ᵀ b'; y]: x_F = Q v (so x_p = Q [v_1..r; 0])
+  SmallQR qr;  // A_Fᵀ = QR
+  Vec v;       // [R⁻ᵀ b'; y]: x_F = Q v (so x_p = Q [v_1..r; 0])
 
   // the particular part x_p = A_F^† b' (minimum norm), on the free joints
   Vec particular(int r) const {
     Vec w = Vec::Zero(v.size());
     w.head(r) = v.head(r);
-    return qr.householderQ() * w;
+    qr.apply_q(w);
+    return w;
   }
 };
 
@@ -223,7 +293,9 @@ class StepKernel {
   }
 
   void set_opening(nb::ndarray<const double, nb::shape<3>, nb::device::cpu> o,
-                   nb::ndarray<const double, nb::shape<3, 3>, nb::device::cpu> R, bool has_R) {
+                   nb::ndarray<const double, nb::shape<3, 3>, nb::device::cpu> R, bool has_R,
+                   long version) {
+    version_ = version;
     for (int i = 0; i < 3; ++i) opening_[i] = o(i);
     for (int i = 0; i < 3; ++i)
       for (int j = 0; j < 3; ++j) Rref_(i, j) = R(i, j);
@@ -248,25 +320,88 @@ class StepKernel {
   // aligned, native byte order (anything else: None, and the caller converts them once).
   // Returns (flags, record, θ̇), θ̇ a view of the record (kernel.py: _Layout); on HANDBACK
   // (flags, None, None) and handback_reason says why.
-  nb::object step(nb::handle q_in, nb::handle u_in, double T) {
+  nb::object raw(nb::handle q_in, nb::handle u_in, double T) {
     const double* q = vector_data(q_in.ptr(), n_);
     const double* u = vector_data(u_in.ptr(), 6);
     if (q == nullptr || u == nullptr) return nb::none();
+    nb::object record, qdot;
+    const int flags = run(q, u, T, record, qdot);
+    if (flags & HANDBACK) return nb::make_tuple(flags, nb::none(), nb::none());
+    return nb::make_tuple(flags, record, qdot);
+  }
+
+  // What the wrapper's step needs of Python (kernel.py: CompiledStep), kept for ``call``
+  void bind(nb::object fallback, nb::object constraint, nb::object solution_type,
+            nb::object layout, nb::tuple conditions) {
+    if (!PyType_Check(solution_type.ptr()) || nb::len(conditions) < 256)
+      throw std::invalid_argument("bind: a Solution type and 256 conditions");
+    fallback_ = std::move(fallback), constraint_ = std::move(constraint);
+    solution_type_ = std::move(solution_type), layout_ = std::move(layout);
+    conditions_ = std::move(conditions);
+  }
+
+  // The solver's solve: Python to its Solution in one call. The step as ``raw`` computes it,
+  // the KernelSolution made here; where the constraint's opening changed since it was sent,
+  // an argument cannot be read in place, or the step is handed back, the bound
+  // ``fallback(q, twist, dt, reason)`` answers (reason −1: not solved; else the handback's).
+  nb::object call(nb::handle q_in, nb::handle u_in, nb::handle dt) {
+    if (!fallback_.is_valid()) throw std::logic_error("the compiled step is not bound");
+    nb::object version = nb::steal(PyObject_GetAttr(constraint_.ptr(), key_version_.ptr()));
+    if (!version.is_valid()) throw nb::python_error();
+    const long v = PyLong_AsLong(version.ptr());
+    if (v == -1 && PyErr_Occurred()) throw nb::python_error();
+    const double T = PyFloat_AsDouble(dt.ptr());
+    if (T == -1.0 && PyErr_Occurred()) PyErr_Clear();  // (not a number: the fallback says so)
+    const double* q = vector_data(q_in.ptr(), n_);
+    const double* u = vector_data(u_in.ptr(), 6);
+    if (v != version_ || q == nullptr || u == nullptr || !(T > 0.0 && T < INF))
+      return fallback_(q_in, u_in, dt, -1);
+    nb::object record, qdot;
+    const int flags = run(q, u, T, record, qdot);
+    if (flags & HANDBACK) return fallback_(q_in, u_in, dt, reason_);
+    PyObject* conditions = PyTuple_GET_ITEM(conditions_.ptr(), flags);
+    nb::object fields = nb::steal(PyDict_New());
+    nb::object solution = nb::steal(PyBaseObject_Type.tp_new(
+        reinterpret_cast<PyTypeObject*>(solution_type_.ptr()), empty_.ptr(), nullptr));
+    if (!fields.is_valid() || !solution.is_valid() ||
+        PyDict_SetItem(fields.ptr(), key_record_.ptr(), record.ptr()) < 0 ||
+        PyDict_SetItem(fields.ptr(), key_layout_.ptr(), layout_.ptr()) < 0 ||
+        PyDict_SetItem(fields.ptr(), key_qdot_.ptr(), qdot.ptr()) < 0 ||
+        PyDict_SetItem(fields.ptr(), key_status_.ptr(), PyTuple_GET_ITEM(conditions, 0)) < 0 ||
+        PyDict_SetItem(fields.ptr(), key_conditions_.ptr(), conditions) < 0 ||
+        PyObject_SetAttr(solution.ptr(), key_dict_.ptr(), fields.ptr()) < 0)
+      throw nb::python_error();
+    return solution;
+  }
+
+  // The step into a new record (and θ̇, a view of it) unless handed back; returns the flags
+  int run(const double* q, const double* u, double T, nb::object& record, nb::object& qdot) {
     npy_intp size = record_size();
-    nb::object record = nb::steal(PyArray_SimpleNew(1, &size, NPY_DOUBLE));
+    record = nb::steal(PyArray_SimpleNew(1, &size, NPY_DOUBLE));
     if (!record.is_valid()) throw nb::python_error();
     auto* rec = reinterpret_cast<PyArrayObject*>(record.ptr());
     const int flags = solve(q, u, T, static_cast<double*>(PyArray_DATA(rec)));
-    if (flags & HANDBACK) return nb::make_tuple(flags, nb::none(), nb::none());
+    if (flags & HANDBACK) return flags;
     npy_intp n = n_;
-    nb::object qdot = nb::steal(PyArray_New(&PyArray_Type, 1, &n, NPY_DOUBLE, nullptr,
-                                            PyArray_BYTES(rec) + S_COUNT * sizeof(double), 0,
-                                            NPY_ARRAY_CARRAY, nullptr));
+    qdot = nb::steal(PyArray_New(&PyArray_Type, 1, &n, NPY_DOUBLE, nullptr,
+                                 PyArray_BYTES(rec) + S_COUNT * sizeof(double), 0,
+                                 NPY_ARRAY_CARRAY, nullptr));
     if (!qdot.is_valid()) throw nb::python_error();
     if (PyArray_SetBaseObject(reinterpret_cast<PyArrayObject*>(qdot.ptr()),
                               record.inc_ref().ptr()) < 0)
       throw nb::python_error();
-    return nb::make_tuple(flags, record, qdot);
+    return flags;
+  }
+
+  // (cyclic GC: the bound Python objects; the fallback refers back to this kernel)
+  int traverse(visitproc visit, void* arg) const {
+    for (const nb::object* o : {&fallback_, &constraint_, &solution_type_, &layout_, &conditions_})
+      Py_VISIT(o->ptr());
+    return 0;
+  }
+  void clear() {
+    fallback_.reset(), constraint_.reset(), solution_type_.reset(), layout_.reset();
+    conditions_.reset();
   }
 
   // The whole step: ``out`` (record_size doubles) receives the record; returns the flags.
@@ -302,6 +437,7 @@ class StepKernel {
   }
 
   int handback_reason() const { return reason_; }
+  long opening_version() const { return version_; }
 
   int record_size() const { return S_COUNT + n_ + r_ + r_ + 6 + n_ + 6 * (n_ - r_) + r_ * n_; }
 
@@ -362,9 +498,11 @@ class StepKernel {
           for (int j = 0; j < n_; ++j) X[i * n_ + j] = 0.0;
         if (cr < r_) continue;
         // Z from Aᵀ = QR; J_r J_rᵀ = B Bᵀ, B = J_e Z: its eigenvalues are σ_i(J_r)²
-        Eigen::HouseholderQR<Mat> qr(A.transpose());
+        SmallQR qr;
+        if (!qr.compute(A)) continue;
         const int k = n_ - r_;
-        Mat6x JQ = Je * qr.householderQ();
+        Mat6x JQ = Je;
+        qr.right_q(JQ);
         const auto B = JQ.rightCols(k);
         Mat6 G = B.lazyProduct(B.transpose());
         Eigen::SelfAdjointEigenSolver<Mat6> eig(G, Eigen::EigenvaluesOnly);
@@ -393,8 +531,8 @@ class StepKernel {
             yb.head(6) = w;
             v.tail(k) = qb.householderQ() * yb;
           }
-          Vec x = qr.householderQ() * v;
-          for (int j = 0; j < n_; ++j) X[i * n_ + j] = x[j];
+          qr.apply_q(v);
+          for (int j = 0; j < n_; ++j) X[i * n_ + j] = v[j];
         }
       }
     };
@@ -607,9 +745,9 @@ class StepKernel {
     }
     if (nf < r_) return fail(R_CONSTRAINT);
     const int r = r_, k = nf - r_;
-    sp.qr.compute(AF.transpose());
-    const auto& qr = sp.qr;
-    const Mat& QR = qr.matrixQR();
+    if (!sp.qr.compute(AF)) return fail(R_CONSTRAINT);
+    const SmallQR& qr = sp.qr;
+    const auto QR = [&qr](int i, int j) { return qr.R[i][j]; };
     // σ_min(A_F) = σ_min(R) ≥ 1/‖R⁻¹‖_F (back substitution on the r×r triangle)
     double Rinv[6][6] = {}, rdiag[6];
     for (int i = 0; i < r; ++i) rdiag[i] = 1.0 / QR(i, i);
@@ -641,7 +779,7 @@ class StepKernel {
       JQ.resize(6, nf);
       for (int j = 0; j < nf; ++j) JQ.col(j) = Je_.col(idx[j]);
     }
-    qr.householderQ().applyThisOnTheRight(JQ);  // J_F Q
+    qr.right_q(JQ);  // J_F Q
     Vec6 d = u_ - JQ.leftCols(r).lazyProduct(v.head(r));
     if (!all) d -= Je_.lazyProduct(sp.x);
     if (k > 0) {
@@ -681,10 +819,10 @@ class StepKernel {
     }
     if (all) {
       sp.x = v;
-      qr.householderQ().applyThisOnTheLeft(sp.x);  // x_p + Z y = Q v
+      qr.apply_q(sp.x);  // x_p + Z y = Q v
     } else {
       Vec xF = v;
-      qr.householderQ().applyThisOnTheLeft(xF);
+      qr.apply_q(xF);
       for (int j = 0; j < nf; ++j) sp.x[idx[j]] = xF[j];
     }
     if (gradient) {
@@ -694,7 +832,8 @@ class StepKernel {
       Vec g = Je_.transpose().lazyProduct(res) + damping_ * sp.x;
       Vec gF(nf);
       for (int j = 0; j < nf; ++j) gF[j] = g[idx[j]];
-      const Vec t = qr.householderQ().adjoint() * gF;
+      Vec t = gF;
+      qr.apply_qt(t);
       Vec nu(r);
       for (int i = 0; i < r; ++i) {
         double acc = 0.0;
@@ -1131,17 +1270,39 @@ class StepKernel {
   Mat6x Je_;           // the end effector's world-aligned Jacobian at q
   Mat6x jacobian_r_;   // F_r's body Jacobian at the last kinematics (q, then q⁺)
   std::vector<pinocchio::JointIndex> chain_;  // F_r's supporting joints, root first
+  // the wrapper's (bind): Python objects the one-call step uses
+  long version_ = -1;  // the constraint's version whose opening was sent
+  nb::object fallback_, constraint_, solution_type_, layout_, conditions_;
+  nb::object key_version_ = nb::str("version"), key_record_ = nb::str("_record"),
+             key_layout_ = nb::str("_layout"), key_qdot_ = nb::str("qdot"),
+             key_status_ = nb::str("status"), key_conditions_ = nb::str("conditions"),
+             key_dict_ = nb::str("__dict__"), empty_ = nb::steal(PyTuple_New(0));
   Mat A0_;
   Vec3 d_;
   Mat3 Rerr_;
 };
+
+int step_kernel_traverse(PyObject* self, visitproc visit, void* arg) {
+  Py_VISIT(Py_TYPE(self));
+  if (!nb::inst_ready(self)) return 0;
+  return nb::inst_ptr<StepKernel>(self)->traverse(visit, arg);
+}
+
+int step_kernel_clear(PyObject* self) {
+  nb::inst_ptr<StepKernel>(self)->clear();
+  return 0;
+}
+
+PyType_Slot step_kernel_slots[] = {{Py_tp_traverse, (void*)step_kernel_traverse},
+                                   {Py_tp_clear, (void*)step_kernel_clear},
+                                   {0, nullptr}};
 
 NB_MODULE(_step, m) {
   if (_import_array() < 0) throw nb::python_error();
   m.doc() = "cjik's compiled step kernel (see cjik.solvers.kernel)";
   m.attr("PINOCCHIO_VERSION") = CJIK_PINOCCHIO_BUILT;
   m.attr("NMAX") = NMAX;
-  nb::class_<StepKernel>(m, "StepKernel")
+  nb::class_<StepKernel>(m, "StepKernel", nb::type_slots(step_kernel_slots))
       .def(nb::init<const std::string&, int, int,
                     nb::ndarray<const double, nb::shape<4, 4>, nb::c_contig, nb::device::cpu>,
                     nb::ndarray<const double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu>,
@@ -1153,6 +1314,9 @@ NB_MODULE(_step, m) {
       .def_prop_ro("handback_reason", &StepKernel::handback_reason)
       .def("set_opening", &StepKernel::set_opening)
       .def("set_options", &StepKernel::set_options)
-      .def("step", &StepKernel::step)
+      .def_prop_ro("version", [](const StepKernel& k) { return k.opening_version(); })
+      .def("raw", &StepKernel::raw)
+      .def("bind", &StepKernel::bind)
+      .def("call", &StepKernel::call)
       .def("evaluate", &StepKernel::evaluate);
 }

@@ -284,7 +284,6 @@ _FLAG_STATUS = (
     (ACTIVE, Status.LIMITED),
     (MISSED, Status.SINGULAR),
 )
-_CONDITIONS: dict[int, tuple[Status, ...]] = {}  # flags -> conditions, most severe first
 
 
 def _conditions(flags: int) -> tuple[Status, ...]:
@@ -292,6 +291,10 @@ def _conditions(flags: int) -> tuple[Status, ...]:
     without writing the message (that waits until it is read)."""
     noted = {status for flag, status in _FLAG_STATUS if flags & flag}
     return tuple(s for s in SEVERITY if s in noted) or _OK
+
+
+#: flags -> the step's conditions, most severe first (None: handed back); StepKernel.call
+_CONDITIONS = tuple(None if flags & HANDBACK else _conditions(flags) for flags in range(256))
 
 
 def _notes(flags: int, rec: np.ndarray, lay: _Layout) -> dict[Status, list[str]]:
@@ -323,8 +326,10 @@ def _notes(flags: int, rec: np.ndarray, lay: _Layout) -> dict[Status, list[str]]
 
 class CompiledStep:
     """A solver's compiled step: the kernel, kept in step with the solver's options and its
-    constraint's opening; :meth:`solve` returns a :class:`KernelSolution`, or None to hand
-    the step to the readable path.
+    constraint's opening. Its ``solve`` (the solver's, :func:`attach`) is the kernel's own
+    one-call step, which makes the :class:`KernelSolution`; where that step does not answer
+    (the opening changed since it was sent, arguments it cannot read in place, a step it
+    hands back) it calls :meth:`_fallback`, which answers the same way by the longer path.
 
     Args:
         solver: a "cj" or "qp" solver the kernel covers (:func:`eligible`).
@@ -337,11 +342,13 @@ class CompiledStep:
         self.layout = _Layout(solver.robot.nv, solver.constraint.r, solver.robot.joint_names)
         assert self.layout.size == self.kernel.record_size
         self.readable = solver.readable_solve
-        self.step = self.kernel.step  # (flags, record, θ̇) or None: step.cpp, StepKernel.step
-        self.version = -1  # the constraint's opening not sent yet
         #: steps handed to the readable path, by reason (HANDBACK_REASONS)
         self.handbacks: Counter[str] = Counter()
         self.sync_options()
+        kernel = self.kernel
+        kernel.bind(self._fallback, self.constraint, KernelSolution, self.layout, _CONDITIONS)
+        #: the whole step (module docstring), q, twist, dt -> Solution: step.cpp, StepKernel.call
+        self.solve = kernel.call
 
     def sync_options(self) -> None:
         s = self.solver
@@ -366,31 +373,33 @@ class CompiledStep:
             np.asarray(c.opening, dtype=float),
             np.eye(3) if R is None else np.asarray(R, dtype=float),
             R is not None,
+            c.version,
         )
-        self.version = c.version
         return True
 
-    def solve(self, q: object, twist: object, dt: object) -> Solution:
-        """The whole step (module docstring); the readable path's where it hands it back.
-        (The solver's ``solve``: :func:`attach`.)"""
-        if self.constraint.version != self.version and not self._sync_opening():
+    def _fallback(self, q: object, twist: object, dt: object, reason: int = -1) -> Solution:
+        """The step where the kernel's one-call step did not answer: ``reason`` ≥ 0, the
+        step it handed back (the readable path's answer); −1, the opening re-sent and the
+        arguments converted once (else the readable path, which says what is wrong)."""
+        if reason >= 0:
+            return self._handback(reason, q, twist, dt)
+        kernel = self.kernel
+        if self.constraint.version != kernel.version and not self._sync_opening():
             return self._handback(1, q, twist, dt)
         try:  # float64 vectors go straight in; anything else is converted once
-            out = self.step(q, twist, dt)
+            out = kernel.raw(q, twist, dt)
             if out is None:
-                out = self.step(_vector(q, dtype=float), _vector(twist, dtype=float), float(dt))
+                out = kernel.raw(_vector(q, dtype=float), _vector(twist, dtype=float), float(dt))
         except (TypeError, ValueError):
             out = None
         if out is None:  # (wrong shapes or types: the readable path says what is wrong)
             return self._handback(1, q, twist, dt)
         flags, record, qdot = out
         if flags & HANDBACK:
-            return self._handback(self.kernel.handback_reason, q, twist, dt)
-        conditions = _CONDITIONS.get(flags)
-        if conditions is None:
-            conditions = _CONDITIONS[flags] = _conditions(flags)
+            return self._handback(kernel.handback_reason, q, twist, dt)
+        conditions = _CONDITIONS[flags]
         solution = _new(KernelSolution)
-        solution.__dict__ = {  # (θ̇ read now: every control loop reads it)
+        solution.__dict__ = {  # (as StepKernel.call makes it)
             "_record": record, "_layout": self.layout, "qdot": qdot,
             "status": conditions[0], "conditions": conditions,
         }  # fmt: skip
@@ -414,8 +423,9 @@ def compiled_step(solver: Solver, qp: bool) -> CompiledStep | None:
 
 
 def attach(solver: Solver, qp: bool) -> None:
-    """Give ``solver`` its compiled step where the kernel covers it (its ``solve`` then
-    answers through the kernel, one Python call); else it keeps the readable path."""
+    """Give ``solver`` its compiled step where the kernel covers it (its ``solve`` is then
+    the kernel's own: no Python between the caller and the C++ step); else it keeps the
+    readable path."""
     step = compiled_step(solver, qp)
     d = solver.__dict__
     d["_fast"], d["_kernel"] = step, (attach, qp)
