@@ -137,7 +137,7 @@ def _unavailable() -> None:
         _WARNED.append(True)
         warnings.warn(
             f"cjik: {_WHY}; the solvers run the readable Python path (the same numbers, about "
-            "10× slower). Reinstall cjik where a C++17 compiler is present to build it.",
+            "80× slower). Reinstall cjik where a C++17 compiler is present to build it.",
             RuntimeWarning,
             stacklevel=4,
         )
