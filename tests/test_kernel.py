@@ -320,6 +320,20 @@ def test_kernel_hands_bad_input_to_the_readable_path(robot):
         solver.solve(q[None, :], twist, DT)  # (1, 8): the readable path names the shape
 
 
+def test_a_dropped_solver_and_its_compiled_step_are_collected(robot):
+    """The kernel holds its wrapper's fallback (a cycle through C++): the cyclic GC sees it."""
+    import gc
+    import weakref
+
+    solver = cjik.make_solver("qp", robot, cjik.InsertionConstraint(robot))
+    solver.solve(robot.q_home, np.zeros(6), DT)
+    assert isinstance(solver.solve(robot.q_home, np.zeros(6), DT), KernelSolution)
+    step = weakref.ref(solver._fast)
+    del solver
+    gc.collect()
+    assert step() is None
+
+
 def test_kernel_conditions_are_those_of_its_notes():
     """The wrapper's status from the flags alone (the message written when read) matches the
     conditions of the full notes, for every combination of flags."""
