@@ -23,7 +23,7 @@ def test_batch_matches_single(name, rng):
     checked = 0
     for i, q in enumerate(qs):
         ts = task_space(robot, c, q)
-        assert np.allclose(res.sigma[i], ts.singular_values, rtol=1e-6, atol=1e-9)
+        assert np.allclose(res.sigma[i], ts.singular_values, rtol=0.0, atol=1e-10)  # (seen: 3e-12)
         assert res.rank[i] == ts.rank
         if res.solved[i] and res.condition[i] < 1e3:
             c.reset()
@@ -56,7 +56,7 @@ def test_compiled_batch_equals_the_numpy_path(name, rng):
     b = evaluate(robot, c, qs, twists, compiled=False)
     one = evaluate(robot, c, qs, twists, threads=1)
     assert np.array_equal(a.sigma, one.sigma) and np.array_equal(a.qdot, one.qdot)
-    assert np.allclose(a.sigma, b.sigma, rtol=0.0, atol=1e-9)
+    assert np.allclose(a.sigma, b.sigma, rtol=0.0, atol=1e-10)  # (seen: 3e-11, both from J_r J_rᵀ)
     assert np.array_equal(a.rank, b.rank) and np.array_equal(a.constraint_rank, b.constraint_rank)
     assert np.array_equal(a.solved, b.solved)
     good = a.solved & (a.condition < 1e3)

@@ -20,6 +20,9 @@
 //                exact solve, accepted only at a verified KKT point; infeasible: the
 //                bounded least squares of the equality, then the QP at the reachable target
 //                (cjik.solvers.qp)
+// Small products are written lazyProduct (coefficient loops inlined where they are used, not
+// Eigen's general matrix-vector kernels: less code for a first step to fetch).
+//
 // Anything else (a singular or nearly singular configuration, a failed or unverified
 // active set, an unexpected condition) returns HANDBACK and the readable path computes it.
 
@@ -140,6 +143,78 @@ const double* vector_data(PyObject* o, int n) {
 }
 
 double max_abs(const Vec& x) { return x.size() ? x.cwiseAbs().maxCoeff() : 0.0; }
+
+// The eigenvalues (ascending) of a symmetric 6×6 — the batch's J_r J_rᵀ, per configuration:
+// Householder tridiagonalisation (H = I − τvvᵀ, A ← HAH as a rank-2 update), then the
+// implicit QL iteration with Wilkinson's shift, eigenvalues only (what Eigen's
+// SelfAdjointEigenSolver does, on fixed storage: about 30 % less time at this size, the
+// same eigenvalues to a few ε·λ_max). False if QL has not converged after 40 sweeps.
+bool eigenvalues6(const Mat6& G, double* out) {
+  constexpr int n = 6;
+  double a[n][n];
+  for (int i = 0; i < n; ++i) for (int j = 0; j < n; ++j) a[i][j] = G(i, j);
+  double d[n], e[n];
+  for (int k = 0; k < n - 2; ++k) {
+    const int s = k + 1;  // the block a[s.., s..]
+    double tail = 0.0;
+    for (int i = s + 1; i < n; ++i) tail += a[i][k] * a[i][k];
+    const double x0 = a[s][k];
+    if (tail == 0.0) { e[k] = x0; continue; }
+    double alpha = std::sqrt(x0 * x0 + tail);
+    if (x0 > 0.0) alpha = -alpha;
+    double v[n];
+    v[s] = x0 - alpha;
+    for (int i = s + 1; i < n; ++i) v[i] = a[i][k];
+    // τ = 2/(vᵀv), vᵀv = (x0 − α)² + tail = 2α² − 2αx0 = −2α v_s
+    const double t2 = -1.0 / (alpha * v[s]);
+    e[k] = alpha;
+    double p[n], K = 0.0;
+    for (int i = s; i < n; ++i) {
+      double acc = 0.0;
+      for (int j = s; j < n; ++j) acc += a[i][j] * v[j];
+      p[i] = t2 * acc;
+      K += v[i] * p[i];
+    }
+    K *= 0.5 * t2;
+    for (int i = s; i < n; ++i) p[i] -= K * v[i];  // w = p − (τ/2)(vᵀp) v
+    for (int i = s; i < n; ++i)
+      for (int j = s; j < n; ++j) a[i][j] -= v[i] * p[j] + p[i] * v[j];
+  }
+  for (int i = 0; i < n; ++i) d[i] = a[i][i];
+  e[n - 2] = a[n - 1][n - 2];
+  e[n - 1] = 0.0;
+  const double eps = std::numeric_limits<double>::epsilon();
+  for (int l = 0; l < n; ++l) {
+    for (int iter = 0;; ++iter) {
+      int m = l;
+      for (; m < n - 1; ++m) if (std::abs(e[m]) <= eps * (std::abs(d[m]) + std::abs(d[m + 1]))) break;
+      if (m == l) break;
+      if (iter == 40) return false;
+      double g = (d[l + 1] - d[l]) / (2.0 * e[l]);
+      double r = std::sqrt(g * g + 1.0);
+      g = d[m] - d[l] + e[l] / (g + std::copysign(r, g));
+      double s = 1.0, c = 1.0, p = 0.0;
+      bool split = false;
+      for (int i = m - 1; i >= l; --i) {
+        const double f = s * e[i], b = c * e[i];
+        r = std::sqrt(f * f + g * g);
+        e[i + 1] = r;
+        if (r == 0.0) { d[i + 1] -= p; e[m] = 0.0; split = true; break; }
+        s = f / r, c = g / r;
+        g = d[i + 1] - p;
+        r = (d[i] - g) * s + 2.0 * c * b;
+        p = s * r;
+        d[i + 1] = g + p;
+        g = c * r - b;
+      }
+      if (split) continue;
+      d[l] -= p, e[l] = g, e[m] = 0.0;
+    }
+  }
+  std::sort(d, d + n);
+  for (int i = 0; i < n; ++i) out[i] = d[i];
+  return true;
+}
 
 // ---------------------------------------------------------------------------------------
 // The Householder QR of A_Fᵀ (m × r, r ≤ 6 ≤ m ≤ 16): A_Fᵀ = Q [R; 0], Q = H_0 ⋯ H_{r−1},
@@ -472,7 +547,7 @@ class StepKernel {
         Je.setZero(), Jr.setZero();
         pinocchio::getFrameJacobian(model_, data, ee_, pinocchio::LOCAL_WORLD_ALIGNED, Je);
         pinocchio::getFrameJacobian(model_, data, fr_, pinocchio::LOCAL, Jr);
-        Mat A = H_ * Jr;
+        Mat A = H_.lazyProduct(Jr);
         // rank of A as the readable batch counts it: eigenvalues of AAᵀ (σ²) above
         // 1e-18 · max(1, σ_max²)
         Mat S = A.lazyProduct(A.transpose());
@@ -505,8 +580,9 @@ class StepKernel {
         qr.right_q(JQ);
         const auto B = JQ.rightCols(k);
         Mat6 G = B.lazyProduct(B.transpose());
-        Eigen::SelfAdjointEigenSolver<Mat6> eig(G, Eigen::EigenvaluesOnly);
-        const Vec6 ev = eig.eigenvalues();  // ascending
+        Vec6 ev;  // ascending
+        if (!eigenvalues6(G, ev.data()))
+          ev = Eigen::SelfAdjointEigenSolver<Mat6>(G, Eigen::EigenvaluesOnly).eigenvalues();
         double s[6];
         for (int j = 0; j < 6; ++j) s[j] = std::sqrt(std::max(ev[5 - j], 0.0));  // descending
         int rk = 0;
@@ -589,7 +665,7 @@ class StepKernel {
       Rerr_ = Rref_.transpose() * oMr.rotation();
       e.tail<3>() = pinocchio::log3(Rerr_);
     }
-    error_ = H_ * e;
+    error_ = H_.lazyProduct(e);
   }
 
   // c only, at a predicted q⁺ (the line search's and the no-growth guard's trial points):
@@ -621,7 +697,7 @@ class StepKernel {
       for (int i = 0; i < r_; ++i) A.row(i) = J.row(rows_[i]);
       return A;
     }
-    return H_ * J;
+    return H_.lazyProduct(J);
   }
 
   // J_c = H [[I, [d]×], [0, Jlog3(R_refᵀ R_r)]] J_r^B at the last kinematics
@@ -870,7 +946,7 @@ class StepKernel {
     } else if (!bounded_qp(A, b, att)) {
       return false;
     }
-    const double residual = max_abs(A * att.qdot - b);
+    const double residual = max_abs(A.lazyProduct(att.qdot) - b);
     if (att.relaxed) {
       att.relax_residual = residual;
     } else if (residual > tol_) {
@@ -1121,7 +1197,7 @@ class StepKernel {
       // Jacobians follow from them
       chain_jacobian();
       J = error_jacobian();
-      b = (goal - c) / T_ + J * att.qdot;
+      b = (goal - c) / T_ + J.lazyProduct(att.qdot);
       Attempt trial;
       if (!attempt(J, b, trial)) return false;  // (readable: keeps θ̇_j and reports; rare)
       const Vec direction = trial.qdot - att.qdot;
@@ -1200,7 +1276,7 @@ class StepKernel {
       act[i] = on ? 1.0 : 0.0;
       active = active || on;
     }
-    Vec6 twist_error = Je_ * x - u_;
+    Vec6 twist_error = Je_.lazyProduct(x) - u_;
     double miss = NaN;
     if (active) {
       flags |= ACTIVE;
@@ -1211,7 +1287,7 @@ class StepKernel {
     if (!std::isnan(att.limited_scale)) flags |= LIMITED_SCALE;
     if (!std::isnan(att.scale_all)) flags |= SCALE_ALL;
     if (!std::isnan(att.relax_residual)) flags |= RELAXED;
-    Vec achieved = A0_ * x;
+    Vec achieved = A0_.lazyProduct(x);
     Vec target = -k_ * c0_;
     o[S_CONSTRAINT_RESIDUAL] = max_abs(achieved - target);
     o[S_BOUND_VIOLATION] = std::max(0.0, violation);
