@@ -52,6 +52,7 @@
 #include <Eigen/SVD>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <limits>
@@ -538,8 +539,7 @@ class StepKernel {
     int* R = rank.data();
     int* CR = constraint_rank.data();
     double* X = qdot.data();
-    auto work = [&](size_t begin, size_t end) {
-      pinocchio::Data data(model_);
+    auto work = [&](pinocchio::Data& data, size_t begin, size_t end) {
       Mat6x Je(6, n_), Jr(6, n_);
       for (size_t i = begin; i < end; ++i) {
         Eigen::Map<const Eigen::VectorXd> q(Q + i * n_, n_);
@@ -615,15 +615,20 @@ class StepKernel {
     threads = std::max(1, std::min<int>(threads, (int)std::max<size_t>(N / 64, 1)));
     nb::gil_scoped_release release;
     if (threads == 1) {
-      work(0, N);
+      pinocchio::Data data(model_);
+      work(data, 0, N);
       return;
     }
+    // blocks of 64 configurations taken in turn: a core slowed by other work takes fewer
+    // (each configuration's numbers do not depend on which thread computes them)
+    std::atomic<size_t> next{0};
+    auto worker = [&]() {
+      pinocchio::Data data(model_);
+      for (size_t b; (b = next.fetch_add(64)) < N;) work(data, b, std::min(N, b + 64));
+    };
     std::vector<std::thread> pool;
-    const size_t chunk = (N + threads - 1) / threads;
-    for (int t = 0; t < threads; ++t) {
-      const size_t b = t * chunk, e = std::min(N, b + chunk);
-      if (b < e) pool.emplace_back(work, b, e);
-    }
+    for (int t = 1; t < threads; ++t) pool.emplace_back(worker);
+    worker();  // (this thread is one of them)
     for (auto& th : pool) th.join();
   }
 
