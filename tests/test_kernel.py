@@ -318,6 +318,10 @@ def test_kernel_hands_bad_input_to_the_readable_path(robot):
         assert isinstance(step, KernelSolution) and np.array_equal(step.qdot, reference)
     with pytest.raises(cjik.InvalidInputError):
         solver.solve(q[None, :], twist, DT)  # (1, 8): the readable path names the shape
+    assert np.array_equal(solver.solve(q=q, twist=twist, dt=DT).qdot, reference)  # (keywords)
+    for args in ((None, twist, DT), (q, None, DT), (q, twist, None), (q, twist, "fast")):
+        with pytest.raises(cjik.InvalidInputError):
+            solver.solve(*args)
 
 
 def test_a_dropped_solver_and_its_compiled_step_are_collected(robot):

@@ -1396,8 +1396,10 @@ NB_MODULE(_step, m) {
       .def("set_opening", &StepKernel::set_opening)
       .def("set_options", &StepKernel::set_options)
       .def_prop_ro("version", [](const StepKernel& k) { return k.opening_version(); })
-      .def("raw", &StepKernel::raw)
+      // (None too: the fallback's readable path says what is wrong with it)
+      .def("raw", &StepKernel::raw, nb::arg("q").none(), nb::arg("twist").none(), nb::arg("dt"))
       .def("bind", &StepKernel::bind)
-      .def("call", &StepKernel::call)
+      .def("call", &StepKernel::call, nb::arg("q").none(), nb::arg("twist").none(),
+           nb::arg("dt").none())
       .def("evaluate", &StepKernel::evaluate);
 }
