@@ -340,6 +340,8 @@ class StepKernel {
     data_ = pinocchio::Data(model_);
     for (const pinocchio::JointIndex j : model_.supports[model_.frames[fr_].parentJoint])
       if (j > 0) chain_.push_back(j);  // (root first: parents before children)
+    for (pinocchio::JointIndex j = 1; j < (pinocchio::JointIndex)model_.njoints; ++j)
+      joints_.push_back(j);
     r_ = (int)H.shape(0);
     if (r_ < 1 || r_ > 6) throw std::invalid_argument("H must have 1 to 6 rows");
     H_.resize(r_, 6);
@@ -541,9 +543,11 @@ class StepKernel {
     double* X = qdot.data();
     auto work = [&](pinocchio::Data& data, size_t begin, size_t end) {
       Mat6x Je(6, n_), Jr(6, n_);
+      Vec q(n_);
       for (size_t i = begin; i < end; ++i) {
-        Eigen::Map<const Eigen::VectorXd> q(Q + i * n_, n_);
-        pinocchio::computeJointJacobians(model_, data, q);
+        q = Eigen::Map<const Eigen::VectorXd>(Q + i * n_, n_);
+        joint_kinematics(data, q, joints_);
+        joint_jacobians(data, joints_);
         Je.setZero(), Jr.setZero();
         pinocchio::getFrameJacobian(model_, data, ee_, pinocchio::LOCAL_WORLD_ALIGNED, Je);
         pinocchio::getFrameJacobian(model_, data, fr_, pinocchio::LOCAL, Jr);
@@ -651,7 +655,8 @@ class StepKernel {
   // -- kinematics ------------------------------------------------------------------------
   // At q into ``data``: J_e, J_r^B, c and d (J_c needs the joint Jacobians).
   void kinematics(pinocchio::Data& data, const Vec& q) {
-    pinocchio::computeJointJacobians(model_, data, q);
+    joint_kinematics(data, q, joints_);
+    joint_jacobians(data, joints_);
     jacobian_r_.setZero(6, n_);
     pinocchio::getFrameJacobian(model_, data, fr_, pinocchio::LOCAL, jacobian_r_);
     Je_.setZero(6, n_);
@@ -677,21 +682,35 @@ class StepKernel {
   // the forward kinematics of F_r's supporting joints only (pinocchio::forwardKinematics,
   // joint by joint, stopped at F_r's joint)
   void placement_error(const Vec& q) {
+    joint_kinematics(data_, q, chain_);
+    error_at(data_);
+  }
+
+  // pinocchio::computeJointJacobians(model, data, q), joint by joint over ``joints`` (root
+  // first): the forward kinematics step (placements) ...
+  void joint_kinematics(pinocchio::Data& data, const Vec& q,
+                        const std::vector<pinocchio::JointIndex>& joints) const {
     using Pass = pinocchio::impl::ForwardKinematicZeroStep<
         double, 0, pinocchio::JointCollectionDefaultTpl, Vec>;
-    for (const pinocchio::JointIndex i : chain_)
-      Pass::run(model_.joints[i], data_.joints[i], Pass::ArgsType(model_, data_, q));
-    error_at(data_);
+    for (const pinocchio::JointIndex i : joints)
+      Pass::run(model_.joints[i], data.joints[i], Pass::ArgsType(model_, data, q));
+  }
+
+  // ... then J's columns from the placements (the same operations in the same order: the
+  // step at q, its q⁺ and the batch run one code path)
+  void joint_jacobians(pinocchio::Data& data,
+                       const std::vector<pinocchio::JointIndex>& joints) const {
+    using Pass = pinocchio::impl::JointJacobiansForwardStep2<
+        double, 0, pinocchio::JointCollectionDefaultTpl>;
+    for (const pinocchio::JointIndex i : joints)
+      Pass::run(model_.joints[i], data.joints[i], Pass::ArgsType(data));
   }
 
   // J_r^B at the last placement_error's q⁺: the supporting joints' columns of data.J from
   // their placements (pinocchio::computeJointJacobians(model, data), F_r's chain only;
   // getFrameJacobian reads no other column)
   void chain_jacobian() {
-    using Pass = pinocchio::impl::JointJacobiansForwardStep2<
-        double, 0, pinocchio::JointCollectionDefaultTpl>;
-    for (const pinocchio::JointIndex i : chain_)
-      Pass::run(model_.joints[i], data_.joints[i], Pass::ArgsType(data_));
+    joint_jacobians(data_, chain_);
     jacobian_r_.setZero(6, n_);
     pinocchio::getFrameJacobian(model_, data_, fr_, pinocchio::LOCAL, jacobian_r_);
   }
@@ -1350,7 +1369,8 @@ class StepKernel {
   bool warm_ = false, warm_lower_[NMAX] = {}, warm_upper_[NMAX] = {};
   Mat6x Je_;           // the end effector's world-aligned Jacobian at q
   Mat6x jacobian_r_;   // F_r's body Jacobian at the last kinematics (q, then q⁺)
-  std::vector<pinocchio::JointIndex> chain_;  // F_r's supporting joints, root first
+  std::vector<pinocchio::JointIndex> chain_;   // F_r's supporting joints, root first
+  std::vector<pinocchio::JointIndex> joints_;  // every joint, in the model's order
   // the wrapper's (bind): Python objects the one-call step uses
   long version_ = -1;  // the constraint's version whose opening was sent
   nb::object fallback_, constraint_, solution_type_, layout_, conditions_;
@@ -1378,6 +1398,49 @@ PyType_Slot step_kernel_slots[] = {{Py_tp_traverse, (void*)step_kernel_traverse}
                                    {Py_tp_clear, (void*)step_kernel_clear},
                                    {0, nullptr}};
 
+// The solver's solve as a CPython builtin bound to its kernel: solve(q, twist, dt) is
+// StepKernel::call behind the interpreter's own fast call, not nanobind's dispatch (whose
+// code a first step after other work would fetch again: a few µs).
+PyObject* step_kernel_solve(PyObject* self, PyObject* const* args, Py_ssize_t nargs,
+                            PyObject* kwnames) {
+  static const char* const names[3] = {"q", "twist", "dt"};
+  PyObject* arg[3] = {nullptr, nullptr, nullptr};
+  if (nargs > 3) {
+    PyErr_SetString(PyExc_TypeError, "solve() takes q, twist and dt");
+    return nullptr;
+  }
+  for (Py_ssize_t i = 0; i < nargs; ++i) arg[i] = args[i];
+  const Py_ssize_t nk = kwnames ? PyTuple_GET_SIZE(kwnames) : 0;
+  for (Py_ssize_t j = 0; j < nk; ++j) {
+    PyObject* key = PyTuple_GET_ITEM(kwnames, j);
+    int at = -1;
+    for (int i = 0; i < 3; ++i)
+      if (PyUnicode_CompareWithASCIIString(key, names[i]) == 0) at = i;
+    if (at < 0 || arg[at] != nullptr) {
+      PyErr_Format(PyExc_TypeError, "solve() got an unexpected or repeated argument %R", key);
+      return nullptr;
+    }
+    arg[at] = args[nargs + j];
+  }
+  if (!arg[0] || !arg[1] || !arg[2]) {
+    PyErr_SetString(PyExc_TypeError, "solve() takes q, twist and dt");
+    return nullptr;
+  }
+  try {
+    return nb::inst_ptr<StepKernel>(self)->call(arg[0], arg[1], arg[2]).release().ptr();
+  } catch (nb::python_error& e) {
+    e.restore();
+  } catch (const std::exception& e) {
+    PyErr_SetString(PyExc_RuntimeError, e.what());
+  }
+  return nullptr;
+}
+
+PyMethodDef step_kernel_solve_def = {
+    "solve", reinterpret_cast<PyCFunction>(reinterpret_cast<void (*)(void)>(step_kernel_solve)),
+    METH_FASTCALL | METH_KEYWORDS,
+    "solve(q, twist, dt): the whole step, a KernelSolution (cjik.solvers.kernel)"};
+
 NB_MODULE(_step, m) {
   if (_import_array() < 0) throw nb::python_error();
   m.doc() = "cjik's compiled step kernel (see cjik.solvers.kernel)";
@@ -1401,5 +1464,10 @@ NB_MODULE(_step, m) {
       .def("bind", &StepKernel::bind)
       .def("call", &StepKernel::call, nb::arg("q").none(), nb::arg("twist").none(),
            nb::arg("dt").none())
+      // the solver's solve: ``call`` as a builtin bound to this kernel (step_kernel_solve)
+      .def("solve_function", [](nb::handle self) {
+        if (!nb::inst_ready(self)) throw std::logic_error("kernel not ready");
+        return nb::steal(PyCFunction_New(&step_kernel_solve_def, self.ptr()));
+      })
       .def("evaluate", &StepKernel::evaluate);
 }

@@ -347,8 +347,9 @@ class CompiledStep:
         self.sync_options()
         kernel = self.kernel
         kernel.bind(self._fallback, self.constraint, KernelSolution, self.layout, _CONDITIONS)
-        #: the whole step (module docstring), q, twist, dt -> Solution: step.cpp, StepKernel.call
-        self.solve = kernel.call
+        #: the whole step (module docstring), q, twist, dt -> Solution: StepKernel.call behind a
+        #: builtin function bound to the kernel (step.cpp: step_kernel_solve)
+        self.solve = kernel.solve_function()
 
     def sync_options(self) -> None:
         s = self.solver
