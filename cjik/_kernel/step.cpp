@@ -148,7 +148,7 @@ double max_abs(const Vec& x) { return x.size() ? x.cwiseAbs().maxCoeff() : 0.0; 
 // The eigenvalues (ascending) of a symmetric 6×6 — the batch's J_r J_rᵀ, per configuration:
 // Householder tridiagonalisation (H = I − τvvᵀ, A ← HAH as a rank-2 update), then the
 // implicit QL iteration with Wilkinson's shift, eigenvalues only (what Eigen's
-// SelfAdjointEigenSolver does, on fixed storage: about 30 % less time at this size, the
+// SelfAdjointEigenSolver does, on fixed storage: a quarter less time at this size, the
 // same eigenvalues to a few ε·λ_max). False if QL has not converged after 40 sweeps.
 bool eigenvalues6(const Mat6& G, double* out) {
   constexpr int n = 6;
@@ -394,20 +394,6 @@ class StepKernel {
     }
   }
 
-  // The whole step, from Python: q (nv) and the twist (6) as float64 vectors, C-contiguous,
-  // aligned, native byte order (anything else: None, and the caller converts them once).
-  // Returns (flags, record, θ̇), θ̇ a view of the record (kernel.py: _Layout); on HANDBACK
-  // (flags, None, None) and handback_reason says why.
-  nb::object raw(nb::handle q_in, nb::handle u_in, double T) {
-    const double* q = vector_data(q_in.ptr(), n_);
-    const double* u = vector_data(u_in.ptr(), 6);
-    if (q == nullptr || u == nullptr) return nb::none();
-    nb::object record, qdot;
-    const int flags = run(q, u, T, record, qdot);
-    if (flags & HANDBACK) return nb::make_tuple(flags, nb::none(), nb::none());
-    return nb::make_tuple(flags, record, qdot);
-  }
-
   // What the wrapper's step needs of Python (kernel.py: CompiledStep), kept for ``call``
   void bind(nb::object fallback, nb::object constraint, nb::object solution_type,
             nb::object layout, nb::tuple conditions) {
@@ -418,10 +404,12 @@ class StepKernel {
     conditions_ = std::move(conditions);
   }
 
-  // The solver's solve: Python to its Solution in one call. The step as ``raw`` computes it,
-  // the KernelSolution made here; where the constraint's opening changed since it was sent,
-  // an argument cannot be read in place, or the step is handed back, the bound
-  // ``fallback(q, twist, dt, reason)`` answers (reason −1: not solved; else the handback's).
+  // The solver's solve: Python to its Solution in one call. q (nv) and the twist (6) are read
+  // in place when they are float64 vectors, C-contiguous, aligned, in native byte order; the
+  // record, θ̇ (a view of it, kernel.py: _Layout) and the KernelSolution are made here. Where
+  // the constraint's opening changed since it was sent, an argument cannot be read in place,
+  // or the step is handed back, the bound ``fallback(q, twist, dt, reason)`` answers (reason
+  // −1: not solved; else why it was handed back).
   nb::object call(nb::handle q_in, nb::handle u_in, nb::handle dt) {
     if (!fallback_.is_valid()) throw std::logic_error("the compiled step is not bound");
     nb::object version = nb::steal(PyObject_GetAttr(constraint_.ptr(), key_version_.ptr()));
@@ -514,7 +502,6 @@ class StepKernel {
     return finish(att, residual, predicted, standing, promised, flags, t0, t1, out);
   }
 
-  int handback_reason() const { return reason_; }
   long opening_version() const { return version_; }
 
   int record_size() const { return S_COUNT + n_ + r_ + r_ + 6 + n_ + 6 * (n_ - r_) + r_ * n_; }
@@ -816,21 +803,12 @@ class StepKernel {
     int idx[NMAX], nf = 0;
     for (int i = 0; i < n_; ++i)
       if (free[i]) idx[nf++] = i;
-    // all free (the closed form, every cj step): A_F = A, J_F = J_e, b' = b, no copies
-    const bool all = nf == n_;
-    Vec bp;
-    Mat AFcols;
-    if (all) {
-      sp.x.setZero(n_);
-      bp = b;
-    } else {
-      sp.x = fixed;
-      for (int j = 0; j < nf; ++j) sp.x[idx[j]] = 0.0;
-      bp = b - A.lazyProduct(sp.x);  // b' = b − A_X v
-      AFcols.resize(r_, nf);
-      for (int j = 0; j < nf; ++j) AFcols.col(j) = A.col(idx[j]);
-    }
-    const Mat& AF = all ? A : AFcols;
+    sp.x = fixed;
+    for (int j = 0; j < nf; ++j) sp.x[idx[j]] = 0.0;
+    const bool all = nf == n_;  // (then x is zero: no products with it)
+    const Vec bp = all ? b : Vec(b - A.lazyProduct(sp.x));  // b' = b − A_X v
+    Mat AF(r_, nf);
+    for (int j = 0; j < nf; ++j) AF.col(j) = A.col(idx[j]);
     if (kind == 2) {
       // min ½‖A_F x_F − b'‖² + ½ε‖x_F‖²: x_F = A_Fᵀ(A_F A_Fᵀ + εI)⁻¹ b'
       const double eps = LS_REGULARISATION * std::max(1.0, A.squaredNorm());
@@ -847,14 +825,13 @@ class StepKernel {
     const int r = r_, k = nf - r_;
     if (!sp.qr.compute(AF)) return fail(R_CONSTRAINT);
     const SmallQR& qr = sp.qr;
-    const auto QR = [&qr](int i, int j) { return qr.R[i][j]; };
     // σ_min(A_F) = σ_min(R) ≥ 1/‖R⁻¹‖_F (back substitution on the r×r triangle)
     double Rinv[6][6] = {}, rdiag[6];
-    for (int i = 0; i < r; ++i) rdiag[i] = 1.0 / QR(i, i);
+    for (int i = 0; i < r; ++i) rdiag[i] = 1.0 / qr.R[i][i];
     for (int c = 0; c < r; ++c) {
       for (int i = c; i >= 0; --i) {
         double v = i == c ? 1.0 : 0.0;
-        for (int j = i + 1; j <= c; ++j) v -= QR(i, j) * Rinv[j][c];
+        for (int j = i + 1; j <= c; ++j) v -= qr.R[i][j] * Rinv[j][c];
         Rinv[i][c] = v * rdiag[i];
       }
     }
@@ -872,13 +849,8 @@ class StepKernel {
       for (int j = 0; j <= i; ++j) t += Rinv[j][i] * bp[j];
       v[i] = t;
     }
-    Mat6x JQ;
-    if (all) {
-      JQ = Je_;
-    } else {
-      JQ.resize(6, nf);
-      for (int j = 0; j < nf; ++j) JQ.col(j) = Je_.col(idx[j]);
-    }
+    Mat6x JQ(6, nf);
+    for (int j = 0; j < nf; ++j) JQ.col(j) = Je_.col(idx[j]);
     qr.right_q(JQ);  // J_F Q
     Vec6 d = u_ - JQ.leftCols(r).lazyProduct(v.head(r));
     if (!all) d -= Je_.lazyProduct(sp.x);
@@ -917,14 +889,9 @@ class StepKernel {
     } else if (full) {
       return fail(R_SINGULAR);
     }
-    if (all) {
-      sp.x = v;
-      qr.apply_q(sp.x);  // x_p + Z y = Q v
-    } else {
-      Vec xF = v;
-      qr.apply_q(xF);
-      for (int j = 0; j < nf; ++j) sp.x[idx[j]] = xF[j];
-    }
+    Vec xF = v;
+    qr.apply_q(xF);  // x_p + Z y = Q v
+    for (int j = 0; j < nf; ++j) sp.x[idx[j]] = xF[j];
     if (gradient) {
       // g = Jᵀ W (J x − ū) + λ x; ν = −R⁻¹ (Qᵀ g_F)[:r]; z = g + Aᵀ ν
       Vec6 res = Je_.lazyProduct(sp.x) - u_;
@@ -1455,15 +1422,10 @@ NB_MODULE(_step, m) {
                     nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu>, int,
                     double, double, double, double, bool>())
       .def_prop_ro("record_size", &StepKernel::record_size)
-      .def_prop_ro("handback_reason", &StepKernel::handback_reason)
       .def("set_opening", &StepKernel::set_opening)
       .def("set_options", &StepKernel::set_options)
       .def_prop_ro("version", [](const StepKernel& k) { return k.opening_version(); })
-      // (None too: the fallback's readable path says what is wrong with it)
-      .def("raw", &StepKernel::raw, nb::arg("q").none(), nb::arg("twist").none(), nb::arg("dt"))
       .def("bind", &StepKernel::bind)
-      .def("call", &StepKernel::call, nb::arg("q").none(), nb::arg("twist").none(),
-           nb::arg("dt").none())
       // the solver's solve: ``call`` as a builtin bound to this kernel (step_kernel_solve)
       .def("solve_function", [](nb::handle self) {
         if (!nb::inst_ready(self)) throw std::logic_error("kernel not ready");

@@ -46,7 +46,6 @@ import numpy as np
 
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.solvers.base import (
-    SEVERITY,
     Solution,
     Status,
     conditions_and_message,
@@ -106,7 +105,7 @@ NO_GROWTH, DECAY, ACTIVE, MISSED = 16, 32, 64, 128
     _CONSTRAINT_RANK,
     _SCALARS,
 ) = range(17)
-#: why a step went to the readable path (StepKernel.handback_reason; step.cpp: Reason)
+#: why a step went to the readable path (the fallback's reason; step.cpp: Reason)
 HANDBACK_REASONS = (
     "none",
     "input (bad, non-finite, or the constraint not engaged)",
@@ -118,8 +117,6 @@ HANDBACK_REASONS = (
     "speed beyond a bound",
     "a speed within round-off of a bound (cj: scaled or not)",
 )
-_OK = (Status.OK,)
-_new = object.__new__
 _vector = np.ascontiguousarray
 
 
@@ -274,29 +271,6 @@ class KernelSolution(Solution):
         return (Solution, tuple(getattr(self, f.name) for f in fields(Solution)))
 
 
-# the statuses each flag notes (as _notes does)
-_FLAG_STATUS = (
-    (SCALE_ALL, Status.CORRECTION_LIMITED),
-    (LIMITED_SCALE, Status.LIMITED),
-    (RELAXED, Status.CORRECTION_LIMITED),
-    (NO_GROWTH, Status.CORRECTION_LIMITED),
-    (DECAY, Status.CORRECTION_LIMITED),
-    (ACTIVE, Status.LIMITED),
-    (MISSED, Status.SINGULAR),
-)
-
-
-def _conditions(flags: int) -> tuple[Status, ...]:
-    """The conditions of a kernel step's flags: those of conditions_and_message(_notes(...)),
-    without writing the message (that waits until it is read)."""
-    noted = {status for flag, status in _FLAG_STATUS if flags & flag}
-    return tuple(s for s in SEVERITY if s in noted) or _OK
-
-
-#: flags -> the step's conditions, most severe first (None: handed back); StepKernel.call
-_CONDITIONS = tuple(None if flags & HANDBACK else _conditions(flags) for flags in range(256))
-
-
 def _notes(flags: int, rec: np.ndarray, lay: _Layout) -> dict[Status, list[str]]:
     """The conditions of a kernel step, in the order the readable path notes them
     (Solver._attempt, ConstrainedJacobianSolver._solve, Solver._solve_discrete, _classify)."""
@@ -322,6 +296,20 @@ def _notes(flags: int, rec: np.ndarray, lay: _Layout) -> dict[Status, list[str]]
     if flags & MISSED:
         notes[Status.SINGULAR] = [note_twist_missed(float(rec[_MISS]), int(rec[_RANK]))]
     return notes
+
+
+_ANY_LAYOUT = _Layout(1, 1, ("joint",))
+
+
+def _conditions(flags: int) -> tuple[Status, ...]:
+    """The conditions of a kernel step's flags (which statuses its notes name depends on the
+    flags alone, not on the record's numbers)."""
+    notes = _notes(flags, np.zeros(_ANY_LAYOUT.size), _ANY_LAYOUT)
+    return conditions_and_message(notes)[0]
+
+
+#: flags -> the step's conditions, most severe first (None: handed back); StepKernel.call
+_CONDITIONS = tuple(None if flags & HANDBACK else _conditions(flags) for flags in range(256))
 
 
 class CompiledStep:
@@ -381,30 +369,19 @@ class CompiledStep:
     def _fallback(self, q: object, twist: object, dt: object, reason: int = -1) -> Solution:
         """The step where the kernel's one-call step did not answer: ``reason`` ≥ 0, the
         step it handed back (the readable path's answer); −1, the opening re-sent and the
-        arguments converted once (else the readable path, which says what is wrong)."""
+        arguments converted once, then the one-call step again (else the readable path,
+        which says what is wrong)."""
         if reason >= 0:
             return self._handback(reason, q, twist, dt)
-        kernel = self.kernel
-        if self.constraint.version != kernel.version and not self._sync_opening():
+        if self.constraint.version != self.kernel.version and not self._sync_opening():
             return self._handback(1, q, twist, dt)
-        try:  # float64 vectors go straight in; anything else is converted once
-            out = kernel.raw(q, twist, dt)
-            if out is None:
-                out = kernel.raw(_vector(q, dtype=float), _vector(twist, dtype=float), float(dt))
+        try:
+            q_, twist_, dt_ = _vector(q, dtype=float), _vector(twist, dtype=float), float(dt)
         except (TypeError, ValueError):
-            out = None
-        if out is None:  # (wrong shapes or types: the readable path says what is wrong)
             return self._handback(1, q, twist, dt)
-        flags, record, qdot = out
-        if flags & HANDBACK:
-            return self._handback(kernel.handback_reason, q, twist, dt)
-        conditions = _CONDITIONS[flags]
-        solution = _new(KernelSolution)
-        solution.__dict__ = {  # (as StepKernel.call makes it)
-            "_record": record, "_layout": self.layout, "qdot": qdot,
-            "status": conditions[0], "conditions": conditions,
-        }  # fmt: skip
-        return solution
+        if q_.shape != (self.layout.n,) or twist_.shape != (6,) or not 0.0 < dt_ < np.inf:
+            return self._handback(1, q, twist, dt)  # (the readable path says what is wrong)
+        return self.solve(q_, twist_, dt_)  # (readable in place now: no second fallback)
 
     def _handback(self, reason: int, q: object, twist: object, dt: object) -> Solution:
         """The readable path's answer, the reason counted (HANDBACK_REASONS)."""
