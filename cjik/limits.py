@@ -79,12 +79,16 @@ def bound_violation(qdot: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> f
     return float(max(0.0, np.max(qdot - upper), np.max(lower - qdot)))
 
 
+#: a speed within ACTIVE_TOL · max(1, |bound|) of a bound is on it
+ACTIVE_TOL = 1e-9
+
+
 def active_bounds(
     qdot: np.ndarray,
     lower: np.ndarray,
     upper: np.ndarray,
     names: tuple[str, ...],
-    tol: float = 1e-9,
+    tol: float = ACTIVE_TOL,
 ) -> tuple[str, ...]:
     """Names of the joints whose speed sits on a bound: within tol · max(1, |bound|) of it.
 

@@ -43,15 +43,40 @@ def damped_least_squares(
     return LeastSquares(x, rank, sigma_min, float(np.sqrt(lam2)))
 
 
-def constrained_singular_values(
-    J: np.ndarray, A: np.ndarray, rtol: float = 1e-9
-) -> tuple[np.ndarray, np.ndarray, int]:
-    r"""(singular values of J on null(A), singular values of A, rank of A).
+class ConstrainedSVD(NamedTuple):
+    """J on null(A): its singular values, A's, A's rank, and the self-motions."""
 
-    J restricted to an orthonormal basis Z of null(A): J_r = J Z has the singular values of
-    the constrained Jacobian of eq. 17 (null-space form) whatever the basis. A's rank counts
-    the singular values above rtol · max(1, σ_max(A)).
+    sigma: np.ndarray  #: singular values of J Z (Z an orthonormal basis of null(A))
+    sigma_A: np.ndarray  #: singular values of A
+    rank_A: int  #: A's rank
+    self_motions: np.ndarray  #: (n, d) orthonormal basis N of the motions neither sees
+
+
+def constrained_svd(J: np.ndarray, A: np.ndarray, rtol: float = 1e-9) -> ConstrainedSVD:
+    r"""J restricted to null(A), and the self-motions that neither J nor A sees.
+
+    Z: an orthonormal basis of null(A) (A's right singular vectors past its rank, the rank
+    counting singular values above rtol · max(1, σ_max(A))). J Z = U Σ Vᵀ has the singular
+    values of the constrained Jacobian of eq. 17 (null-space form) whatever the basis. When
+    null(A) has more dimensions than J has rows (k), the structural self-motions are
+    N = Z V_{:, k:} (n × (dim null(A) − k)): J N = 0 and A N = 0. They are the last right
+    singular vectors, so N is continuous in J and A wherever J Z keeps its rank k.
     """
     _, s, Vt = np.linalg.svd(A)
     rank = int(np.sum(s > rtol * max(1.0, float(s[0])))) if s.size else 0
-    return np.linalg.svd(J @ Vt[rank:].T, compute_uv=False), s, rank
+    Z = Vt[rank:].T
+    k = J.shape[0]
+    if Z.shape[1] <= k:
+        sj = np.linalg.svd(J @ Z, compute_uv=False)
+        return ConstrainedSVD(sj, s, rank, np.zeros((A.shape[1], 0)))
+    _, sj, Vbt = np.linalg.svd(J @ Z)
+    return ConstrainedSVD(sj, s, rank, Z @ Vbt[k:].T)
+
+
+def constrained_singular_values(
+    J: np.ndarray, A: np.ndarray, rtol: float = 1e-9
+) -> tuple[np.ndarray, np.ndarray, int]:
+    r"""(singular values of J on null(A), singular values of A, rank of A):
+    :func:`constrained_svd` without the self-motions."""
+    sj, s, rank, _ = constrained_svd(J, A, rtol)
+    return sj, s, rank

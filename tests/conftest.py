@@ -1,7 +1,9 @@
-"""Shared fixtures: the shipped robot, the paper's default constraint, a seeded RNG."""
+"""Shared fixtures: the shipped robot, the paper's default constraint, a seeded RNG; the
+system parts some tests need (offscreen OpenGL, a virtual X server)."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -11,6 +13,33 @@ import numpy as np
 import pytest
 
 import cjik
+
+#: set by .ci/run: a test whose system part (Xvfb, EGL, the DDS Security build...) is missing
+#: fails instead of being skipped, so CI cannot pass without it
+REQUIRE_SYSTEM = os.environ.get("CJIK_REQUIRE_SYSTEM", "").strip() not in ("", "0")
+
+
+def require_system(ok: bool, what: str) -> None:
+    """Skip the test, naming what is missing (``what``), unless ``ok``; fail instead where
+    the environment requires the system parts (``CJIK_REQUIRE_SYSTEM``)."""
+    if ok:
+        return
+    if REQUIRE_SYSTEM:
+        pytest.fail(f"{what} (CJIK_REQUIRE_SYSTEM is set: this machine must have it)")
+    pytest.skip(what)
+
+
+@pytest.fixture(scope="session")
+def offscreen_gl() -> None:
+    """An offscreen OpenGL context can be made (EGL with Mesa on a machine without a GPU)."""
+    mujoco = pytest.importorskip("mujoco")
+    from cjik.exceptions import CjikError
+    from cjik.sim.render import make_renderer
+
+    try:
+        make_renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 16, 16).close()
+    except CjikError as exc:
+        require_system(False, f"no offscreen OpenGL: {exc}")
 
 
 @pytest.fixture(scope="session")

@@ -187,7 +187,7 @@ def test_compare_speed_limit(tmp_path, capsys):
         assert value in table
 
 
-def test_run_writes_a_video(tmp_path, capsys):
+def test_run_writes_a_video(offscreen_gl, tmp_path, capsys):
     video = tmp_path / "run.mp4"
     argv = ["run", "paper_sine_x", "--duration", "0.3", "--mode", "kinematic", "--out",
             str(tmp_path), "--no-progress", "--no-check", "--video", str(video)]  # fmt: skip

@@ -130,32 +130,34 @@ def _loop(robot, name, options, solver_options, rng, steps=40):
 def test_kernel_gives_the_readable_numbers_beyond_the_paper(case, name, solver_options, rng):
     """Other constraints, configurations, weights, damping and the 10-DOF platform.
 
-    On the redundant 10-DOF platform (n − r = 8 > 6) the QP's optimum along the two
-    directions neither the task nor the constraint sees is set by λ‖θ̇‖² alone (λ = 1e-10):
-    the readable path's DAQP factorises a Hessian of condition about 1e10 there and is off
-    by up to a few µrad/s, which the next test measures against an independent solution."""
+    On the redundant 10-DOF platform (n − r = 8 > 6) the self-motions follow the QP's own
+    rule (cjik.solvers.qp): the kernel answers the steps with no bound active, the readable
+    path the others; both to the same tolerances as on the 8-DOF robot."""
     options = dict(CASES[case])
     robot = cjik.load_robot(options.pop("robot", "rosi_gen3"))
     redundant = robot.nv - len(options.get("axes", "xy")) > 6 and name == "qp"
-    if redundant and solver_options.get("damping") == 0.0:
-        pytest.skip("λ = 0 on a redundant robot: the QP's Hessian is singular (DAQP needs λ > 0)")
-    used, handed = 0, Counter()
+    used, handed, bounded = 0, Counter(), 0
     for _ in range(3):
         for q, twist, (fast, slow) in _loop(robot, name, options, solver_options, rng):
             before = Counter(fast._fast.handbacks)
             a, b = fast.solve(q, twist, DT), slow.solve(q, twist, DT)
-            tolerances = (5e-6, 1e3) if redundant else (1e-11, 1.0)
-            _same(a, b, *tolerances)  # (handed back: the readable path's own answer)
+            _same(a, b)  # (handed back: the readable path's own answer)
             if isinstance(a, KernelSolution):
                 used += 1
                 continue
             why = set(fast._fast.handbacks - before)
+            if kernel.HANDBACK_REASONS[9] in why:
+                # a redundant QP with a bound active on one of its linearisations: the
+                # readable path's self-motion rule
+                assert redundant, b.message
+                bounded += 1
+                continue
             if why == {kernel.HANDBACK_REASONS[2]} and b.active_bounds == ():
                 # J_r not certified regular: 1/‖L⁻¹‖_F ≥ 2·threshold fails, so σ_min(J_r)
                 # < 2√6 · threshold (the bound is within √6 of σ_min)
                 assert b.sigma_min < 2 * np.sqrt(6) * fast.singular_threshold, b.message
             handed.update(why)
-    assert used >= 90, handed
+    assert used >= 90 - bounded and (not redundant or used >= 10), handed
 
 
 def _reference_qp(J, u, A, b, lam, weights=None):
@@ -173,8 +175,9 @@ def _reference_qp(J, u, A, b, lam, weights=None):
 
 
 def test_kernel_qp_on_the_redundant_platform_is_exact(rng):
-    """10 joints, r = 2: the kernel's unbounded QP step equals an independent SVD solution to
-    1e-12; the readable path's DAQP is within 5e-6 of both."""
+    """10 joints, r = 2: the kernel's unbounded QP step and the readable path's (DAQP, made
+    exact on its active set) equal an independent SVD solution to 1e-12 (measured: 5e-14
+    and 6e-15)."""
     robot = cjik.load_robot("rosi_gen3_10dof")
     worst_kernel = worst_daqp = 0.0
     checked = 0
@@ -198,7 +201,7 @@ def test_kernel_qp_on_the_redundant_platform_is_exact(rng):
         checked += 1
     assert checked >= 30
     assert worst_kernel <= 1e-12
-    assert worst_daqp <= 5e-6
+    assert worst_daqp <= 1e-12
 
 
 def _kkt(solution, J, u, A, b, lower, upper, lam, tol=1e-9):

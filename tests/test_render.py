@@ -16,6 +16,8 @@ pytest.importorskip("mujoco")
 from cjik.experiments.build import build_loop  # noqa: E402
 from cjik.sim import render  # noqa: E402
 
+pytestmark = pytest.mark.usefixtures("offscreen_gl")
+
 W, H = 160, 120
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import Procs
+from conftest import Procs, require_system
 
 pytest.importorskip("cyclonedds")
 
@@ -295,14 +295,16 @@ OPERATOR = textwrap.dedent(
 def _secure_path() -> Path:
     """The directory of the secure cyclonedds, or skip (with the reason)."""
     value = os.environ.get("CJIK_DDS_SECURITY_PATH", "").strip()
-    if not value:
-        pytest.skip(
-            "CJIK_DDS_SECURITY_PATH is not set: it names a directory with cyclonedds-python "
-            "built against a Cyclone DDS that has the security plugins "
-            "(tools/build-secure-cyclonedds DIR builds it on Debian)"
-        )
-    if shutil.which("openssl") is None:
-        pytest.skip("the openssl command is not installed (it makes the test's CA)")
+    require_system(
+        bool(value),
+        "CJIK_DDS_SECURITY_PATH is not set: it names a directory with cyclonedds-python "
+        "built against a Cyclone DDS that has the security plugins "
+        "(tools/build-secure-cyclonedds DIR builds it on Debian)",
+    )
+    require_system(
+        shutil.which("openssl") is not None,
+        "the openssl command is not installed (it makes the test's CA)",
+    )
     path = Path(value).resolve()
     assert (path / "cyclonedds").is_dir(), f"CJIK_DDS_SECURITY_PATH={path} holds no cyclonedds"
     return path
@@ -339,8 +341,9 @@ def test_only_an_authorised_operator_moves_the_arm(tmp_path):
     assert probe.returncode == 0, probe.stderr
     version, libddsc, plugins = probe.stdout.split()
     print(f"cyclonedds {version} on {libddsc}, security plugins in {plugins}")
-    if plugins == "None":
-        pytest.skip(f"no DDS Security plugins beside {libddsc} (Debian: libddsc0debian)")
+    require_system(
+        plugins != "None", f"no DDS Security plugins beside {libddsc} (Debian: libddsc0debian)"
+    )
 
     t0 = time.monotonic()
     enclaves = make_keystore(tmp_path)

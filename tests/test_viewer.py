@@ -10,6 +10,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import require_system
 
 from cjik.teleop.devices import write_device_csv
 
@@ -18,7 +19,7 @@ from cjik.teleop.devices import write_device_csv
 def display():
     """A private Xvfb display (no TCP listener), stopped after the test."""
     xvfb = shutil.which("Xvfb")
-    assert xvfb is not None, "Xvfb is missing: .ci/run installs it (apt-get install xvfb)"
+    require_system(xvfb is not None, "Xvfb is missing (Debian: apt-get install xvfb xauth)")
     read, write = os.pipe()
     server = subprocess.Popen(
         [xvfb, "-displayfd", str(write), "-screen", "0", "1280x800x24", "-nolisten", "tcp"],
@@ -37,7 +38,7 @@ def display():
         server.wait(timeout=10)
 
 
-def test_teleop_in_the_viewer_writes_a_screenshot(display, tmp_path):
+def test_teleop_in_the_viewer_writes_a_screenshot(display, offscreen_gl, tmp_path):
     from matplotlib.image import imread
 
     rows = np.array([[t, 0.01, 0, 0, 0, 0, 0, 1] for t in np.linspace(0.0, 1.0, 21)])

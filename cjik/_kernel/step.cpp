@@ -84,6 +84,11 @@ constexpr double ACTIVE_TOL = 1e-9;    // cjik.limits.active_bounds
 constexpr double LS_REGULARISATION = 1e-10;  // cjik.solvers.qp.LEAST_SQUARES_REGULARISATION
 constexpr double A_REGULAR = 1e-6;     // σ_min(A) certified above this (readable: rank at 1e-9)
 constexpr int CORRECTION_ROUNDS = 3;   // cjik.solvers.qp._CORRECTION_ROUNDS
+constexpr double MAX_TWIST = 1e6;      // cjik.validation.MAX_TWIST [m/s, rad/s]
+constexpr double MIN_DT = 1e-6, MAX_DT = 1e3;  // cjik.validation.MIN_DT, MAX_DT [s]
+// multipliers carry round-off of about ε · (1 + ‖A‖/σ_min(A)) · ‖J‖(‖J‖‖x‖ + ‖ū‖); one
+// within MULTIPLIER_ROUNDOFF times that of zero is a tie the sign cannot settle
+constexpr double MULTIPLIER_ROUNDOFF = 1e3 * std::numeric_limits<double>::epsilon();
 const double LINE_SEARCH[4] = {1.0, 0.5, 0.25, 0.125};
 
 // result codes (flags of the record; see cjik/solvers/kernel.py)
@@ -96,6 +101,7 @@ enum Flag : int {
   DECAY = 32,            // discrete: promise not met (CORRECTION_LIMITED)
   ACTIVE = 64,           // a bound is active (LIMITED)
   MISSED = 128,          // twist missed with no bound active (SINGULAR)
+  BOUNDED = 256,         // with DECAY: the last iterate on a bound or relaxed (the bounds' doing)
 };
 
 // why the last step was handed back (kernel.py: HANDBACK_REASONS)
@@ -109,6 +115,7 @@ enum Reason : int {
   R_RESIDUAL,     // the equality broken beyond constraint_tol
   R_LIMITS,       // a speed beyond its bound (LIMITS_EXCEEDED)
   R_NEAR_BOUND,   // cj: a speed within round-off of a bound (scaled or not: the readable path)
+  R_REDUNDANT,    // qp: a bound active with self-motions free (n − r > 6): the readable QP
 };
 
 // record layout: the Python side reads it by these offsets (kernel.py: _Layout)
@@ -397,8 +404,8 @@ class StepKernel {
   // What the wrapper's step needs of Python (kernel.py: CompiledStep), kept for ``call``
   void bind(nb::object fallback, nb::object constraint, nb::object solution_type,
             nb::object layout, nb::tuple conditions) {
-    if (!PyType_Check(solution_type.ptr()) || nb::len(conditions) < 256)
-      throw std::invalid_argument("bind: a Solution type and 256 conditions");
+    if (!PyType_Check(solution_type.ptr()) || nb::len(conditions) < 512)
+      throw std::invalid_argument("bind: a Solution type and 512 conditions");
     fallback_ = std::move(fallback), constraint_ = std::move(constraint);
     solution_type_ = std::move(solution_type), layout_ = std::move(layout);
     conditions_ = std::move(conditions);
@@ -416,8 +423,10 @@ class StepKernel {
     if (!version.is_valid()) throw nb::python_error();
     const long v = PyLong_AsLong(version.ptr());
     if (v == -1 && PyErr_Occurred()) throw nb::python_error();
-    const double T = PyFloat_AsDouble(dt.ptr());
-    if (T == -1.0 && PyErr_Occurred()) PyErr_Clear();  // (not a number: the fallback says so)
+    // a Python float or int only (a bool, a string, anything else: the fallback says so)
+    const bool real = !PyBool_Check(dt.ptr()) && (PyFloat_Check(dt.ptr()) || PyLong_Check(dt.ptr()));
+    double T = real ? PyFloat_AsDouble(dt.ptr()) : NaN;
+    if (T == -1.0 && PyErr_Occurred()) PyErr_Clear(), T = NaN;
     const double* q = vector_data(q_in.ptr(), n_);
     const double* u = vector_data(u_in.ptr(), 6);
     if (v != version_ || q == nullptr || u == nullptr || !(T > 0.0 && T < INF))
@@ -474,10 +483,11 @@ class StepKernel {
   int solve(const double* q_in, const double* u_in, double T, double* out) {
     const auto t0 = Clock::now();
     reason_ = R_INPUT;
-    if (!engaged_ || !(T > 0.0 && T < INF)) return HANDBACK;
+    if (!engaged_ || !(T >= MIN_DT && T <= MAX_DT)) return HANDBACK;
     q_ = Eigen::Map<const Eigen::VectorXd>(q_in, n_);
     u_ = Eigen::Map<const Vec6>(u_in);
-    if (!q_.allFinite() || !u_.allFinite()) return HANDBACK;
+    if (!q_.allFinite() || !u_.allFinite() || !(u_.cwiseAbs().maxCoeff() <= MAX_TWIST))
+      return HANDBACK;
     reason_ = R_NONE;
     T_ = T;
     unorm_ = u_.norm();
@@ -748,6 +758,15 @@ class StepKernel {
     }
   }
 
+  // a speed within ACTIVE_TOL of a bound (cjik.limits.active_bounds)
+  bool on_a_bound(const Vec& x) const {
+    for (int i = 0; i < n_; ++i) {
+      const double t = ACTIVE_TOL * std::max(1.0, std::max(std::abs(lo_[i]), std::abs(hi_[i])));
+      if (x[i] >= hi_[i] - t || x[i] <= lo_[i] + t) return true;
+    }
+    return false;
+  }
+
   bool inside(const Vec& x) const {
     for (int i = 0; i < n_; ++i)
       if (!(x[i] <= hi_[i] && x[i] >= lo_[i])) return false;
@@ -934,6 +953,10 @@ class StepKernel {
       if (!inside(att.qdot) && !scale(sp.particular(r_), att)) return fail(R_NEAR_BOUND);
     } else if (inside(sp.x)) {
       att.qdot = sp.x;
+    } else if (n_ - r_ > 6) {
+      // the closed form is the least-norm self-motion (y ⊥ null(B)), the readable QP's rule
+      // (cjik.solvers.qp); with a bound active that rule is the readable path's to apply
+      return fail(R_REDUNDANT);
     } else if (!bounded_qp(A, b, att)) {
       return false;
     }
@@ -1014,15 +1037,17 @@ class StepKernel {
       }
       int beyond = -1, held = -1;
       double worst = 0.0, wrong = 0.0;
+      const double tie = multiplier_tol(A, b, kind, sp);
       for (int i = 0; i < n_; ++i) {
         const double scale = std::max(1.0, std::max(std::abs(lo_[i]), std::abs(hi_[i])));
         if (free[i]) {
           const double excess = std::max(sp.x[i] - hi_[i], lo_[i] - sp.x[i]) / scale;
           if (excess > worst) worst = excess, beyond = i;
         } else if (lo_[i] != hi_[i]) {
-          // the bound must push back: z ≥ 0 at a lower bound, z ≤ 0 at an upper one
-          const double pull = (lower[i] ? -sp.z[i] : sp.z[i]) / scale;
-          if (pull > wrong) wrong = pull, held = i;
+          // the bound must push back: z ≥ 0 at a lower bound, z ≤ 0 at an upper one (a pull
+          // within round-off of zero is a tie: the bound stays, the speed is the same)
+          const double pull = (lower[i] ? -sp.z[i] : sp.z[i]);
+          if (pull > tie && pull / scale > wrong) wrong = pull / scale, held = i;
         }
       }
       if (beyond >= 0) {
@@ -1090,17 +1115,28 @@ class StepKernel {
       x = sp.x;
       int held = -1;
       double wrong = 0.0;
+      const double tie = multiplier_tol(A, b, kind, sp);
       for (int i = 0; i < n_; ++i) {
         if (free[i] || lo_[i] == hi_[i]) continue;
         const double scale = std::max(1.0, std::max(std::abs(lo_[i]), std::abs(hi_[i])));
         const bool at_lower = x[i] <= lo_[i];
-        const double pull = (at_lower ? -sp.z[i] : sp.z[i]) / scale;
-        if (pull > wrong) wrong = pull, held = i;
+        const double pull = (at_lower ? -sp.z[i] : sp.z[i]);
+        if (pull > tie && pull / scale > wrong) wrong = pull / scale, held = i;
       }
       if (held < 0) return true;
       fixedset[held] = false;
     }
     return fail(R_ACTIVE_SET);
+  }
+
+  // The round-off a subproblem's reduced gradient z can carry (kind 1: the QP, whose ν
+  // amplifies g's round-off by up to ‖A‖/σ_min(A_F); 2: the bounded least squares)
+  double multiplier_tol(const Mat& A, const Vec& b, int kind, const Subproblem& sp) const {
+    const double a = A.norm(), x = sp.x.norm();
+    if (kind == 2) return MULTIPLIER_ROUNDOFF * a * (a * x + b.norm());
+    const double j = Je_.norm() * (weighted_ ? sqrt_w_.maxCoeff() : 1.0);
+    const double amplification = 1.0 + (sp.sigma_A > 0.0 ? a / sp.sigma_A : INF);
+    return MULTIPLIER_ROUNDOFF * amplification * (j * (j * x + unorm_) + damping_ * x);
   }
 
   // The QP with bounds active (cjik.solvers.qp: the backend, then _best_reachable)
@@ -1214,6 +1250,7 @@ class StepKernel {
     }
     predicted = c.norm();
     if (residual > dtol_) {
+      if (att.relaxed || on_a_bound(att.qdot)) flags |= BOUNDED;
       standing = c0_.norm();
       promised = goal.norm();
       const double ceiling = std::max(standing, dtol_ / kT);

@@ -36,42 +36,15 @@ opening error (within ``discrete_tol``).
 **Statuses** (one rule, :meth:`Solver._classify`, for every solver): a Solution lists every
 condition that applies in ``conditions`` (most severe first) and ``status`` is the first;
 ``message`` joins their details. OK: tracked, constraint promise met, inside the bounds.
-LIMITED: a bound is active (tracking traded). CORRECTION_LIMITED: the bounds keep the
-step from the promised decay of c (the best the bounds allow is done; the predicted
-‖c(q⁺)‖ is in the message). SINGULAR: σ_min(J_r) below ``singular_threshold``, or the
+LIMITED: a bound is active (tracking traded). CORRECTION_LIMITED: the step misses the
+promised decay of c — the bounds keep it from it (the best the bounds allow is done), or,
+with no bound active, the linearisations did not reach it; the message says which, with the
+predicted ‖c(q⁺)‖. SINGULAR: σ_min(J_r) below ``singular_threshold``, or the
 twist not tracked with no bound active (J_r rank-deficient or not square); or A singular
 (zero output). LIMITS_EXCEEDED: θ̇ leaves the step's bounds (only the literal laws,
 ``on_limit="report"``). CONSTRAINT_VIOLATED: the output does not meet the constraint it
 could have met (``on_limit="clip"``, the paper's eq. 12 for m < 6). INFEASIBLE: the
 constraint cannot be held at q (zero output). FAILED: the backend failed (zero output).
-
-
-from __future__ import annotations
-
-import time
-from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from enum import Enum
-
-import numpy as np
-import numpy.typing as npt
-import pinocchio as pin
-
-from cjik.constraints.insertion import InsertionConstraint
-from cjik.control.objectives import Objective
-from cjik.exceptions import InvalidInputError
-from cjik.limits import bound_violation, step_bounds
-from cjik.model.robot import Robot
-from cjik.validation import as_matrix, as_positive, as_vector
-
-#: Named end-effector tasks: which components of the world-aligned twist [v; ω] to track.
-#: "pointing" tracks the angular rates about the tool's x and y axes (they turn its z
-#: axis, the pointing direction) and leaves the roll about z free.
-TASKS = ("full", "position", "pointing", "position+pointing")
-
-
-class Status(str, Enum):
 """
 
 from __future__ import annotations
@@ -93,7 +66,7 @@ from cjik.exceptions import InvalidInputError
 from cjik.limits import active_bounds, bound_violation, step_bounds
 from cjik.linalg import constrained_singular_values
 from cjik.model.robot import Robot
-from cjik.validation import as_matrix, as_positive, as_vector
+from cjik.validation import as_matrix, as_period, as_positive, as_twist
 
 #: Named end-effector tasks: which components of the world-aligned twist [v; ω] to track.
 #: "pointing" tracks the angular rates about the tool's x and y axes (they turn its z
@@ -276,10 +249,16 @@ def note_relaxed(residual: float) -> str:
     return f"the bounds allow the drift correction only to within {residual:.3g}"
 
 
-def note_decay(predicted: float, standing: float, promised: float) -> str:
+def note_decay(predicted: float, standing: float, promised: float, bounded: bool) -> str:
+    # (the bounds are named only when the last iterate sat on one or relaxed the equality)
+    why = (
+        "the bounds keep the opening error from its promised decay"
+        if bounded
+        else "the linearisations did not reach the opening error's promised decay (no bound active)"
+    )
     return (
-        f"the bounds keep the opening error from its promised decay: predicted "
-        f"|c(q⁺)| = {predicted:.3g} (|c(q)| = {standing:.3g}, promised {promised:.3g})"
+        f"{why}: predicted |c(q⁺)| = {predicted:.3g} (|c(q)| = {standing:.3g}, "
+        f"promised {promised:.3g})"
     )
 
 
@@ -468,8 +447,8 @@ class Solver(ABC):
         """Validate inputs, engage the constraint, and compute the step's kinematics."""
         robot = self.robot
         q = robot.check_q(q)
-        twist = as_vector(twist, 6, "twist")
-        dt = as_positive(dt, "dt")
+        twist = as_twist(twist)
+        dt = as_period(dt)
         c = self.constraint
         if not c.engaged:
             c.engage(q)
@@ -598,6 +577,9 @@ class Solver(ABC):
             attempt, data, c_next, residual = trial, trial_data, trial_c, trial_residual
         predicted = float(np.linalg.norm(c_next))
         if residual > self.discrete_tol:
+            bounded = attempt.relaxed or bool(
+                active_bounds(attempt.qdot, step.lower, step.upper, self.robot.joint_names)
+            )
             standing = float(np.linalg.norm(step.error))
             # no growth beyond |c(q)|, or beyond the form's own steady-state accuracy
             ceiling = max(standing, self.discrete_tol / min(self.drift_gain * T, 1.0))
@@ -605,7 +587,7 @@ class Solver(ABC):
                 attempt, predicted, residual = self._no_growth(step, attempt, goal, ceiling)
             attempt.note(
                 Status.CORRECTION_LIMITED,
-                note_decay(predicted, standing, float(np.linalg.norm(goal))),
+                note_decay(predicted, standing, float(np.linalg.norm(goal)), bounded),
             )
         return attempt, residual, predicted
 

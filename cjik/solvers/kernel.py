@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from cjik.constraints.insertion import InsertionConstraint
+from cjik.exceptions import InvalidInputError
 from cjik.solvers.base import (
     Solution,
     Status,
@@ -57,6 +58,7 @@ from cjik.solvers.base import (
     note_scaled_all,
     note_twist_missed,
 )
+from cjik.validation import as_period, as_twist, as_vector
 
 if TYPE_CHECKING:
     from cjik.constraints.insertion import InsertionConstraint as _Constraint
@@ -84,7 +86,7 @@ _WARNED: list[bool] = []  # (one warning per process)
 
 # flags of the kernel's record (step.cpp: Flag)
 HANDBACK, LIMITED_SCALE, SCALE_ALL, RELAXED = 1, 2, 4, 8
-NO_GROWTH, DECAY, ACTIVE, MISSED = 16, 32, 64, 128
+NO_GROWTH, DECAY, ACTIVE, MISSED, BOUNDED = 16, 32, 64, 128, 256
 # scalars at the head of the record (step.cpp: Scalar)
 (
     _FLAGS,
@@ -116,6 +118,7 @@ HANDBACK_REASONS = (
     "equality broken",
     "speed beyond a bound",
     "a speed within round-off of a bound (cj: scaled or not)",
+    "a bound active with self-motions free (qp, n − r > 6: the readable QP's rule)",
 )
 _vector = np.ascontiguousarray
 
@@ -289,7 +292,12 @@ def _notes(flags: int, rec: np.ndarray, lay: _Layout) -> dict[Status, list[str]]
         )
     if flags & DECAY:
         notes.setdefault(Status.CORRECTION_LIMITED, []).append(
-            note_decay(float(rec[_PREDICTED]), float(rec[_STANDING]), float(rec[_PROMISED]))
+            note_decay(
+                float(rec[_PREDICTED]),
+                float(rec[_STANDING]),
+                float(rec[_PROMISED]),
+                bool(flags & BOUNDED),
+            )
         )
     if flags & ACTIVE:
         notes.setdefault(Status.LIMITED, []).insert(0, note_on_bound(_active(rec, lay)))
@@ -309,7 +317,7 @@ def _conditions(flags: int) -> tuple[Status, ...]:
 
 
 #: flags -> the step's conditions, most severe first (None: handed back); StepKernel.call
-_CONDITIONS = tuple(None if flags & HANDBACK else _conditions(flags) for flags in range(256))
+_CONDITIONS = tuple(None if flags & HANDBACK else _conditions(flags) for flags in range(512))
 
 
 class CompiledStep:
@@ -375,12 +383,11 @@ class CompiledStep:
             return self._handback(reason, q, twist, dt)
         if self.constraint.version != self.kernel.version and not self._sync_opening():
             return self._handback(1, q, twist, dt)
-        try:
-            q_, twist_, dt_ = _vector(q, dtype=float), _vector(twist, dtype=float), float(dt)
-        except (TypeError, ValueError):
+        try:  # (the checks of Solver.prepare; the readable path says what is wrong)
+            q_ = _vector(as_vector(q, self.layout.n, "q"))
+            twist_, dt_ = _vector(as_twist(twist)), as_period(dt)
+        except InvalidInputError:
             return self._handback(1, q, twist, dt)
-        if q_.shape != (self.layout.n,) or twist_.shape != (6,) or not 0.0 < dt_ < np.inf:
-            return self._handback(1, q, twist, dt)  # (the readable path says what is wrong)
         return self.solve(q_, twist_, dt_)  # (readable in place now: no second fallback)
 
     def _handback(self, reason: int, q: object, twist: object, dt: object) -> Solution:

@@ -25,6 +25,17 @@ constraint; the QP keeps the constraint as a hard equality and trades tracking i
   equality leaves 6 DOF for the 6 task rows, so where J_r is regular and no bound is
   active the QP's θ̇ is the constrained-Jacobian law's (eq. 18, 20), up to a relative
   λ/σ_min(J_r)² (4e-7 at most over cond(J_r) < 100).
+- **Redundancy** (self-motions): where null(A) has more dimensions than the task has rows
+  (the 10-DOF platform with r = 2: 8 > 6), the task and the constraint leave motions N
+  (J_e N = 0, A N = 0) that only λ = 1e-10 would decide: a reduced Hessian of condition
+  about 1e10, several active sets passing a float64 KKT test, answers that differ between
+  machines and jump between steps. The rule for them: ½μ‖Nᵀ(θ̇ − θ̇_0)‖² with
+  μ = ``self_motion_weight`` (1e-6) · max(W) · σ_max(J_r)², θ̇_0 the secondary objective's
+  speed or zero — the least-norm self-motion (or the one closest to the secondary
+  objective). N is continuous wherever J_r keeps its rank (:func:`cjik.linalg.constrained_svd`);
+  with no bound active the term is zero at the optimum (the minimum-norm solution, which
+  the compiled kernel computes in closed form), with a bound active it trades at most a
+  relative μ/σ_min(J_r)² of tracking and makes the problem's condition about 1/μ.
 - The ρ term (ρ = 1) is zero wherever the equality holds, so it leaves the
   solution unchanged; it makes the Hessian J_eᵀWJ_e + ρAᵀA + λI positive definite
   wherever [J_e; A] has full column rank (so λ = 0 is allowed), which the dual
@@ -57,17 +68,20 @@ import numpy.typing as npt
 
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.exceptions import InvalidInputError
-from cjik.linalg import constrained_singular_values
+from cjik.limits import ACTIVE_TOL
+from cjik.linalg import constrained_svd
 from cjik.model.robot import Robot
 from cjik.optional import require
 from cjik.solvers import kernel
 from cjik.solvers.backends import DEFAULT_BACKEND, backend_settings, check_backend
-from cjik.solvers.base import Attempt, Solver, Status, Step
+from cjik.solvers.base import BOUND_TOL, Attempt, Solver, Status, Step
 from cjik.validation import as_positive, as_vector, read_only
 
 SINGULAR_RTOL = 1e-9  #: A is singular when σ_min(A) < SINGULAR_RTOL · max(1, σ_max(A))
 _CORRECTION_ROUNDS = 3
 LEAST_SQUARES_REGULARISATION = 1e-10  #: ε of the bounded least squares, relative to ‖A‖²
+#: a multiplier within this many round-offs of zero is a tie (:func:`polish`)
+MULTIPLIER_ROUNDOFF = 1e3 * float(np.finfo(float).eps)
 
 # DAQP exit flags (https://darnstrom.github.io/daqp/parameters)
 _DAQP_INFEASIBLE = -1
@@ -75,27 +89,102 @@ _DAQP_EQUALITY = 5  # sense flag of an equality row
 _DAQP_SETTINGS = frozenset(daqp.Model().settings)
 
 
-def objective(
-    step: Step, sqrt_w: np.ndarray, damping: float, secondary_weight: float
+def least_squares(
+    step: Step,
+    sqrt_w: np.ndarray,
+    damping: float,
+    secondary_weight: float,
+    self_motions: np.ndarray | None = None,
+    self_motion_weight: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    r"""(P, f) of ½ θ̇ᵀPθ̇ + fᵀθ̇ = ½‖Mθ̇ − g‖² + ½λ‖θ̇‖² + const.
+    r"""(K, h) with the QP's cost ½‖Kθ̇ − h‖² = ½‖Mθ̇ − g‖² + ½λ‖θ̇‖² + ½μ‖Nᵀ(θ̇ − θ̇_0)‖²
+    + ½w_s‖θ̇ − θ̇_0‖².
 
     M = [S W^{1/2} J_e; A], g = [S W^{1/2} ū; b] (ρ = 1; S the task selection, I for the
-    full task): P = MᵀM + λI, f = −Mᵀg; a secondary objective θ̇_0 adds ½ w_s‖θ̇ − θ̇_0‖²
-    (w_s = ``secondary_weight``).
+    full task); N (n × d) the self-motions (``self_motions``,
+    :func:`cjik.linalg.constrained_svd`), μ = ``self_motion_weight``; θ̇_0 the secondary
+    objective's speed (zero without one), w_s = ``secondary_weight`` (only with one).
     """
     J, u = sqrt_w[:, None] * step.J_e, sqrt_w * step.twist
     if step.S is not None:  # a reduced task: ½‖S W^{1/2}(J_e θ̇ − ū)‖²
         J, u = step.S @ J, step.S @ u
-    M = np.vstack([J, step.A])
-    g = np.concatenate([u, step.target])
-    P = M.T @ M  # exactly symmetric (numpy uses syrk for XᵀX)
-    f = -(g @ M)
-    P.flat[:: P.shape[0] + 1] += damping
-    if step.qdot0 is not None:  # secondary objective: + ½ w_s ‖θ̇ − θ̇_0‖²
-        P.flat[:: P.shape[0] + 1] += secondary_weight
-        f = f - secondary_weight * step.qdot0
-    return P, f
+    n = step.J_e.shape[1]
+    rows, rhs = [J, step.A], [u, step.target]
+    if damping:
+        rows.append(np.sqrt(damping) * np.eye(n))
+        rhs.append(np.zeros(n))
+    if step.qdot0 is not None:
+        rows.append(np.sqrt(secondary_weight) * np.eye(n))
+        rhs.append(np.sqrt(secondary_weight) * step.qdot0)
+    if self_motions is not None and self_motions.shape[1] and self_motion_weight:
+        Nt = np.sqrt(self_motion_weight) * self_motions.T
+        rows.append(Nt)
+        rhs.append(Nt @ step.qdot0 if step.qdot0 is not None else np.zeros(Nt.shape[0]))
+    return np.vstack(rows), np.concatenate(rhs)
+
+
+def objective(
+    step: Step,
+    sqrt_w: np.ndarray,
+    damping: float,
+    secondary_weight: float,
+    self_motions: np.ndarray | None = None,
+    self_motion_weight: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(P, f) of ½ θ̇ᵀPθ̇ + fᵀθ̇, the cost of :func:`least_squares`: P = KᵀK, f = −Kᵀh."""
+    K, h = least_squares(step, sqrt_w, damping, secondary_weight, self_motions, self_motion_weight)
+    return K.T @ K, -(h @ K)  # (KᵀK exactly symmetric: numpy uses syrk for XᵀX)
+
+
+def polish(step: Step, x: np.ndarray, K: np.ndarray, h: np.ndarray) -> np.ndarray | None:
+    r"""The exact optimum on x's active set, or None where that set is not the optimum's.
+
+    The speeds within ``ACTIVE_TOL`` of a bound are fixed there; on the free ones F the
+    equality-constrained least squares min ½‖K_F θ̇_F − h'‖² s.t. A_F θ̇_F = b' is solved by
+    the null-space method on SVDs (θ̇_F = A_F^† b' + Z y, y = (K_F Z)^† (h' − K_F A_F^† b')):
+    its error is about ε·cond(K_F Z), not the ε·cond² of a backend's normal equations, and
+    it depends on the active set alone, not on how the backend reached it. Accepted if the
+    free speeds are inside their bounds (to round-off, then clipped) and every fixed one is
+    held by its bound: a multiplier z = Kᵀ(Kθ̇ − h) + Aᵀν of the right sign, or within the
+    round-off it carries (``MULTIPLIER_ROUNDOFF`` (1 + ‖A‖/σ_min(A_F)) ‖K‖(‖K‖‖θ̇‖ + ‖h‖))
+    of zero — a tie, whose speed is the same either way.
+    """
+    lo, hi, A, b = step.lower, step.upper, step.A, step.target
+    scale = np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))
+    at_lo = x <= lo + ACTIVE_TOL * scale
+    at_hi = (x >= hi - ACTIVE_TOL * scale) & ~at_lo
+    fixed = at_lo | at_hi
+    free = ~fixed
+    r = b.size
+    if int(free.sum()) < r:
+        return None
+    out = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
+    AF, KF = A[:, free], K[:, free]
+    U, s, Vt = np.linalg.svd(AF)
+    if s.size < r or s[-1] <= SINGULAR_RTOL * max(1.0, float(s[0])):
+        return None
+    xp = Vt[:r].T @ ((U.T @ (b - A @ out)) / s)
+    Z = Vt[r:].T
+    y = np.linalg.lstsq(KF @ Z, h - K @ out - KF @ xp, rcond=None)[0]
+    out[free] = xp + Z @ y
+    slack = BOUND_TOL * scale
+    if np.any(out > hi + slack) or np.any(out < lo - slack):
+        return None
+    out = np.minimum(np.maximum(out, lo), hi)
+    g = (K @ out - h) @ K
+    nu = -np.linalg.lstsq(AF.T, g[free], rcond=None)[0]
+    z = g + nu @ A
+    norm_k = float(np.linalg.norm(K))
+    tie = (
+        MULTIPLIER_ROUNDOFF
+        * (1.0 + float(np.linalg.norm(A)) / float(s[-1]))
+        * norm_k
+        * (norm_k * float(np.linalg.norm(out)) + float(np.linalg.norm(h)))
+    )
+    pinned = lo == hi
+    if np.any((z < -tie) & at_lo & ~pinned) or np.any((z > tie) & at_hi & ~pinned):
+        return None
+    return out
 
 
 def enforce(step: Step, x: np.ndarray, tol: float) -> tuple[np.ndarray | None, str]:
@@ -157,6 +246,26 @@ def bounded_least_squares(step: Step, settings: Mapping[str, object]) -> np.ndar
     return np.array(x, dtype=float) if flag > 0 else None
 
 
+def _polished(
+    step: Step,
+    x: np.ndarray | None,
+    note: str,
+    ls: tuple[np.ndarray, np.ndarray],
+    tol: float,
+) -> tuple[np.ndarray | None, str]:
+    """:func:`polish` of an enforced x where it is verified and meets the equality (else x)."""
+    if x is None:
+        return x, note
+    exact = polish(step, x, *ls)
+    if exact is not None and _max_abs(step.A @ exact - step.target) <= tol:
+        return exact, note
+    return x, note
+
+
+def _max_abs(x: np.ndarray) -> float:
+    return float(np.max(np.abs(x))) if x.size else 0.0
+
+
 class QPSolver(Solver):
     """Joint speeds from a QP with the insertion constraint as a hard equality.
 
@@ -171,9 +280,12 @@ class QPSolver(Solver):
         settings: backend settings that override cjik's (:mod:`cjik.solvers.backends`).
         secondary_weight: w_s of a secondary objective's cost ½ w_s‖θ̇ − θ̇_0‖² (it
             trades a little tracking, relative size about w_s/σ_min(J_r)²).
-        direct: call DAQP directly (a warm-started ``daqp.Model``, no qpsolvers
-            conversion) when the backend is ``"daqp"``: the same θ̇, and the backend
-            call takes about 16 µs instead of 43 µs on the shipped robot.
+        self_motion_weight: μ of the self-motions' rule, relative to max(W) σ_max(J_r)²
+            (module docstring: "Redundancy"); > 0.
+        direct: call DAQP directly (no qpsolvers conversion) when the backend is
+            ``"daqp"``: the same θ̇, and the backend call takes about 16 µs instead of
+            43 µs on the shipped robot. Every solve starts cold, so the same step gives the
+            same θ̇ whatever came before.
 
     The Solution's ``rank`` and ``sigma_min`` are those of J_r = S J_e N_A (N_A an
     orthonormal basis of null(A): the same singular values as the analytic law's J_r),
@@ -200,10 +312,12 @@ class QPSolver(Solver):
         settings: Mapping[str, object] | None = None,
         direct: bool = True,
         secondary_weight: float = 1e-6,
+        self_motion_weight: float = 1e-6,
         **options: object,
     ) -> None:
         super().__init__(robot, constraint, **options)  # type: ignore[arg-type]
         self.secondary_weight = as_positive(secondary_weight, "secondary_weight")
+        self.self_motion_weight = as_positive(self_motion_weight, "self_motion_weight")
         self.backend = check_backend(backend)
         w = np.ones(6) if weights is None else as_vector(weights, 6, "weights")
         if np.any(w <= 0.0):
@@ -215,7 +329,6 @@ class QPSolver(Solver):
         self.settings = {**backend_settings(self.backend), **dict(settings or {})}
         self.direct = bool(direct) and self.backend == "daqp"
         self._sqrt_w = np.sqrt(self.weights)
-        self._daqp: daqp.Model | None = None  # the warm-started workspace of the direct path
         if not self.direct:  # any other backend goes through qpsolvers ([backends] extra)
             self._qpsolvers = require("qpsolvers", "backends", f"QP backend {self.backend!r}")
         self._check_settings()
@@ -223,11 +336,6 @@ class QPSolver(Solver):
             kernel.attach(self, qp=True)
 
     # -- setup -----------------------------------------------------------------------
-    def reset(self) -> None:
-        """Also drop DAQP's warm-start workspace."""
-        super().reset()
-        self._daqp = None
-
     def _check_settings(self) -> None:
         """Raise InvalidInputError if the backend rejects the settings (one-variable solve)."""
         if self.direct:
@@ -254,7 +362,7 @@ class QPSolver(Solver):
         t0 = time.perf_counter()
         r = self.constraint.r
         # J_r on an orthonormal basis of null(A): the analytic law's singular values
-        sj, s, rank = constrained_singular_values(step.J_task, step.A, SINGULAR_RTOL)
+        sj, s, rank, self_motions = constrained_svd(step.J_task, step.A, SINGULAR_RTOL)
         fields: dict[str, object] = {"constraint_rank": rank, "constraint_sigma_min": float(s[-1])}
         if rank < r:
             return self._zero(
@@ -265,15 +373,17 @@ class QPSolver(Solver):
             )
         fields["rank"] = int(np.sum(sj > 1e-12 * max(float(sj[0]), 1e-300))) if sj.size else 0
         fields["sigma_min"] = float(sj[-1]) if sj.size else 0.0
-        P, f = self.objective(step)
+        K, h = self.least_squares(step, self_motions, float(sj[0]) if sj.size else 0.0)
+        P, f = K.T @ K, -(h @ K)  # (KᵀK exactly symmetric: numpy uses syrk for XᵀX)
         t1 = time.perf_counter()
         tol = self.constraint_tol * max(1.0, float(np.linalg.norm(step.twist)))
-        x, why = self._solve_checked(step, P, f, tol)
+        ls = (K, h)
+        x, why = self._solve_checked(step, P, f, tol, ls)
         relaxed = False
         if x is None:
             # the equality and the bounds cannot hold together (or the backend failed):
             # the smallest residual the bounds allow, then tracking at that target
-            x, why, relaxed = self._best_reachable(step, P, f, tol, why)
+            x, why, relaxed = self._best_reachable(step, P, f, tol, why, ls)
         t2 = time.perf_counter()
         timings = {"build": t1 - t0, "backend": t2 - t1}
         if x is None:
@@ -287,22 +397,48 @@ class QPSolver(Solver):
             attempt.info.append(why)
         return attempt
 
-    def objective(self, step: Step) -> tuple[np.ndarray, np.ndarray]:
-        """(P, f) of this solver's QP at a step (:func:`objective`)."""
-        return objective(step, self._sqrt_w, self.damping, self.secondary_weight)
+    def least_squares(
+        self, step: Step, self_motions: np.ndarray | None = None, sigma_max: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(K, h) of this solver's QP at a step (:func:`least_squares`); the self-motions'
+        weight is μ = ``self_motion_weight`` · max(W) · σ_max(J_r)² (relative to the task's
+        curvature)."""
+        mu = self.self_motion_weight * float(np.max(self.weights)) * max(sigma_max**2, 1e-12)
+        return least_squares(
+            step, self._sqrt_w, self.damping, self.secondary_weight, self_motions, mu
+        )
+
+    def objective(
+        self, step: Step, self_motions: np.ndarray | None = None, sigma_max: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(P, f) of this solver's QP at a step: P = KᵀK, f = −Kᵀh of :meth:`least_squares`."""
+        K, h = self.least_squares(step, self_motions, sigma_max)
+        return K.T @ K, -(h @ K)
 
     def _solve_checked(
-        self, step: Step, P: np.ndarray, f: np.ndarray, tol: float
+        self,
+        step: Step,
+        P: np.ndarray,
+        f: np.ndarray,
+        tol: float,
+        ls: tuple[np.ndarray, np.ndarray],
     ) -> tuple[np.ndarray | None, str]:
-        """The backend's θ̇ for (P, f, step), checked by :func:`enforce`; (None, why) if none."""
+        """The backend's θ̇ for (P, f, step), checked by :func:`enforce` and made exact on its
+        active set by :func:`polish` (``ls``: the cost's (K, h)); (None, why) if none."""
         solve = self._solve_daqp if self.direct else self._solve_qpsolvers
         x, why = solve(step, P, f)
         if x is None:
             return None, why
-        return enforce(step, x, tol)
+        return _polished(step, *enforce(step, x, tol), ls, tol)
 
     def _best_reachable(
-        self, step: Step, P: np.ndarray, f: np.ndarray, tol: float, why: str
+        self,
+        step: Step,
+        P: np.ndarray,
+        f: np.ndarray,
+        tol: float,
+        why: str,
+        ls: tuple[np.ndarray, np.ndarray],
     ) -> tuple[np.ndarray | None, str, bool]:
         """(θ̇, note, relaxed) when the backend found nothing: the bounded least squares of
         the equality (:func:`bounded_least_squares`) gives the target the bounds can reach
@@ -312,6 +448,8 @@ class QPSolver(Solver):
         x_ls = bounded_least_squares(step, backend_settings(DEFAULT_BACKEND))
         if x_ls is None:
             return None, f"{why}; the bounded least squares failed too", False
+        # (DAQP meets bounds to its primal tolerance: the round-off beyond them is clipped)
+        x_ls = np.minimum(np.maximum(x_ls, step.lower), step.upper)
         # its regularisation leaves a little residual: restoring the equality on the joints
         # off their bounds tells a feasible problem from one the bounds really cut
         exact, _ = enforce(step, x_ls.copy(), tol)
@@ -320,21 +458,25 @@ class QPSolver(Solver):
         reached = step.A @ x_ls
         relaxed = float(np.max(np.abs(reached - step.target))) > tol
         moved = replace(step, target=reached) if relaxed else step
-        self._daqp = None  # no warm start from the failed active set
-        x, _ = self._solve_checked(moved, P, f, tol)
+        x, _ = self._solve_checked(moved, P, f, tol, ls)
         if x is not None:
             return (
                 x,
                 "" if relaxed else f"{why}; solved again after a bounded least squares",
                 relaxed,
             )
-        x, _ = self._rescue(moved, P, f, tol)
+        x, _ = self._rescue(moved, P, f, tol, ls)
         if x is not None:
             return x, f"{why}; solved by daqp at cjik's settings", relaxed
         return x_ls, f"{why}; no backend solved the tracking QP: tracking dropped", relaxed
 
     def _rescue(
-        self, step: Step, P: np.ndarray, f: np.ndarray, tol: float
+        self,
+        step: Step,
+        P: np.ndarray,
+        f: np.ndarray,
+        tol: float,
+        ls: tuple[np.ndarray, np.ndarray],
     ) -> tuple[np.ndarray | None, str]:
         """DAQP at cjik's settings, without warm start (a backend that failed, or was
         given settings it cannot solve with)."""
@@ -352,7 +494,7 @@ class QPSolver(Solver):
             return None, "DAQP raised"
         if flag <= 0:
             return None, f"DAQP failed (exit flag {flag})"
-        return enforce(step, np.array(x, dtype=float), tol)
+        return _polished(step, *enforce(step, np.array(x, dtype=float), tol), ls, tol)
 
     def _solve_daqp(
         self, step: Step, P: np.ndarray, f: np.ndarray
@@ -361,35 +503,23 @@ class QPSolver(Solver):
         bounds b: qpsolvers 4.13 leaves their lower bound at −1e30, with which DAQP 0.11
         called some feasible ill-conditioned problems infeasible).
 
-        The workspace is kept between steps, so each solve starts from the previous
-        active set (warm start); it is rebuilt after a failure.
+        Cold every time (no workspace kept): an answer must not depend on the steps before
+        it, and a warm start from another active set can end on another of several sets
+        that pass DAQP's tolerances where the problem is nearly degenerate.
         """
-        nv, r = self.robot.nv, self.constraint.r
+        n, r = step.lower.size, step.target.size
+        sense = np.zeros(n + r, dtype=np.intc)
+        sense[n:] = _DAQP_EQUALITY
         bupper = np.concatenate([step.upper, step.target])
         blower = np.concatenate([step.lower, step.target])
-        A = np.ascontiguousarray(step.A)
         try:
-            if self._daqp is None:
-                model = daqp.Model()
-                model.settings = dict(self.settings)
-                sense = np.zeros(nv + r, dtype=np.intc)
-                sense[nv:] = _DAQP_EQUALITY
-                flag = model.setup(P, f, A, bupper, blower, sense)[0]
-                if flag < 0:
-                    return None, f"DAQP setup failed (exit flag {flag})"
-                self._daqp = model
-            else:
-                flag = self._daqp.update(H=P, f=f, A=A, bupper=bupper, blower=blower)
-                if flag < 0:
-                    self._daqp = None
-                    return None, f"DAQP update failed (exit flag {flag})"
-            x, _, flag, _ = self._daqp.solve()
+            x, _, flag, _ = daqp.solve(
+                P, f, np.ascontiguousarray(step.A), bupper, blower, sense, **self.settings
+            )
         except Exception as exc:  # DAQP raises plain Python errors on bad data
-            self._daqp = None
             return None, f"DAQP raised {type(exc).__name__}: {exc}"
         if flag > 0:
             return np.array(x, dtype=float), ""
-        self._daqp = None  # do not warm-start from a failed solve
         if flag == _DAQP_INFEASIBLE:
             return None, "DAQP: infeasible"
         return None, f"DAQP failed (exit flag {flag})"
