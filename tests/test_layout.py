@@ -28,13 +28,14 @@ LAYERS = (
     ("cjik.ros",),
     ("cjik.sim",),
     ("cjik.experiments",),
+    ("cjik.console",),
     ("cjik.cli",),
 )
 
 #: what a robot computer does not install (the extras)
 OPTIONAL = (
     "mujoco", "matplotlib", "qpsolvers", "scipy", "tqdm", "mink", "osqp", "proxsuite",
-    "quadprog", "ray", "tomllib", "tomli", "cyclonedds",
+    "quadprog", "ray", "tomllib", "tomli", "cyclonedds", "websockets",
 )  # fmt: skip
 
 

@@ -26,6 +26,7 @@ from cjik.cli import (
     bench,
     bridge,
     compare,
+    console,
     rates,
     render,
     replay,
@@ -39,7 +40,7 @@ from cjik.exceptions import CjikError
 
 #: The subcommands, in the order ``cjik --help`` lists them.
 COMMANDS: tuple[ModuleType, ...] = (
-    tasks, run, compare, teleop, replay, render, bench, rates, stress, bridge, sim_robot
+    tasks, run, compare, teleop, replay, render, bench, rates, stress, bridge, sim_robot, console
 )  # fmt: skip
 
 

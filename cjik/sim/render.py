@@ -481,13 +481,7 @@ class SceneRenderer:
         """At o from the robot's side, 45° off the plate's normal, from above."""
         robot = self.data.geom_xpos[self._robot] if self._robot.size else o[None, :]
         n = self._robot_side(o, axes[:, 2], robot.mean(axis=0)) * axes[:, 2]
-        up = np.array([0.0, 0.0, 1.0])
-        w = up - (up @ n) * n
-        w = w / np.linalg.norm(w) if np.linalg.norm(w) > 1e-6 else axes[:, 0]
-        theta = np.radians(_OPENING_TILT)
-        _aim(cam, np.cos(theta) * n + np.sin(theta) * w)
-        cam.lookat[:] = o
-        cam.distance = _OPENING_DISTANCE
+        aim_at_opening(cam, o, n, axes[:, 0])
 
     # ---------------------------------------------------------------- overlay
 
@@ -599,6 +593,21 @@ class SceneRenderer:
         return self._renderer.render()
 
 
+def aim_at_opening(
+    cam: mujoco.MjvCamera, o: np.ndarray, n: np.ndarray, fallback: np.ndarray
+) -> None:
+    """The opening view: the camera looks at o from the side ``n`` (the plate's unit normal
+    towards the robot), 45° off it towards the world's up, 0.6 m away (``fallback``: a
+    direction in the plate, used when n is vertical)."""
+    up = np.array([0.0, 0.0, 1.0])
+    w = up - (up @ n) * n
+    w = w / np.linalg.norm(w) if np.linalg.norm(w) > 1e-6 else fallback
+    theta = np.radians(_OPENING_TILT)
+    _aim(cam, np.cos(theta) * n + np.sin(theta) * w)
+    cam.lookat[:] = o
+    cam.distance = _OPENING_DISTANCE
+
+
 def _aim(cam: mujoco.MjvCamera, toward: np.ndarray) -> None:
     """Point the free camera so that it sits along ``toward`` (unit, lookat -> camera)."""
     f = -toward / np.linalg.norm(toward)
@@ -683,6 +692,7 @@ def video(
     height: int = 400,
     frames: int | None = None,
     marks: bool | None = None,
+    progress: bool = False,
 ) -> Path:
     """Replay ``log``'s q kinematically and write an H.264 MP4 to ``path``.
 
@@ -692,6 +702,8 @@ def video(
         width, height: frame size [pixels] (even numbers: H.264's 4:2:0 needs them).
         frames: draw exactly this many frames, evenly spaced over the run, instead of
             real time (a short preview).
+        progress: a tqdm bar of the frames on stderr (shown on a terminal only; a frame
+            costs about 0.2 s on Mesa's software renderer, minutes for a long run).
 
     Raises:
         MissingExtraError: imageio-ffmpeg is not installed (``pip install "cjik[sim]"``).
@@ -727,7 +739,13 @@ def video(
         camera = r.camera(view)  # one camera for the whole video
         try:
             writer.send(None)  # start ffmpeg
-            for q in qs:
+            from tqdm import tqdm  # (the [sim] extra, as mujoco's renderer)
+
+            bar = tqdm(
+                qs, desc=f"video {path.name}", unit="frame", leave=False, file=sys.stderr,
+                disable=None if progress else True,  # None: off when stderr is no terminal
+            )  # fmt: skip
+            for q in bar:
                 frame = r.render(q, view, marks=marks, camera=camera)
                 writer.send(np.ascontiguousarray(frame))
         except (OSError, RuntimeError) as exc:

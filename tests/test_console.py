@@ -1,0 +1,350 @@
+"""The operator's console (``cjik console``): its inputs as a device, who may drive, the
+server's token and messages, and the page in headless Chromium driven as a person would:
+keys held and released, the deadman held on the page, a second page, the screenshot."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+
+import numpy as np
+import pytest
+from conftest import require_system
+
+from cjik.exceptions import InvalidInputError
+
+pytest.importorskip("websockets")
+pytest.importorskip("mujoco")
+
+from cjik.console.operator import ConsoleInput, ControlDesk, InputState  # noqa: E402
+
+TOKEN = "console-test-token"
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def _state(keys=(), deadman=True, linear=0.01, angular=0.05, frame="world") -> InputState:
+    return InputState.parse({"keys": list(keys), "deadman": deadman, "linear": linear,
+                             "angular": angular, "frame": frame})  # fmt: skip
+
+
+def test_held_keys_make_the_twist_and_a_silent_page_releases_everything():
+    clock = Clock()
+    device = ConsoleInput(clock=clock)
+    device.update(_state(["KeyW", "KeyA", "KeyU"], linear=0.02, angular=0.1))
+    reading = device.read(1.0)
+    assert reading.deadman
+    assert np.allclose(reading.twist, [0.02, 0.02, 0, 0, 0, 0.1])
+    device.update(_state(["KeyW", "KeyS"]))  # opposite keys cancel
+    assert np.allclose(device.read(1.0).twist, 0.0)
+    clock.now = 0.249
+    assert device.read(1.1).deadman
+    clock.now = 0.251  # older than input_timeout: the page is no longer holding anything
+    reading = device.read(1.2)
+    assert not reading.deadman and np.allclose(reading.twist, 0.0)
+
+
+def test_the_emergency_stop_latches_until_reset():
+    clock = Clock()
+    device = ConsoleInput(clock=clock)
+    device.update(_state(["KeyR"]))
+    device.emergency_stop()
+    device.update(_state(["KeyR"]))  # holding the deadman again does not clear it
+    assert not device.read(0.0).deadman
+    device.reset_stop()
+    assert device.read(0.0).deadman
+
+
+@pytest.mark.parametrize(
+    "message, match",
+    [
+        ({"keys": ["KeyQ"]}, "unknown jog keys"),
+        ({"keys": "KeyW"}, "list"),
+        ({"deadman": 1}, "deadman"),
+        ({"frame": "base"}, "unknown frame"),
+        ({"linear": 1.0}, r"linear must be in \[0, 0.05\]"),
+        ({"angular": float("nan")}, "finite"),
+        ({"linear": True}, "finite number"),
+    ],
+)
+def test_malformed_inputs_are_refused(message, match):
+    with pytest.raises(InvalidInputError, match=match):
+        InputState.parse(message)
+
+
+def test_one_page_holds_control_at_a_time():
+    desk = ControlDesk()
+    assert desk.join("a") and not desk.join("b")
+    assert not desk.take("b")
+    assert desk.hand_over("a") and desk.holder is None
+    assert desk.take("b") and not desk.holds("a")
+    assert desk.leave("b") and desk.holder is None
+
+
+# -- the server with the simulated robot ----------------------------------------------------
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def console():
+    """``cjik console paper_sine_x --sim`` as a person starts it, on a free loopback port."""
+    port = _free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cjik.cli", "console", "paper_sine_x", "--sim", "--port",
+         str(port), "--token", TOKEN, "--duration", "240"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    line = proc.stdout.readline()
+    assert f"http://127.0.0.1:{port}/?token={TOKEN}" in line, (line, proc.stderr.read())
+    yield port, proc
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0
+    assert "cjik console: ended" in out
+
+
+def _get(port: int, path: str) -> tuple[int, bytes]:
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}{path}", timeout=10) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.read()
+
+
+def _status(port: int) -> dict:
+    code, body = _get(port, f"/api/status?token={TOKEN}")
+    assert code == 200
+    return json.loads(body, parse_constant=lambda c: pytest.fail(f"not strict JSON: {c}"))
+
+
+def test_the_page_its_api_and_its_connection_need_the_token(console):
+    port, _ = console
+    for path in ("/", "/api/status", "/api/scene", "/static/console.js", "/ws"):
+        assert _get(port, path)[0] == 403, path
+        assert _get(port, path + ("&" if "?" in path else "?") + "token=wrong")[0] == 403
+    code, page = _get(port, f"/?token={TOKEN}")
+    assert code == 200 and b"Hold to enable" in page
+    code, scene = _get(port, f"/api/scene?token={TOKEN}")
+    geoms = json.loads(scene)["geoms"]
+    assert any(g["name"].startswith("hole") or "plate" in g["name"] for g in geoms), geoms[:3]
+    assert _status(port)["status"]["state"] == "idle"
+
+    from websockets.asyncio.client import connect
+    from websockets.exceptions import InvalidStatus
+
+    async def refused() -> int:
+        try:
+            async with connect(f"ws://127.0.0.1:{port}/ws"):
+                return 101
+        except InvalidStatus as exc:
+            return exc.response.status_code
+
+    assert asyncio.run(refused()) == 403
+
+
+def test_a_second_page_is_view_only_until_control_is_handed_over(console):
+    port, _ = console
+    from websockets.asyncio.client import connect
+
+    async def session() -> list[str]:
+        seen = []
+        url = f"ws://127.0.0.1:{port}/ws?token={TOKEN}"
+        async with connect(url) as first, connect(url) as second:
+
+            async def control(ws):
+                while True:
+                    m = json.loads(await ws.recv())
+                    if m["type"] == "control":
+                        return m
+
+            assert (await control(first))["holder"]
+            m = await control(second)
+            while m["holder"] or m["free"]:  # (the first page's join may arrive first)
+                m = await control(second)
+            seen.append("second view-only")
+            # the view-only page's deadman and keys move nothing
+            for _ in range(10):
+                await second.send(json.dumps({"type": "input", "keys": ["KeyW"], "deadman": True}))
+                await asyncio.sleep(0.05)
+            seen.append(_status(port)["status"]["state"])
+            await first.send(json.dumps({"type": "handover"}))
+            m = await control(second)
+            while not m["free"]:
+                m = await control(second)
+            await second.send(json.dumps({"type": "take"}))
+            m = await control(second)
+            while not m["holder"]:
+                m = await control(second)
+            seen.append("second holds")
+            await second.send("not json")
+            m = json.loads(await second.recv())
+            while m["type"] != "error":
+                m = json.loads(await second.recv())
+            seen.append(m["message"][:8])
+        return seen
+
+    assert asyncio.run(session()) == ["second view-only", "idle", "second holds", "not JSON"]
+
+
+# -- the page in a browser, as a person drives it -------------------------------------------
+@pytest.fixture(scope="module")
+def browser():
+    webdriver = pytest.importorskip("selenium.webdriver")
+    chromium, driver = shutil.which("chromium"), shutil.which("chromedriver")
+    require_system(
+        chromium is not None and driver is not None,
+        "Chromium and its driver are missing (Debian: apt-get install chromium chromium-driver)",
+    )
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                 "--no-first-run", "--disable-background-networking", "--disable-sync",
+                 "--disable-component-update", "--window-size=1400,850",
+                 "--enable-unsafe-swiftshader"):  # fmt: skip
+        options.add_argument(flag)
+    options.binary_location = chromium
+    made = webdriver.Chrome(service=Service(driver), options=options)
+    yield made
+    made.quit()
+
+
+def _wait(port, predicate, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        s = _status(port)["status"]
+        if predicate(s):
+            return s
+        time.sleep(0.02)
+    return _status(port)["status"]
+
+
+def test_a_held_key_moves_the_arm_while_held_and_release_halts_it(console, browser, tmp_path):
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.keys import Keys
+
+    port, _ = console
+    browser.get(f"http://127.0.0.1:{port}/?token={TOKEN}")
+    assert _wait(port, lambda s: True)
+    time.sleep(1.5)  # the page connects and draws
+    assert browser.find_element("id", "control").text == "you hold control"
+    assert browser.execute_script("return document.querySelector('#view canvas') !== null")
+    start = np.array(_status(port)["status"]["ee_mm"])
+
+    # keys other than the jog keys change nothing (no rendering or state shortcuts)
+    ActionChains(browser).send_keys("q1[").perform()
+    time.sleep(0.3)
+    assert _status(port)["status"]["state"] == "idle"
+
+    # a jog key without the deadman moves nothing
+    ActionChains(browser).key_down("w").perform()
+    time.sleep(0.5)
+    assert _status(port)["status"]["state"] == "idle"
+    # Space held with W: the arm follows +x for as long as both are held
+    ActionChains(browser).key_down(Keys.SPACE).perform()
+    following = _wait(port, lambda s: s["state"] == "following")
+    assert following["deadman"] and following["jog"] == ["KeyW"]
+    time.sleep(2.0)
+    held = _status(port)["status"]
+    assert held["state"] == "following", held
+    moved = np.array(held["ee_mm"]) - start
+    # 1 cm/s along +x for the simulated time it was held (less the 1 mm the 0.05 m/s²
+    # acceleration limit costs at the start), nothing across
+    elapsed = held["t"] - following["t"]
+    assert elapsed > 1.0
+    assert abs(moved[0] - (10.0 * elapsed - 1.0)) < 1.5, (moved, elapsed)
+    assert abs(moved[1]) < 0.5 and abs(moved[2]) < 0.5, moved
+    assert held["axis_distance_mm"] < 0.02
+    ActionChains(browser).key_up(Keys.SPACE).perform()
+    released = time.monotonic()
+    still = _wait(port, lambda s: s["state"] == "idle" and s["speed"] == 0.0, timeout=2.0)
+    assert still["state"] == "idle" and still["speed"] == 0.0
+    assert time.monotonic() - released < 0.6  # (0.25 s of halt, plus polling and rendering)
+    assert held["input_gap_ms"] < 250.0  # (the page kept its deadman alive)
+    ActionChains(browser).key_up("w").perform()
+    after = np.array(_status(port)["status"]["ee_mm"])
+    time.sleep(0.5)
+    assert np.max(np.abs(np.array(_status(port)["status"]["ee_mm"]) - after)) < 0.2
+
+    # the on-screen button held by the pointer is the deadman too
+    button = browser.find_element("id", "enable")
+    ActionChains(browser).key_down("a").click_and_hold(button).perform()
+    assert _wait(port, lambda s: s["state"] == "following")["jog"] == ["KeyA"]
+    time.sleep(0.6)
+    browser.save_screenshot(str(tmp_path / "console.png"))
+    ActionChains(browser).release(button).key_up("a").perform()
+    assert _wait(port, lambda s: s["state"] == "idle", timeout=2.0)["state"] == "idle"
+
+    # a hidden tab halts (the page says so on visibilitychange)
+    ActionChains(browser).key_down("r").key_down(Keys.SPACE).perform()
+    assert _wait(port, lambda s: s["state"] == "following")["state"] == "following"
+    browser.execute_script(
+        "Object.defineProperty(document, 'visibilityState', {value: 'hidden', configurable: true});"
+        "document.dispatchEvent(new Event('visibilitychange'));"
+    )
+    assert _wait(port, lambda s: s["state"] == "idle", timeout=2.0)["state"] == "idle"
+    ActionChains(browser).key_up(Keys.SPACE).key_up("r").perform()
+
+    from matplotlib.image import imread
+
+    pixels = imread(tmp_path / "console.png")
+    assert pixels.shape[0] > 500 and float(np.std(pixels[..., :3])) > 0.05
+
+
+def test_the_emergency_stop_latches_on_the_page_and_a_lost_page_halts(console, browser):
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.keys import Keys
+
+    port, _ = console
+    browser.get(f"http://127.0.0.1:{port}/?token={TOKEN}")
+    time.sleep(1.5)
+    browser.find_element("id", "estop").click()
+    ActionChains(browser).key_down("d").key_down(Keys.SPACE).perform()
+    time.sleep(0.5)
+    s = _status(port)["status"]
+    assert s["estop"] and not s["deadman"] and s["state"] == "idle"
+    assert browser.find_element("id", "estop-banner").is_displayed()
+    ActionChains(browser).key_up(Keys.SPACE).key_up("d").perform()
+    browser.find_element("id", "reset").click()
+    assert not _wait(port, lambda s: not s["estop"])["estop"]
+    # holding again, then the page goes away: the connection's loss halts the arm
+    ActionChains(browser).key_down("d").key_down(Keys.SPACE).perform()
+    assert _wait(port, lambda s: s["state"] == "following")["state"] == "following"
+    browser.get("about:blank")
+    assert _wait(port, lambda s: s["state"] == "idle", timeout=2.0)["state"] == "idle"
+    ActionChains(browser).key_up(Keys.SPACE).key_up("d").perform()
+
+
+def test_bad_flags_are_one_line_and_only_loopback_goes_without_a_warning():
+    done = subprocess.run(
+        [sys.executable, "-m", "cjik.cli", "console", "--token", "short"],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert done.returncode == 1 and done.stderr.count("\n") == 1 and "--token" in done.stderr
+    done = subprocess.run(
+        [sys.executable, "-m", "cjik.cli", "console", "no_such_task"],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert done.returncode == 1 and done.stderr.startswith("cjik: error:")
+    # (no test binds anything but loopback: the host check itself)
+    from cjik.cli.console import _loopback
+
+    assert _loopback("127.0.0.1") and _loopback("localhost") and _loopback("::1")
+    assert not _loopback("0.0.0.0") and not _loopback("10.1.2.3") and not _loopback("robot.lan")
