@@ -31,6 +31,7 @@ from cjik.ros.bridge import (
     flipper_height,
 )
 from cjik.teleop import State
+from cjik.teleop.reasons import why
 
 WAIT = 5.0  # [s] the longest any DDS exchange may take
 T = 1 / 40
@@ -175,8 +176,11 @@ def test_the_end_effector_follows_a_world_twist_and_keeps_the_constraint(robot, 
     assert status.name == "cjik" and status.level in (OK, WARN)
     values = {kv.key: kv.value for kv in status.values}
     assert values["state"] == "following"
-    assert set(values) == {"state", "solver status", "axis_distance_mm", "sigma_min", "scale"}
+    assert set(values) == {
+        "state", "solver status", "axis_distance_mm", "sigma_min", "scale", "reason"
+    }  # fmt: skip
     assert float(values["axis_distance_mm"]) <= 0.01
+    assert values["reason"] == why(rig.bridge.last_step.limits, rig.bridge.last_step.message)
 
 
 def test_a_missing_joint_is_an_error_and_publishes_nothing(robot, dds):
@@ -295,7 +299,7 @@ def test_a_burst_of_twists_gives_one_command_from_the_latest_and_no_growth(robot
 
 
 def test_velocity_commands_go_to_zero_on_a_fault(robot, dds):
-    config = BridgeConfig(command_type="velocity")
+    config = BridgeConfig(command_type="velocity", flipper_joints=())  # (Rig: flipper_height)
     rig = Rig(robot, dds, config=config)
     _press(rig)
     q = robot.q_home.copy()
@@ -425,3 +429,29 @@ def test_the_command_line_offers_the_bridges_command_types():
     from cjik.ros.bridge import COMMAND_TYPES
 
     assert offered == COMMAND_TYPES
+
+
+def test_both_ends_default_to_the_four_flipper_angles():
+    """The bridge and the sim-robot agree with no options: ROSI's four flipper angles."""
+    from cjik.cli.wire import FLIPPER_JOINTS as offered
+    from cjik.ros.bridge import FLIPPER_JOINTS
+
+    sim_robot = pytest.importorskip("cjik.sim.ros_robot")
+    assert BridgeConfig().flipper_joints == FLIPPER_JOINTS == offered
+    assert sim_robot.FLIPPER_JOINTS == FLIPPER_JOINTS
+    assert len(FLIPPER_JOINTS) == 4 and "flipper_height" not in FLIPPER_JOINTS
+
+
+def test_a_flipper_mismatch_names_the_fix(robot, dds):
+    """A robot publishing flipper_height to a bridge that takes the four angles (and the
+    other way round): the status says how the two ends must agree."""
+    rig = Rig(robot, dds, config=BridgeConfig())  # the angles; Rig publishes flipper_height
+    assert rig.step(robot.q_home, 0.0) is None
+    status = rig.last_status()
+    assert status.level == ERROR and "flipper_front_left" in status.message
+    assert "--flipper-height" in status.message
+    rig = Rig(robot, dds, config=BridgeConfig(flipper_joints=()), flippers=True)
+    assert rig.step(robot.q_home, 0.0) is None
+    status = rig.last_status()
+    assert status.level == ERROR and "flipper_height" in status.message
+    assert "flipper_joints" in status.message

@@ -357,8 +357,9 @@ def test_only_an_authorised_operator_moves_the_arm(tmp_path):
     procs = Procs(tmp_path, _env(secure), PROCESS_BOUND)
     try:
         bridge_time = 25.0
+        # the robot below publishes robot.joint_names: the flipper as flipper_height
         procs.start("bridge", ["-m", "cjik.cli", "bridge", TASK, "--domain", domain,
-                               "--enclave", str(enclaves["bridge"]),
+                               "--enclave", str(enclaves["bridge"]), "--flipper-height",
                                "--duration", str(bridge_time)])  # fmt: skip
         names, q = json.dumps(list(robot.joint_names)), json.dumps([float(x) for x in q0])
         procs.start("robot", ["-c", ROBOT, domain, str(enclaves["robot"]), str(bridge_time),

@@ -11,7 +11,6 @@ from cjik.limits import step_bounds
 from cjik.teleop import State, Teleop, TeleopOptions
 from cjik.teleop.devices import (
     FileDevice,
-    KeyboardDevice,
     MouseDevice,
     ScriptedDevice,
     SpaceMouse,
@@ -300,15 +299,6 @@ def test_spacemouse_maps_axes_buttons_and_ignores_stale_reports():
     assert mouse.read(0.15) is None  # the same report again
     b = mouse.read(0.2)
     assert b.twist[0] == pytest.approx(0.04) and not b.deadman  # clipped; button released
-
-
-def test_keyboard_holds_a_press_briefly_and_toggles_the_deadman():
-    keys = KeyboardDevice(max_linear=0.02, hold=0.08)
-    keys.key(ord(" "), now=0.0)
-    keys.key(ord("W"), now=0.0)
-    a = keys.read(0.05)
-    assert a.deadman and a.twist[0] == pytest.approx(0.02)
-    assert keys.read(0.2) is None  # released: silent, the controller's timeout halts
 
 
 # -- physics ------------------------------------------------------------------------------

@@ -69,14 +69,25 @@ def test_the_same_metric_keys_as_cjik_run(operator_file, tmp_path, capsys):
 
     run = json.loads((tmp_path / "r" / "metrics.json").read_text())
     teleop = json.loads((tmp_path / "t" / "metrics.json").read_text())
-    assert keys(run) == keys(teleop)
+
+    def outside(found, *tops):  # the keys outside the given top-level entries
+        return {k for k in found if not k.startswith(tuple(f".{t}." for t in tops))}
+
+    # the same figures; the checks are the operator's, and teleop says what slowed the arm
+    assert outside(keys(run), "checks") == outside(keys(teleop), "checks", "teleop")
+    assert set(teleop["checks"]) == {
+        "axis_distance_mm", "contacts", "speed_limits_use", "flipper_command_deg_s",
+        "supervisor_stop",
+    }  # fmt: skip
+    assert {"limits", "states", "commanded_mm", "moved_mm"} <= set(teleop["teleop"])
 
 
 @pytest.mark.parametrize(
     "argv, message",
     [
         (["teleop", "--device", "nowhere.csv", "--headless"], "--device: 'nowhere.csv' is neither"),
-        (["teleop", "--device", "keyboard", "--headless"], "needs the viewer"),
+        (["teleop", "--device", "keyboard", "--headless"], "browser console"),
+        (["teleop", "--device", "mouse", "--headless"], "needs the viewer"),
         (["teleop", "--device", "keyboard", "--solver", "foo"], "--solver: unknown solver 'foo'"),
         (["replay", "missing.json"], "not a cjik teleop recording"),
     ],

@@ -43,7 +43,7 @@ def test_teleop_in_the_viewer_writes_a_screenshot(display, offscreen_gl, tmp_pat
 
     rows = np.array([[t, 0.01, 0, 0, 0, 0, 0, 1] for t in np.linspace(0.0, 1.0, 21)])
     device = write_device_csv(tmp_path / "op.csv", rows)
-    shot = tmp_path / "shot.png"
+    shot = tmp_path / "shot.png"  # (kept in /tmp/cjik-viewer-shot.png to look at)
     done = subprocess.run(
         [sys.executable, "-m", "cjik.cli", "teleop", "paper_sine_x", "--device", str(device),
          "--duration", "2", "--screenshot", str(shot), "--out", str(tmp_path / "out")],
@@ -54,7 +54,13 @@ def test_teleop_in_the_viewer_writes_a_screenshot(display, offscreen_gl, tmp_pat
         check=False,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
-    assert "states following, halting, idle" in done.stdout
+    steps = next(line for line in done.stdout.splitlines() if "steps: following" in line)
+    assert "halting" in steps and "idle" in steps
+    assert "stale command" in done.stdout  # (the summary names why the arm stopped)
     pixels = imread(shot)
     assert pixels.shape[0] > 100 and float(np.std(pixels[..., :3])) > 0.05
+    # the operator's status is written on it: a dark panel at the top left, with text
+    panel = pixels[10:150, 10:300, :3]
+    assert float(panel.mean()) < float(pixels[..., :3].mean())
+    assert float(np.std(panel)) > 0.1
     assert (tmp_path / "out" / "metrics.json").is_file()

@@ -1,10 +1,20 @@
 """``cjik bridge [TASK] ...``: :class:`cjik.ros.bridge.Bridge` for the task's robot and constraint.
 
 The task gives the robot and the insertion constraint (engaged at the first valid joint
-state); the bridge runs :class:`cjik.Teleop` on the ROS 2 topics of
-:mod:`cjik.ros.bridge` at ``--rate`` until ``--duration`` has passed or SIGINT/SIGTERM, then
-publishes a halt and prints one summary line (cycles, commands published, final status, and
+state; only the task file's head is read, :mod:`cjik.experiments.taskhead`, so a robot
+computer with the core and ``[ros]`` runs it); the bridge runs :class:`cjik.Teleop` on the
+ROS 2 topics of :mod:`cjik.ros.bridge` at ``--rate`` until ``--duration`` has passed or
+SIGINT/SIGTERM, then publishes a halt. It prints a start line (task, rate, domain, topics),
+a status line every second (``bridge 3.0 s: cycles, commands, level, state, solver status,
+axis distance: the reason``) and a summary (cycles, commands published, final status, and
 the latency from an operator twist's stamp to the command computed from it).
+
+The flipper goes on the wire as ROSI's four angles (``flipper_joints``, default
+``flipper_front_left,flipper_front_right,flipper_rear_left,flipper_rear_right``, as
+``cjik sim-robot`` publishes them), or with ``--flipper-height`` as the slide joint.
+
+Exit status 0, or :data:`cjik.cli.wire.WIRE_FAILED` (4) when the bridge never commanded the
+arm (no valid, fresh joint states came) or its final status is ERROR.
 
 DDS: in this version the bridge talks over the loopback interface only (127.0.0.1,
 multicast off) unless ``--dds-config FILE`` gives a Cyclone DDS XML configuration for the
@@ -18,7 +28,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cjik.cli.wire import add_wire_arguments
+from cjik.cli.wire import (
+    add_dds_arguments,
+    add_flipper_arguments,
+    add_wire_arguments,
+    dds_settings,
+    failed,
+    flipper_text,
+    wire_config,
+)
 
 NAME = "bridge"
 HELP = "run the ROS 2 teleoperation bridge for a task's robot (DDS on loopback by default)"
@@ -37,19 +55,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=float, help="control rate [Hz] (default: --config's, 40)")
     p.add_argument("--config", type=Path, help="bridge configuration (TOML: topics, QoS, names)")
     add_wire_arguments(p)
+    add_flipper_arguments(p)
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: never)")
-    net = p.add_mutually_exclusive_group()
-    net.add_argument(
-        "--loopback",
-        action="store_true",
-        help="DDS on 127.0.0.1 only, multicast off (the default in this version)",
-    )
-    net.add_argument(
-        "--dds-config",
-        type=Path,
-        metavar="FILE",
-        help="a Cyclone DDS XML configuration instead of loopback (a real robot's network)",
-    )
+    add_dds_arguments(p)
 
 
 class _Timed:
@@ -77,60 +85,35 @@ def execute(args: argparse.Namespace) -> int:
 
     from cjik.cli.run import check_duration_flag, check_solver_flag
     from cjik.exceptions import InvalidInputError
-    from cjik.experiments.build import build_loop
-    from cjik.experiments.taskfile import load_task
-    from cjik.ros import messages as m
-    from cjik.ros.bridge import Bridge, BridgeConfig
-    from cjik.ros.transport import (
-        Participant,
-        Security,
-        domain_from_env,
-        loopback_config,
-        with_security,
-    )
+    from cjik.experiments.taskhead import build_controller, load_task_head
+    from cjik.ros.bridge import LEVELS, Bridge
+    from cjik.ros.transport import Participant
 
     solver = "qp" if args.solver is None else check_solver_flag("--solver", args.solver)
     check_duration_flag(args.duration)
     if args.rate is not None and not (math.isfinite(args.rate) and 0 < args.rate <= 10_000):
         raise InvalidInputError(f"--rate must be in (0, 10000] Hz, got {args.rate!r}")
-    overrides: dict = {}
-    if args.rate is not None:
-        overrides["rate"] = float(args.rate)
-    if args.command_type is not None:
-        overrides["command_type"] = args.command_type
-    if args.enclave is not None:
-        try:
-            overrides["security"] = Security.from_enclave(args.enclave)
-        except InvalidInputError as exc:
-            raise InvalidInputError(f"--enclave: {exc}") from None
-    if args.config is None:
-        config = BridgeConfig(**overrides)
-    else:
-        config = BridgeConfig.from_toml(args.config, **overrides)
+    overrides: dict = {} if args.rate is None else {"rate": float(args.rate)}
+    config = wire_config(args, **overrides)
     rate = config.rate
-    if args.dds_config is not None:
-        try:
-            dds_config = args.dds_config.read_text()
-        except OSError as exc:
-            raise InvalidInputError(f"--dds-config: cannot read {args.dds_config}: {exc}") from None
-        if config.security is not None:
-            dds_config = with_security(dds_config, config.security)
-    else:
-        dds_config = loopback_config(security=config.security)
-    domain = args.domain
-    if domain is None:
-        domain = config.domain if config.domain is not None else domain_from_env()
-    loop = build_loop(load_task(args.task), mode="kinematic", duration=args.duration)
+    domain, dds_config, where = dds_settings(args, config)
+    task = load_task_head(args.task)
+    robot, _, constraint = build_controller(task)  # engaged at the first valid joint state
+    topics = config.topics
+    until = "until Ctrl-C" if args.duration is None else f"for {args.duration:g} s"
+    print(
+        f"bridge start: {task.name} ({robot.name}, solver {solver}) at {rate:g} Hz on DDS "
+        f"domain {domain} ({where}); in {topics['joint_states']} "
+        f"({flipper_text(config.flipper_joints)}), {topics['twist']}, {topics['spacenav']}, "
+        f"{topics['enable']}; out {topics['command']} ({config.command_type}), "
+        f"{topics['status']}; {until}",
+        flush=True,
+    )
     with Participant(domain, dds_config) as dds:
-        bridge = Bridge(loop.robot, loop.constraint, dds, config=config, solver=solver)
+        bridge = Bridge(robot, constraint, dds, config=config, solver=solver)
         timed = _Timed(bridge)
-        cycles = bridge.run(rate, args.duration)
-    level = {
-        m.DiagnosticStatus.OK: "OK",
-        m.DiagnosticStatus.WARN: "WARN",
-        m.DiagnosticStatus.ERROR: "ERROR",
-        m.DiagnosticStatus.STALE: "STALE",
-    }.get(bridge.level, str(bridge.level))
+        cycles = bridge.run(rate, args.duration, report=_report)
+    level = LEVELS.get(bridge.level, str(bridge.level))
     lat = sorted(timed.latencies)
     latency = (
         f", twist->command latency median {1e3 * lat[len(lat) // 2]:.1f} ms max "
@@ -144,4 +127,23 @@ def execute(args: argparse.Namespace) -> int:
         f"published, final status {level} ({bridge.message}){latency}",
         flush=True,
     )
+    if not bridge.commanded:
+        return failed(
+            f"bridge: never commanded the arm: no valid, fresh joint states on "
+            f"{topics['joint_states']} ({level}: {bridge.message})"
+        )
+    if level == "ERROR":
+        return failed(f"bridge: ended in ERROR: {bridge.message}")
     return 0
+
+
+def _report(bridge, cycles: int, elapsed: float) -> None:  # type: ignore[no-untyped-def]
+    """The 1 Hz status line: cycles, commands published, and the status the bridge last
+    published (level, state, solver status, axis distance, the reason)."""
+    from cjik.ros.bridge import describe_status
+
+    status = describe_status(bridge.level, bridge.message, bridge.status_values)
+    print(
+        f"bridge {elapsed:.1f} s: {cycles} cycles, {bridge.commands_published} commands, {status}",
+        flush=True,
+    )

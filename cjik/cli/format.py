@@ -3,8 +3,10 @@
 :func:`format_run` shows one run (after 2 s and whole run, with the paper's figures),
 :func:`format_compare` solvers side by side; both read the summaries of
 :func:`cjik.experiments.metrics.compute`, and end with the checks and, for a supervised
-run, the supervisor's line. :func:`failed_checks` is the one line of the checks that
-failed (``cjik run`` / ``compare`` then exit with status 3).
+run, the supervisor's line. :func:`format_teleop` shows a teleoperation run: the whole
+run against the operator's bar (not the paper's figures), its checks, and what slowed or
+stopped the arm. :func:`failed_checks` is the one line of the checks that failed (``cjik
+run`` / ``compare`` / ``teleop`` / ``replay`` then exit with status 3).
 """
 
 from __future__ import annotations
@@ -117,6 +119,7 @@ def _failed(m: dict[str, Any]) -> list[str]:
     """The checks of one run that failed, each ``name value > bound``."""
     return [
         f"{name} {_f(row['value'])} > {_f(row['bound'])}"
+        + (f" ({row['detail']})" if row.get("detail") else "")
         for name, row in m["checks"].items()
         if row["ok"] is False
     ]
@@ -175,3 +178,98 @@ def format_compare(task: str, results: dict[str, dict[str, Any]]) -> str:
     checks = [f"{n}: {_checks_line(results[n])}" for n in names]
     supervised = [f"{n}: {line}" for n in names if (line := supervisor_line(results[n]))]
     return "\n".join([head, _table(("metric", *names, "paper / bar"), rows), *checks, *supervised])
+
+
+def _check_value(name: str) -> Callable[[dict[str, Any]], str]:
+    return lambda m: _f(m["checks"][name]["value"])
+
+
+def _skipped(m: dict[str, Any]) -> str:
+    """The solver statuses, the steps without a solve ("skipped") by controller state."""
+    text = _statuses(m["whole_run"])
+    by_state = m["teleop"]["skipped"]
+    if by_state:
+        text += " (no solve: " + ", ".join(f"{k} {v}" for k, v in by_state.items()) + ")"
+    return text
+
+
+#: a teleoperation run's rows: (label, read the metrics, the operator's bar)
+_TELEOP_ROWS: tuple[tuple[str, Callable[[dict[str, Any]], str], str], ...] = (
+    ("axis distance max [mm]", lambda m: _f(m["whole_run"]["axis_distance_mm"]["max"]),
+     "≤ 0.1 (our bar)"),
+    ("contacts (samples / physics steps)", lambda m: _contacts(m["whole_run"]["contacts"]),
+     "0 (our bar)"),
+    ("clearance min [mm]", lambda m: _f(m["whole_run"]["contacts"]["min_clearance_mm"], 3), "> 0"),
+    ("speed-limit use max [%] (commanded)", lambda m: _with_joint(
+        100 * m["whole_run"]["speed_limits"]["max_use"],
+        m["whole_run"]["speed_limits"]["max_use_joint"]), "≤ 100"),
+    ("flipper command max [deg/s]", _check_value("flipper_command_deg_s"), "≤ 45 (limit)"),
+    ("flipper speed measured max [deg/s]",
+     lambda m: _f(m["whole_run"]["speed_limits"]["max_flipper_deg_s"]),
+     "(the servo's response: not checked)"),
+    ("arm joint speed max [deg/s]", lambda m: _f(m["whole_run"]["speed_limits"]["max_joint_deg_s"]),
+     ""),
+    ("range margin min [% of range]", lambda m: _with_joint(
+        100 * m["whole_run"]["range_margin"]["min"],
+        m["whole_run"]["range_margin"]["min_joint"], 3), "> 0"),
+    ("lateral speed at F_r max [mm/s]",
+     lambda m: _f(m["whole_run"]["lateral_speed_mm_s"]["max_abs"]), ""),
+    ("  of the link's point in the opening",
+     lambda m: _f(m["whole_run"]["lateral_speed_mm_s"]["max_abs_at_opening"]), ""),
+    ("reference − tool max [mm]", lambda m: _f(m["whole_run"]["position_error_mm"]["max_norm"]),
+     ""),
+    ("reference − tool angle max [deg]",
+     lambda m: _f(m["whole_run"]["orientation_error_deg"]["max_angle"]), ""),
+    ("solver's promise residual max", lambda m: _promise(m["whole_run"]),
+     "c(q⁺): ≤ 5e-08 m (default tol)"),
+    ("solve time mean / max [ms]", lambda m: (
+        f"{_f(m['whole_run']['solve_time_ms']['mean'], 3)} / "
+        f"{_f(m['whole_run']['solve_time_ms']['max'], 3)}"), ""),
+    ("solver statuses", _skipped, ""),
+)  # fmt: skip
+
+
+def limits_lines(teleop: dict[str, Any]) -> list[str]:
+    """What slowed or stopped the arm, one line each (simulated time), or one line saying
+    nothing did."""
+    from cjik.teleop.reasons import describe
+
+    limits = teleop["limits"]
+    if not limits:
+        return ["slowed or stopped by: nothing (the arm followed freely)"]
+    lines = ["slowed or stopped by (simulated time):"]
+    lines += [f"  {describe(_numbers(entry))}" for entry in limits]
+    if teleop["active_at_end"]:
+        lines.append(f"at the end: {', '.join(teleop['active_at_end'])}")
+    return lines
+
+
+def _numbers(entry: dict[str, Any]) -> dict[str, Any]:
+    """A JSON-ready entry with its nulls back as NaN (for the sentences)."""
+    return {k: (math.nan if v is None else v) for k, v in entry.items()}
+
+
+def format_teleop(m: dict[str, Any]) -> str:
+    """A teleoperation run (metrics with its ``teleop`` summary and the operator's checks):
+    the whole run against the operator's bar, the checks, the supervisor, and what slowed
+    or stopped the arm, when and for how long."""
+    tel = m["teleop"]
+    head = (
+        f"{m['task']} — teleop, solver {m['solver']}, {m['mode']}, {m['rate_hz']:g} Hz, "
+        f"{m['duration_s']:g} s ({m['whole_run']['samples']} samples)"
+    )
+    rows = [(label, read(m), bar) for label, read, bar in _TELEOP_ROWS]
+    steps = ", ".join(f"{k} {v}" for k, v in tel["states"].items())
+    moved, commanded = tel["moved_mm"], tel["commanded_mm"]
+    share = f" ({100 * moved / commanded:.0f} %)" if commanded else ""
+    lines = [
+        head,
+        _table(("metric", "whole run", "operator's bar"), rows),
+        _checks_line(m),
+        supervisor_line(m),
+        f"teleop: {tel['readings']} readings, {len(tel['rejected_commands'])} rejected "
+        f"command(s); steps: {steps}",
+        f"the tool moved {_f(moved, 3)} mm of the {_f(commanded, 3)} mm commanded{share}",
+        *limits_lines(tel),
+    ]
+    return "\n".join(line for line in lines if line is not None)

@@ -8,9 +8,12 @@ MuJoCo), and ``execute`` imports the experiments, so ``cjik --help`` stays fast.
 command by adding its module to :data:`COMMANDS`.
 
 Exit status: 0 done; 1 a cjik error (a missing or malformed task file, a bad option),
-with one line ``cjik: error: ...`` on stderr; 2 a usage error (argparse); 3 ``run`` or
-``compare`` finished but a check of the metrics failed (``cjik: checks failed: ...`` on
-stderr; ``--no-check`` exits 0); 130 interrupted.
+with one line ``cjik: error: ...`` on stderr; 2 a usage error (argparse); 3 ``run``,
+``compare``, ``teleop`` or ``replay`` finished but a check of the metrics failed (``cjik:
+checks failed: ...`` on stderr; ``--no-check`` exits 0); 4 ``bridge``, ``sim-robot`` or
+``operator`` ran but never commanded the arm (the operator: never heard the bridge) or
+ended in ERROR (:data:`cjik.cli.wire.WIRE_FAILED`; ``cjik: ...`` on stderr says which); 130
+interrupted.
 """
 
 from __future__ import annotations
@@ -27,7 +30,9 @@ from cjik.cli import (
     bridge,
     compare,
     console,
+    operator,
     rates,
+    reach,
     render,
     replay,
     run,
@@ -40,7 +45,8 @@ from cjik.exceptions import CjikError
 
 #: The subcommands, in the order ``cjik --help`` lists them.
 COMMANDS: tuple[ModuleType, ...] = (
-    tasks, run, compare, teleop, replay, render, bench, rates, stress, bridge, sim_robot, console
+    tasks, run, compare, teleop, reach, replay, render, bench, rates, stress, bridge, sim_robot,
+    operator, console,
 )  # fmt: skip
 
 

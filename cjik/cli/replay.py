@@ -1,7 +1,10 @@
-"""``cjik replay PATH [--solver NAME] [--out DIR] [--json]``: run a teleoperation recording
-again, headless and deterministically. With the recorded solver its metrics equal the live
-run's (except wall-clock timings); with another solver it is the side-by-side comparison
-an incident review asks for."""
+"""``cjik replay PATH [--solver NAME] [--out DIR] [--json] [--video [PATH]] [--no-check]``: run
+a teleoperation recording again, headless and deterministically. With the recorded solver
+its metrics equal the live run's (except wall-clock timings); with another solver it is the
+side-by-side comparison an incident review asks for. The task is the recording's: a shipped
+task by name, a task file relative to the recording's directory (so a recording copied
+with its task replays anywhere). The same summary, checks and exit status as ``cjik
+teleop`` (:func:`cjik.cli.teleop.report`)."""
 
 from __future__ import annotations
 
@@ -13,21 +16,27 @@ HELP = "replay a teleoperation recording (headless, deterministic)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from cjik.cli.teleop import STATUSES, output_arguments
+
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.epilog = STATUSES
     p.add_argument("recording", type=Path, help="a file written by `cjik teleop --record`")
     p.add_argument("--solver", help="another solver than the recorded one")
     p.add_argument("--out", type=Path, help="output folder (default: runs/replay/<solver>/)")
-    p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    output_arguments(p, "replay.mp4")
 
 
 def execute(args: argparse.Namespace) -> int:
-    from cjik.cli.run import check_solver_flag
-    from cjik.cli.teleop import report
+    from cjik.cli.run import check_solver_flag, check_video_flag
+    from cjik.cli.teleop import LiveStatus, report
     from cjik.experiments.teleop import Recording, replay
 
     if args.solver is not None:
         check_solver_flag("--solver", args.solver)
+    check_video_flag(args.video)
     recording = Recording.load(args.recording)
     loop = replay(recording, solver=args.solver)
-    log = loop.run()
+    with LiveStatus.of(args, loop):
+        log = loop.run()
     out = args.out or Path("runs") / "replay" / loop.solver.name
-    return report(args, Path(recording.task).stem, loop, log, out)
+    return report(args, loop.task, loop, log, out, video_name="replay.mp4")

@@ -61,10 +61,32 @@ def check_solver_flag(flag: str, name: str) -> str:
 
 def check_duration_flag(duration: float | None) -> None:
     """``--duration`` follows a task file's rule (> 0 and finite) and its wording."""
-    from cjik.experiments.taskfile import duration_problem
+    from cjik.experiments.taskhead import duration_problem  # (the core alone: cjik bridge)
 
     if duration is not None and (problem := duration_problem(duration)) is not None:
         raise InvalidInputError(f"--duration: {problem}")
+
+
+def check_video_flag(video: str | None) -> None:
+    """``--video PATH`` ends in .mp4 (so a task name after ``--video`` is not taken for it)."""
+    if video and Path(video).suffix.lower() != ".mp4":
+        raise InvalidInputError(
+            f"--video: {video!r} is not an .mp4 path (give one, or put --video last to "
+            "write <out>/<command>.mp4)"
+        )
+
+
+def write_video(log: RunLog, path: Path, args: argparse.Namespace) -> None:
+    """The run's MP4, a progress bar on a terminal while it encodes (a line before it
+    elsewhere); where it went on stdout (stderr with --json)."""
+    from cjik.sim.render import video
+
+    show = not getattr(args, "no_progress", False)
+    if show:
+        print(f"video: encoding {path} (q replayed offscreen, real time at 30 fps) ...",
+              file=sys.stderr, flush=True)  # fmt: skip
+    done = video(log, path, progress=show)
+    print(f"video: {done}", file=sys.stderr if args.json else sys.stdout)
 
 
 def exit_status(args: argparse.Namespace, results: dict[str, dict[str, Any]]) -> int:
@@ -83,7 +105,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     task_arguments(p)
     p.add_argument("--solver", help=f"solver name (registered: {', '.join(available_solvers())})")
     p.add_argument(
-        "--video", type=Path, metavar="PATH", help="also write an MP4 of the run (q replayed)"
+        "--video",
+        nargs="?",
+        const="",
+        metavar="PATH",
+        help="also write an MP4 of the run (q replayed); PATH default: <out>/run.mp4",
     )
 
 
@@ -139,6 +165,7 @@ def execute(args: argparse.Namespace) -> int:
     if args.solver is not None:
         check_solver_flag("--solver", args.solver)
     check_duration_flag(args.duration)
+    check_video_flag(args.video)
     task = load_task(args.task)
     out = args.out or Path("runs") / task.name
     result = run_task(
@@ -156,7 +183,5 @@ def execute(args: argparse.Namespace) -> int:
         print(f"figures: {out}/ ({', '.join(p.name for p in result.figures)})")
         print(f"metrics: {out / 'metrics.json'}; trajectory: {out / 'trajectory.npz'}")
     if args.video is not None:
-        from cjik.sim.render import video
-
-        print(f"video: {video(result.log, args.video)}", file=sys.stderr if args.json else None)
+        write_video(result.log, Path(args.video) if args.video else out / "run.mp4", args)
     return exit_status(args, {result.log.solver: result.metrics})

@@ -4,20 +4,26 @@ The MuJoCo scene (physics, 1 kHz, paced to the wall clock) on the ROS 2 wire: it
 ``/joint_states`` at 100 Hz and executes ``/joint_trajectory_controller/joint_trajectory``
 (:mod:`cjik.sim.ros_robot`), so ``cjik bridge`` can drive it as it would drive the real robot.
 The flipper goes on the wire as ROSI's four revolute flipper joints (angle α = arccos(h/l_f),
-α̇ = −ḣ/(l_f sin α)), named by ``--flipper-joints a,b,c,d`` (default ``flipper_front_left,
-flipper_front_right, flipper_rear_left, flipper_rear_right``; the bridge then needs the same
-``flipper_joints`` in its ``--config``), or, with ``--flipper-height``, as the model's slide
-joint ``flipper_height`` [m].
+α̇ = −ḣ/(l_f sin α)), named by ``--flipper-joints a,b,c,d`` (default: ``--config``'s
+``flipper_joints``, else ``flipper_front_left, flipper_front_right, flipper_rear_left,
+flipper_rear_right`` — the bridge's default too, so both ends agree without options), or,
+with ``--flipper-height``, as the model's slide joint ``flipper_height`` [m] (give the bridge
+``--flipper-height`` too).
 ``--command-type position|velocity`` takes std_msgs/Float64MultiArray commands instead, as
 ros2_control's forward position / velocity controllers do
 (``/forward_position_controller/commands``, ``/forward_velocity_controller/commands``).
 ``--config FILE`` reads the bridge's TOML configuration, so both ends agree: its
-``command_type``, ``topics.joint_states``, ``topics.command``, ``qos``, ``joint_names`` and
-(unless ``--flipper-joints`` or ``--flipper-height`` is given) ``flipper_joints`` (none: the
-slide joint ``flipper_height``), and its ``[security]``. ``--enclave DIR``: DDS Security with
-an SROS2 enclave.
-All DDS traffic stays on 127.0.0.1 (the loopback configuration). At the end a one-line summary
-and, with ``--metrics``, the metrics as JSON.
+``command_type``, ``topics.joint_states``, ``topics.command``, ``qos``, ``joint_names``,
+``flipper_joints`` and its ``[security]``. ``--enclave DIR``: DDS Security with an SROS2
+enclave.
+All DDS traffic stays on 127.0.0.1 (the loopback configuration). It prints a start line
+(task, domain, topics, rates), a status line every second of simulated time (``sim-robot
+3.0 s: commands, rejected, moving / holding, axis distance, contact steps``) and a summary;
+with ``--metrics`` the metrics as strict JSON (NaN and infinities written as null).
+SIGINT and SIGTERM end the run early (metrics and summary still written).
+
+Exit status 0, or :data:`cjik.cli.wire.WIRE_FAILED` (4) when no valid command came (the
+arm was never commanded).
 """
 
 from __future__ import annotations
@@ -25,7 +31,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cjik.cli.wire import add_wire_arguments
+from cjik.cli.wire import (
+    add_flipper_arguments,
+    add_wire_arguments,
+    dds_settings,
+    failed,
+    flipper_text,
+    mm,
+    wire_config,
+)
 
 NAME = "sim-robot"
 HELP = "the task's simulated scene as a ROS 2 robot (joint states out, commands in), loopback"
@@ -34,7 +48,9 @@ HELP = "the task's simulated scene as a ROS 2 robot (joint states out, commands 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("task", nargs="?", default="paper_sine_x", help="task file or shipped name")
     p.add_argument(
-        "--domain", type=int, help="DDS domain (ROS_DOMAIN_ID; default: the environment's or 0)"
+        "--domain",
+        type=int,
+        help="DDS domain (ROS_DOMAIN_ID); default: --config's, else the environment's, else 0",
     )
     p.add_argument("--duration", type=float, default=10.0, help="run length [s] (default 10)")
     p.add_argument("--metrics", type=Path, help="write the metrics JSON here")
@@ -45,66 +61,32 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--config", type=Path, help="the bridge's configuration (TOML), for the same wire"
     )
     add_wire_arguments(p)
-    flippers = p.add_mutually_exclusive_group()
-    flippers.add_argument(
-        "--flipper-joints",
-        metavar="A,B,C,D",
-        help="the four flipper joints' names on the wire, angles [rad] (default: --config's "
-        "flipper_joints, else flipper_front_left,flipper_front_right,flipper_rear_left,"
-        "flipper_rear_right)",
-    )
-    flippers.add_argument(
-        "--flipper-height",
-        action="store_true",
-        help="publish the flipper as its slide joint flipper_height [m] instead",
-    )
+    add_flipper_arguments(p)
 
 
 def execute(args: argparse.Namespace) -> int:
-    import json
     import math
+    import signal
+    import threading
 
     from cjik.cli.run import check_duration_flag
     from cjik.exceptions import InvalidInputError
     from cjik.experiments.build import build_loop
+    from cjik.experiments.jsonio import dumps
     from cjik.experiments.taskfile import load_task
-    from cjik.ros.bridge import BridgeConfig
     from cjik.ros.messages import DEFAULT_QOS, SENSOR_QOS
-    from cjik.ros.transport import Participant, Security, domain_from_env, loopback_config
-    from cjik.sim.ros_robot import FLIPPER_JOINTS, SimRobot
+    from cjik.ros.transport import Participant
+    from cjik.sim.ros_robot import SimRobot
 
     check_duration_flag(args.duration)
     if not (math.isfinite(args.hold_after) and args.hold_after > 0):
         raise InvalidInputError(f"--hold-after must be > 0 s, got {args.hold_after!r}")
-    overrides: dict = {}
-    if args.command_type is not None:
-        overrides["command_type"] = args.command_type
-    if args.enclave is not None:
-        try:
-            overrides["security"] = Security.from_enclave(args.enclave)
-        except InvalidInputError as exc:
-            raise InvalidInputError(f"--enclave: {exc}") from None
-    if args.config is None:
-        config = BridgeConfig(**overrides)
-        flippers: tuple[str, ...] = FLIPPER_JOINTS
-    else:
-        config = BridgeConfig.from_toml(args.config, **overrides)
-        flippers = config.flipper_joints
-    if args.flipper_height:
-        flippers = ()
-    elif args.flipper_joints is not None:
-        flippers = tuple(n.strip() for n in args.flipper_joints.split(","))
-        if len(flippers) != 4 or len(set(flippers)) != 4 or not all(flippers):
-            raise InvalidInputError(
-                f"--flipper-joints must be 4 distinct comma-separated names, got "
-                f"{args.flipper_joints!r}"
-            )
+    config = wire_config(args)
+    domain, dds_config, where = dds_settings(args, config)
     qos = {"default": DEFAULT_QOS, "sensor": SENSOR_QOS}
-    loop = build_loop(load_task(args.task), mode="physics", duration=args.duration)
-    domain = args.domain
-    if domain is None:
-        domain = config.domain if config.domain is not None else domain_from_env()
-    with Participant(domain, loopback_config(security=config.security)) as dds:
+    task = load_task(args.task)
+    loop = build_loop(task, mode="physics", duration=args.duration)
+    with Participant(domain, dds_config) as dds:
         sim = SimRobot(
             loop.robot,
             loop.scene,
@@ -112,7 +94,7 @@ def execute(args: argparse.Namespace) -> int:
             loop.q0,
             dds,
             hold_after=args.hold_after,
-            flipper_joints=flippers,
+            flipper_joints=config.flipper_joints,
             command_type=config.command_type,
             state_topic=config.topics["joint_states"],
             command_topic=config.topics["command"],
@@ -120,10 +102,27 @@ def execute(args: argparse.Namespace) -> int:
             state_qos=qos[config.qos["joint_states"]],
             command_qos=qos[config.qos["command"]],
         )
-        metrics = sim.run(args.duration)
+        print(
+            f"sim-robot start: {task.name} (MuJoCo physics at {1 / sim.timestep:g} Hz, real "
+            f"time) on DDS domain {domain} ({where}); out {config.topics['joint_states']} at "
+            f"100 Hz ({flipper_text(sim.flipper_joints)}); in {config.topics['command']} "
+            f"({config.command_type}), held after {args.hold_after:g} s without a command; "
+            f"for {args.duration:g} s",
+            flush=True,
+        )
+        stop = threading.Event()
+        previous = {
+            sig: signal.signal(sig, lambda *_: stop.set())
+            for sig in (signal.SIGINT, signal.SIGTERM)
+        }
+        try:
+            metrics = sim.run(args.duration, stop, report=_report)
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
     if args.metrics is not None:
         args.metrics.parent.mkdir(parents=True, exist_ok=True)
-        args.metrics.write_text(json.dumps(metrics, indent=2, allow_nan=True) + "\n")
+        args.metrics.write_text(dumps(metrics) + "\n")  # strict JSON: NaN -> null
     if metrics["rejections"]:
         import sys
 
@@ -133,6 +132,36 @@ def execute(args: argparse.Namespace) -> int:
         f"sim-robot: {metrics['physics_steps']} steps, {metrics['commands_received']} "
         f"{config.command_type} commands "
         f"({metrics['commands_rejected']} rejected), max axis distance "
-        f"{1e3 * metrics['max_axis_distance']:.4f} mm, {metrics['contact_steps']} contact steps"
+        f"{1e3 * metrics['max_axis_distance']:.4f} mm, {metrics['contact_steps']} contact steps",
+        flush=True,
     )
+    if metrics["commands_received"] - metrics["commands_rejected"] <= 0:
+        return failed(
+            f"sim-robot: never commanded: no valid command on {config.topics['command']} "
+            f"({metrics['commands_received']} received, {metrics['commands_rejected']} rejected)"
+        )
     return 0
+
+
+def _report(sim) -> None:  # type: ignore[no-untyped-def]
+    """The status line of each simulated second: commands taken (rejected), whether the
+    drives follow commands or hold (the watchdog), whether the arm moves, the axis distance
+    now and its maximum, the contact steps."""
+    import math
+
+    elapsed = float(sim.data.time)  # simulated time since the start [s]
+    now = sim.start_time + elapsed  # ~ the wall clock (the loop is paced to it)
+    if math.isnan(sim.first_command_time):
+        drives = "no command yet"
+    elif now - sim.last_command_time > sim.hold_after:
+        drives = f"holding (no command for {sim.hold_after:g} s)"
+    else:
+        drives = "commanded"
+    arm = "moving" if now - sim.last_motion_time < 0.05 else "still"  # (NaN: still)
+    print(
+        f"sim-robot {elapsed:.1f} s: {sim.commands_received} commands "
+        f"({sim.commands_rejected} rejected), {drives}, arm {arm}, axis distance "
+        f"{mm(sim.axis_distance)} (max {mm(sim.max_axis_distance)}), {sim.contact_steps} "
+        "contact steps",
+        flush=True,
+    )

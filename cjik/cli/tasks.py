@@ -1,5 +1,7 @@
 """``cjik tasks [--json]``: the shipped tasks (``tasks/*.toml``), one line each: the name
-``cjik run`` takes and the task's description."""
+``cjik run`` takes and the task's description. Each file's head (name, description,
+``[robot]``, ``[insertion]``) is read and checked, which needs the core alone (a robot
+computer lists the tasks its bridge can run)."""
 
 from __future__ import annotations
 
@@ -17,11 +19,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def execute(args: argparse.Namespace) -> int:
     from cjik.experiments.jsonio import dumps
-    from cjik.experiments.taskfile import load_task, shipped_tasks
+    from cjik.experiments.taskhead import load_task_head, shipped_tasks
 
     rows = []
     for name in shipped_tasks():
-        task = load_task(name)
+        task = load_task_head(name)
         rows.append({"name": name, "description": task.description, "path": str(task.path)})
     if args.json:
         print(dumps(rows))

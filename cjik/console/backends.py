@@ -29,6 +29,7 @@ from cjik.exceptions import ConstraintDefinitionError
 from cjik.experiments.taskfile import Task
 from cjik.experiments.teleop import teleop_loop
 from cjik.sim.teleop import TeleopLoop
+from cjik.teleop.reasons import why
 
 #: below this real-time factor (over the last second) the page says the sim falls behind
 BEHIND = 0.95
@@ -142,7 +143,7 @@ class SimBackend:
             "jog": sorted(keys),
             "frame": self.input.frame,
             "solver_status": None if step is None or step.status is None else step.status.value,
-            "message": "" if step is None else step.message,
+            "message": "" if step is None else why(step.limits, step.message),
             "scale": None if step is None else _finite(step.scale, 4),
             "axis_distance_mm": None if step is None else _finite(step.axis_distance * 1e3, 5),
             "sigma_min": None,

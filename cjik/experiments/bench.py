@@ -40,20 +40,24 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import mink
-import mujoco
-import numpy as np
-import pinocchio as pin
+from cjik.optional import require
 
-from cjik.analysis.batch import evaluate
-from cjik.constraints.insertion import InsertionConstraint
-from cjik.control.pose import PoseLaw
-from cjik.control.trajectories import Sine
-from cjik.exceptions import InvalidInputError
-from cjik.limits import bound_violation, step_bounds
-from cjik.model.robot import Robot, load_robot
-from cjik.solvers import available_solvers, kernel, make_solver
-from cjik.solvers.backends import available_backends
+require("mujoco", "sim", "cjik.experiments.bench")
+
+import mink  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+import pinocchio as pin  # noqa: E402
+
+from cjik.analysis.batch import evaluate  # noqa: E402
+from cjik.constraints.insertion import InsertionConstraint  # noqa: E402
+from cjik.control.pose import PoseLaw  # noqa: E402
+from cjik.control.trajectories import Sine  # noqa: E402
+from cjik.exceptions import InvalidInputError  # noqa: E402
+from cjik.limits import bound_violation, step_bounds  # noqa: E402
+from cjik.model.robot import Robot, load_robot  # noqa: E402
+from cjik.solvers import available_solvers, kernel, make_solver  # noqa: E402
+from cjik.solvers.backends import available_backends  # noqa: E402
 
 DT = 1.0 / 40.0
 DRIFT_GAIN = 10.0

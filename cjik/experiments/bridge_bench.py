@@ -96,7 +96,8 @@ def run_bridge_bench(cycles: int = 400, domain: int | None = None) -> dict[str, 
     q = loop.q0.copy()
     p0 = robot.ee_pose(q).translation.copy()
     with Participant(domain, loopback_config()) as dds:
-        config = BridgeConfig(rate=RATE, domain=domain)
+        # the fake robot publishes robot.joint_names: the flipper as its slide joint
+        config = BridgeConfig(rate=RATE, domain=domain, flipper_joints=())
         bridge = Bridge(robot, constraint, dds, config=config, solver="qp")
         topics = config.topics
         states = dds.publisher(topics["joint_states"], m.JointState, SENSOR_QOS)

@@ -22,6 +22,7 @@ from cjik.control.objectives import JointLimitAvoidance, Manipulability, Objecti
 from cjik.control.pose import PoseLaw
 from cjik.exceptions import CjikError, InvalidInputError, TaskFileError
 from cjik.experiments.taskfile import Task, _one_line, duration_problem
+from cjik.experiments.taskhead import start_posture
 from cjik.model.robot import Robot, load_robot
 from cjik.safety.supervisor import Supervisor, SupervisorOptions
 from cjik.sim.faults import Faults, describe_sim
@@ -156,16 +157,4 @@ def _supervisor_options(
 
 def _start(task: Task, robot: Robot) -> np.ndarray:
     """The start posture: the ``robot.start`` keyframe, or its joint values, checked."""
-    if isinstance(task.start, str):
-        if task.start in robot.keyframes:
-            return robot.check_q(robot.keyframes[task.start])
-        keys = list(robot.keyframes)
-        raise TaskFileError(
-            f"{task.path}: robot.start: no keyframe {task.start!r} in {robot.mjcf_path.name} "
-            f"(keyframes: {', '.join(keys) or 'none'})"
-        )
-    if len(task.start) != robot.nv:
-        raise TaskFileError(
-            f"{task.path}: robot.start: needs {robot.nv} joint values, got {len(task.start)}"
-        )
-    return robot.check_q(task.start)
+    return start_posture(task, robot)

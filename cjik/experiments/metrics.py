@@ -46,14 +46,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import mujoco
-import numpy as np
+from cjik.optional import require
 
-from cjik.control.pose import rotation_angle
-from cjik.limits import mean_flipper_speed
-from cjik.model.flippers import Flipper
-from cjik.sim.log import RunLog
-from cjik.sim.scene import ContactMonitor
+require("mujoco", "sim", "cjik.experiments.metrics")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from cjik.control.pose import rotation_angle  # noqa: E402
+from cjik.limits import mean_flipper_speed  # noqa: E402
+from cjik.model.flippers import Flipper  # noqa: E402
+from cjik.sim.log import RunLog  # noqa: E402
+from cjik.sim.scene import ContactMonitor  # noqa: E402
 
 CONVERGED_AFTER = 2.0  # [s] the paper's numbers are "after convergence"
 

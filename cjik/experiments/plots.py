@@ -16,12 +16,16 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-from matplotlib.artist import Artist
-from matplotlib.figure import Figure
+from cjik.optional import require
 
-from cjik.experiments import style
-from cjik.experiments.metrics import CONVERGED_AFTER, OUR_BAR, PAPER, Series
+require("matplotlib", "sim", "cjik.experiments.plots (the figures)")
+
+import numpy as np  # noqa: E402
+from matplotlib.artist import Artist  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from cjik.experiments import style  # noqa: E402
+from cjik.experiments.metrics import CONVERGED_AFTER, OUR_BAR, PAPER, Series  # noqa: E402
 
 FIGURES = (
     "fig6_position_error.png",

@@ -24,14 +24,18 @@ import contextlib
 import math
 from collections.abc import Iterator, Mapping, Sequence
 
-import matplotlib as mpl
-import numpy as np
-from matplotlib import ticker
-from matplotlib.artist import Artist
-from matplotlib.axes import Axes
-from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
-from matplotlib.rcsetup import cycler
+from cjik.optional import require
+
+require("matplotlib", "sim", "cjik.experiments.style (the figures)")
+
+import matplotlib as mpl  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib import ticker  # noqa: E402
+from matplotlib.artist import Artist  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.rcsetup import cycler  # noqa: E402
 
 WIDTH = 6.8  #: [in] a figure's width: a page's text width with the legend column
 PANEL_HEIGHT = 2.5  #: [in] the height of one panel

@@ -3,31 +3,38 @@
 :func:`load_task` reads and validates every entry and raises :class:`cjik.TaskFileError`
 with a one-line message ``<file>: <key>: <problem>`` for a missing file, a file that is
 not TOML, an unknown key (``unknown key 'amplitdue' — did you mean 'amplitude'?``, reported
-before a missing key), a wrong type or a bad value. The reader knows nothing of the
-simulator: :func:`cjik.experiments.build.build_loop` turns a :class:`Task` into a ready
+before a missing key), a wrong type or a bad value. The reader builds nothing:
+:func:`cjik.experiments.build.build_loop` turns a :class:`Task` into a ready
 :class:`cjik.sim.loop.ClosedLoop` (robot, constraint, scene, solver, pose law, and the
-faults and supervisor of the ``[faults]`` and ``[supervisor]`` tables).
+faults and supervisor of the ``[faults]`` and ``[supervisor]`` tables). It needs the
+``[sim]`` extra (the ``[sim]``, ``[faults]`` and ``[scene]`` tables are read into the
+simulator's records); the head — name, description, ``[robot]``, ``[insertion]`` — is read
+by :mod:`cjik.experiments.taskhead`, which needs only the core.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
-import sys
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
-from cjik.constraints.insertion import parse_axes
 from cjik.control.trajectories import TRAJECTORIES, Trajectory
-from cjik.exceptions import CjikError, SolverNotFound, TaskFileError, did_you_mean
-from cjik.model.robot import data_dir
+from cjik.exceptions import SolverNotFound, TaskFileError, did_you_mean
+from cjik.experiments.taskhead import (  # noqa: F401 (some re-exported for the loop builder)
+    _VECTOR,
+    TOP_KEYS,
+    _construct,
+    _is_vector,
+    _one_line,
+    _Reader,
+    _typename,
+    duration_problem,
+    read_head,
+    read_toml,
+    resolve_task,
+    shipped_tasks,
+)
 from cjik.safety.supervisor import SupervisorOptions
 from cjik.sim.faults import Faults, Stall
 from cjik.sim.options import SimOptions
@@ -36,165 +43,6 @@ from cjik.solvers import available_solvers, solver_options, unknown_option
 
 #: keys of [solver.secondary] (each a gain >= 0 [1/s]; 0 or absent: off)
 SECONDARY_OBJECTIVES = ("joint_limits", "posture", "manipulability")
-
-_NUMBER = (int, float)
-INSERTION_KINDS = ("point", "opening")
-_VECTOR = "list of numbers"
-
-#: the tables and keys of a task file's top level
-TOP_KEYS = (
-    "name", "description", "robot", "insertion", "trajectory", "solver", "gains", "control",
-    "sim", "limits", "faults", "supervisor", "scene",
-)  # fmt: skip
-
-
-def duration_problem(value: object) -> str | None:
-    """What is wrong with a run's duration [s] (it must be > 0 and finite), or None: the
-    one rule of a task file's ``control.duration`` and of the ``--duration`` flags."""
-    shown = value
-    if _is_number(value):
-        try:
-            shown = float(value)  # type: ignore[arg-type]  # the flag's form: 0 as 0.0
-        except OverflowError:  # an integer beyond any float
-            pass
-        else:
-            if math.isfinite(shown) and shown > 0:
-                return None
-    return f"must be > 0 and finite [s], got {shown!r}"
-
-
-def _typename(value: object) -> str:
-    return {
-        bool: "boolean",
-        int: "integer",
-        float: "number",
-        str: "string",
-        list: "array",
-        dict: "table",
-    }.get(type(value), type(value).__name__)
-
-
-class _Reader:
-    """Checks one table of the file and reports problems as ``file: key: problem``.
-
-    ``seen`` collects the keys read (the valid keys: :meth:`done` rejects the others);
-    ``keys``, when a table with a required key gives them, are every key it may hold, so
-    that a misspelt one is reported before the required key is (:meth:`check_misspelt`).
-    """
-
-    def __init__(
-        self, path: Path, table: dict[str, Any], prefix: str, keys: Iterable[str] = ()
-    ) -> None:
-        self.path, self.table, self.prefix = path, table, prefix
-        self.seen: set[str] = set()
-        self.keys = set(keys)
-
-    def key(self, name: str) -> str:
-        return f"{self.prefix}.{name}" if self.prefix else name
-
-    def fail(self, name: str, problem: str) -> TaskFileError:
-        return TaskFileError(f"{self.path}: {self.key(name)}: {problem}")
-
-    def get(self, name: str, kind: str, default: Any = dataclasses.MISSING) -> Any:
-        """The value of ``name`` checked against ``kind`` (a key of :data:`_KINDS`), or
-        ``default`` when absent (no default: required). Numbers come back as floats."""
-        self.seen.add(name)
-        if name not in self.table:
-            if default is dataclasses.MISSING:
-                self.check_misspelt(name)
-                raise self.fail(name, "missing (required)")
-            return default
-        value = self.table[name]
-        accepts, want = _KINDS[kind]
-        if not accepts(value):
-            raise self.fail(name, f"must be {want}, got {_typename(value)} {value!r}")
-        try:
-            if _is_number(value) and kind != "int":
-                value = float(value)
-            elif isinstance(value, list) and kind not in _TEXT_KINDS:
-                value = [float(x) for x in value]
-        except OverflowError:  # an integer beyond any float
-            raise self.fail(name, f"must be finite, got {value!r}") from None
-        numbers = value if isinstance(value, list) else [value] if isinstance(value, float) else []
-        if kind not in _TEXT_KINDS and not all(math.isfinite(x) for x in numbers):
-            raise self.fail(name, f"must be finite, got {value!r}")
-        return value
-
-    def positive(
-        self, name: str, default: Any = dataclasses.MISSING, allow_zero: bool = False
-    ) -> Any:
-        value = self.get(name, "number", default)
-        if name in self.table and (value < 0 or (value == 0 and not allow_zero)):
-            raise self.fail(name, f"must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
-        return value
-
-    def duration(self, name: str, default: float) -> float:
-        """A run's duration [s]: > 0 and finite (:func:`duration_problem`)."""
-        if name in self.table and _is_number(self.table[name]):
-            problem = duration_problem(self.table[name])
-            if problem is not None:
-                raise self.fail(name, problem)
-        return self.get(name, "number", default)
-
-    def unknown_key(self, key: str, valid: Iterable[str]) -> TaskFileError:
-        """``key: unknown key 'key' — did you mean 'x'?``, or, when no valid key is close,
-        ``key: unknown key (valid keys here: ...)``."""
-        valid = sorted(valid)
-        hint = did_you_mean(key, valid)
-        if hint:
-            return self.fail(key, f"unknown key {key!r}{hint}")
-        return self.fail(key, f"unknown key (valid keys here: {', '.join(valid)})")
-
-    def check_misspelt(self, missing: str) -> None:
-        """Before ``missing`` is reported missing: raise for a key of the table that is a
-        misspelling of it or of another valid key (read so far, or in :attr:`keys`)."""
-        valid = self.seen | self.keys | {missing}
-        unknown = sorted(set(self.table) - valid)
-        for key in sorted(unknown, key=lambda k: not did_you_mean(k, [missing])):
-            if did_you_mean(key, valid):
-                raise self.unknown_key(key, valid)
-
-    def done(self) -> None:
-        unknown = sorted(set(self.table) - self.seen)
-        if unknown:
-            misspelt = [k for k in unknown if did_you_mean(k, self.seen)]
-            raise self.unknown_key((misspelt or unknown)[0], self.seen)
-
-    def sub(self, name: str, required: bool = False, keys: Iterable[str] = ()) -> _Reader:
-        table = self.get(name, "table", dataclasses.MISSING if required else {})
-        return _Reader(self.path, table, self.key(name), keys)
-
-
-def _is_number(value: object) -> bool:
-    return isinstance(value, _NUMBER) and not isinstance(value, bool)
-
-
-def _is_vector(value: object) -> bool:
-    return isinstance(value, list) and len(value) > 0 and all(_is_number(x) for x in value)
-
-
-def _is_string_list(value: object) -> bool:
-    return isinstance(value, list) and all(isinstance(x, str) for x in value)
-
-
-#: The value kinds of a task file: (accepts, what the message says is wanted).
-_KINDS = {
-    "number": (_is_number, "a number"),
-    "int": (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
-    "bool": (lambda v: isinstance(v, bool), "true or false"),
-    "string": (lambda v: isinstance(v, str), "a string"),
-    "table": (lambda v: isinstance(v, dict), "a table"),
-    "vector3": (lambda v: _is_vector(v) and len(v) == 3, "a list of 3 numbers"),
-    "number_or_vector": (lambda v: _is_number(v) or _is_vector(v), f"a number or a {_VECTOR}"),
-    "string_or_vector": (lambda v: isinstance(v, str) or _is_vector(v), f"a string or a {_VECTOR}"),
-    "string_list": (_is_string_list, "a list of strings"),
-    "string_or_string_list": (
-        lambda v: isinstance(v, str) or _is_string_list(v),
-        "a string or a list of strings",
-    ),
-}
-#: the kinds whose lists hold strings (not converted to floats)
-_TEXT_KINDS = ("string_list", "string_or_string_list")
 
 
 @dataclass(frozen=True)
@@ -253,66 +101,12 @@ class Task:
         return {"drift_gain": self.drift_gain, **self.solver_options.get(solver, {})}
 
 
-def shipped_tasks() -> list[str]:
-    """Names of the task files shipped in ``tasks/``."""
-    return sorted(p.stem for p in data_dir("tasks").glob("*.toml"))
-
-
-def resolve_task(name_or_path: str | Path) -> Path:
-    """The file of a task given by path, or by the name of a shipped task."""
-    path = Path(name_or_path)
-    if path.is_file():
-        return path
-    shipped = data_dir("tasks") / f"{name_or_path}.toml"
-    if not path.suffix and shipped.is_file():
-        return shipped
-    raise TaskFileError(
-        f"{path}: task file not found (shipped tasks: {', '.join(shipped_tasks())})"
-    )
-
-
-def read_toml(path: Path) -> dict[str, Any]:
-    """A TOML file's table, or a one-line TaskFileError (not TOML, not UTF-8, unreadable)."""
-    try:
-        with path.open("rb") as f:
-            return tomllib.load(f)
-    except tomllib.TOMLDecodeError as exc:
-        raise TaskFileError(f"{path}: not a valid TOML file: {exc}") from None
-    except UnicodeDecodeError as exc:  # tomllib decodes the bytes itself
-        raise TaskFileError(
-            f"{path}: not a valid TOML file: not UTF-8 text ({exc.reason})"
-        ) from None
-    except OSError as exc:
-        raise TaskFileError(f"{path}: cannot read: {exc.strerror}") from None
-
-
 def load_task(name_or_path: str | Path) -> Task:
     """Read and validate a task file (a path, or the name of a shipped task)."""
     path = resolve_task(name_or_path)
     doc = read_toml(path)
     top = _Reader(path, doc, "", TOP_KEYS)
-    name = top.get("name", "string", path.stem)
-    description = top.get("description", "string", "")
-
-    r = top.sub("robot")
-    robot = r.get("name", "string", "rosi_gen3")
-    if robot.endswith(".xml"):
-        robot = str((path.parent / robot).resolve())
-    start = r.get("start", "string_or_vector", "home")
-    r.done()
-
-    ins = top.sub("insertion")
-    kind = ins.get("kind", "string", "point")
-    if kind not in INSERTION_KINDS:
-        raise ins.fail("kind", f"must be one of {', '.join(INSERTION_KINDS)}, got {kind!r}")
-    body = ins.get("body", "string", "spherical_wrist_1_link")
-    point = tuple(ins.get("point", "vector3", [0.0, 0.0, -0.05]))
-    axes_value = ins.get("axes", "string_or_string_list", "xy")
-    try:
-        parse_axes(axes_value)
-    except CjikError as exc:
-        raise ins.fail("axes", str(exc)) from None
-    ins.done()
+    head = read_head(top)  # name, description, [robot], [insertion]
 
     trajectory = _trajectory(top.sub("trajectory", required=True, keys=_TRAJECTORY_KEYS))
 
@@ -378,15 +172,7 @@ def load_task(name_or_path: str | Path) -> Task:
     top.done()
 
     return Task(
-        path=path,
-        name=name,
-        description=description,
-        robot=robot,
-        start=start if isinstance(start, str) else tuple(start),
-        kind=kind,
-        body=body,
-        point=point,
-        axes=axes_value if isinstance(axes_value, str) else tuple(axes_value),
+        **head,
         trajectory=trajectory,
         solver=solver,
         drift_gain=drift_gain,
@@ -489,18 +275,6 @@ def _trajectory(reader: _Reader) -> Trajectory:
             reader.seen.add(f.name)
     reader.done()
     return _construct(reader.path, "trajectory", cls, kwargs)
-
-
-def _one_line(exc: Exception) -> str:
-    """The message of ``exc`` on one line (MuJoCo's compiler errors span several)."""
-    return "; ".join(line.strip() for line in str(exc).splitlines() if line.strip())
-
-
-def _construct(path: Path, key: str, cls: type, kwargs: dict[str, Any]) -> Any:
-    try:
-        return cls(**kwargs)
-    except CjikError as exc:
-        raise TaskFileError(f"{path}: {key}: {_one_line(exc)}") from None
 
 
 # -- faults and the supervisor ------------------------------------------------------------

@@ -87,11 +87,11 @@ def make_10dof(source: Path | None = None) -> str:
         actuator.insert(len(first) + 2 * i, pos)
         actuator.insert(len(first) + 2 * i + 1, vel)
 
-    key = root.find("keyframe/key[@name='home']")
-    qpos = key.get("qpos").split()
-    key.set("qpos", " ".join([qpos[0], "0", "0", *qpos[1:]]))
-    ctrl = key.get("ctrl").split()
-    key.set("ctrl", " ".join([*ctrl[:2], "0", "0", "0", "0", *ctrl[2:]]))
+    for key in root.iterfind("keyframe/key"):  # every posture, with the chassis level
+        qpos = key.get("qpos").split()
+        key.set("qpos", " ".join([qpos[0], "0", "0", *qpos[1:]]))
+        ctrl = key.get("ctrl").split()
+        key.set("ctrl", " ".join([*ctrl[:2], "0", "0", "0", "0", *ctrl[2:]]))
 
     ET.indent(tree, space="  ")
     text = ET.tostring(root, encoding="unicode")

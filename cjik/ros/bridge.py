@@ -23,12 +23,16 @@ Frames of ``/cjik/twist``: ``"world"``, ``""``, the world frame's name in the mo
 dropped (status WARN). A zero header stamp (publishers that leave it unset) is taken as the
 time of receipt.
 
-**Flippers.** The model's slide joint ``flipper_height`` is h = l_f cos α. With
-``flipper_joints`` (four revolute joint names) configured, the four measured angles are
+**Flippers.** The model's slide joint ``flipper_height`` is h = l_f cos α. ROSI reports
+its four flippers as revolute joints, so by default the bridge reads and commands them:
+``flipper_joints`` = :data:`FLIPPER_JOINTS` (``flipper_front_left``, ``flipper_front_right``,
+``flipper_rear_left``, ``flipper_rear_right``, the names :class:`cjik.sim.ros_robot.SimRobot`
+publishes by default: both ends agree without options). The four measured angles are
 averaged into h, and the command gives each flipper α = arccos(h/l_f) and
 α̇ = −ḣ / (l_f sin α) (sin α kept ≥ ``FLIPPER_MIN_SIN`` and α̇ clipped to the flipper's
-speed limit: the guard near α = 0). Without them the robot reports ``flipper_height``
-directly (under its mapped name, :attr:`BridgeConfig.joint_names`).
+speed limit: the guard near α = 0). With ``flipper_joints = ()`` (TOML ``[]``) the robot
+reports ``flipper_height`` [m] directly (under its mapped name,
+:attr:`BridgeConfig.joint_names`).
 
 **Watchdogs.** Each :meth:`Bridge.spin_once` (time ``now``) takes every pending message and
 
@@ -56,7 +60,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -72,6 +76,7 @@ from cjik.ros.messages import DEFAULT_QOS, SENSOR_QOS, from_time, to_duration, t
 from cjik.ros.transport import Participant, Security, _domain
 from cjik.solvers import Status
 from cjik.teleop.controller import State, Teleop, TeleopStep
+from cjik.teleop.reasons import why
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -82,9 +87,12 @@ __all__ = [
     "COMMAND_TOPICS",
     "COMMAND_TYPES",
     "DEFAULT_TOPICS",
+    "FLIPPER_JOINTS",
+    "LEVELS",
     "Bridge",
     "BridgeConfig",
     "BridgeConfigError",
+    "describe_status",
     "flipper_command",
     "flipper_height",
 ]
@@ -109,6 +117,21 @@ _ROLES = (*DEFAULT_TOPICS, "command")
 _DEFAULT_QOS_NAMES = {"joint_states": "sensor"}  # every other role: "default"
 _QOS = {"default": DEFAULT_QOS, "sensor": SENSOR_QOS}
 
+FLIPPER_JOINTS = (
+    "flipper_front_left",
+    "flipper_front_right",
+    "flipper_rear_left",
+    "flipper_rear_right",
+)
+"""ROSI's four flipper joints on the wire (revolute, angle α [rad]): the default of both
+ends, :class:`BridgeConfig` and :class:`cjik.sim.ros_robot.SimRobot`."""
+#: the name of each DiagnosticStatus level
+LEVELS = {
+    m.DiagnosticStatus.OK: "OK",
+    m.DiagnosticStatus.WARN: "WARN",
+    m.DiagnosticStatus.ERROR: "ERROR",
+    m.DiagnosticStatus.STALE: "STALE",
+}
 FLIPPER_MIN_SIN = 1e-3  #: the guard of α̇ = −ḣ / (l_f sin α) near α = 0
 _TAKE_ROUNDS = 64  # at most this many take() calls per topic and spin (bounded loops)
 
@@ -127,8 +150,9 @@ class BridgeConfig:
             topic: the ros2_control default of ``command_type``).
         qos: ``"default"`` or ``"sensor"`` per role (``joint_states``: sensor, others default).
         joint_names: robot joint name → ROS joint name, for joints named differently.
-        flipper_joints: four revolute flipper joint names, or () when the robot reports
-            ``flipper_height`` itself.
+        flipper_joints: the four revolute flipper joints' names (default
+            :data:`FLIPPER_JOINTS`, as ROSI and ``cjik sim-robot`` report them), or () when
+            the robot reports ``flipper_height`` [m] itself.
         command_type: ``"trajectory"`` | ``"position"`` | ``"velocity"``.
         rate: control rate [Hz] (the Teleop period is 1/rate).
         domain: the DDS domain (ROS_DOMAIN_ID), None: the environment's (or 0).
@@ -144,7 +168,7 @@ class BridgeConfig:
     topics: Mapping[str, str] = field(default_factory=dict)
     qos: Mapping[str, str] = field(default_factory=dict)
     joint_names: Mapping[str, str] = field(default_factory=dict)
-    flipper_joints: tuple[str, ...] = ()
+    flipper_joints: tuple[str, ...] = FLIPPER_JOINTS
     command_type: str = "trajectory"
     rate: float = 40.0
     domain: int | None = None
@@ -325,7 +349,11 @@ class Bridge:
         last_step: the last :class:`cjik.teleop.TeleopStep` (None before the first).
         operator_command: the last (twist, stamp, frame, deadman) given to Teleop.
         commands_published: how many commands were published.
+        commanded: whether Teleop ran at least once (valid, fresh joint states came and
+            a command computed from them was published).
         level, message: the last status published.
+        status_values: its values (``state``, and from a Teleop step ``solver status``,
+            ``axis_distance_mm``, ``sigma_min``, ``scale``), as /cjik/status carries them.
     """
 
     def __init__(
@@ -398,6 +426,7 @@ class Bridge:
         self.operator_command: tuple[np.ndarray, float, str, bool] | None = None
         self.level = m.DiagnosticStatus.STALE
         self.message = "no joint states yet"
+        self.status_values: dict[str, str] = {"state": "stale"}
         self.commands_published = 0
 
     # -- one cycle -------------------------------------------------------------------------
@@ -429,6 +458,11 @@ class Bridge:
             self._publish_status(level, message, now, step)
         return step
 
+    @property
+    def commanded(self) -> bool:
+        """At least one command computed by Teleop was published (not only halts)."""
+        return self.last_step is not None
+
     def reset(self) -> None:
         """Re-engage the constraint (and re-anchor) at the next valid joint state."""
         self._engaged = False
@@ -448,10 +482,14 @@ class Bridge:
         rate: float | None = None,
         duration: float | None = None,
         stop: threading.Event | None = None,
+        report: Callable[[Bridge, int, float], None] | None = None,
+        report_every: float = 1.0,
     ) -> int:
         """Spin at ``rate`` [Hz] (default the config's) on the wall clock until ``duration``
         [s] passed, ``stop`` is set, or SIGINT/SIGTERM (handled when called from the main
-        thread); then publish a halt. Returns the number of cycles."""
+        thread); then publish a halt. ``report(bridge, cycles, elapsed)`` is called every
+        ``report_every`` [s] of wall clock (a status line; its time is not the cycles').
+        Returns the number of cycles."""
         rate = self.config.rate if rate is None else float(rate)
         if not (math.isfinite(rate) and rate > 0):
             raise InvalidInputError(f"rate must be > 0 Hz, got {rate!r}")
@@ -466,9 +504,13 @@ class Bridge:
             start = time.monotonic()
             deadline = math.inf if duration is None else start + float(duration)
             wake = start
+            next_report = start + report_every
             while not stop.is_set() and time.monotonic() < deadline:
                 self.spin_once(time.time())
                 cycles += 1
+                if report is not None and time.monotonic() >= next_report:
+                    report(self, cycles, time.monotonic() - start)
+                    next_report = max(next_report + report_every, time.monotonic())
                 wake += period
                 pause = wake - time.monotonic()
                 if pause < -period:  # fell behind: do not try to catch up
@@ -513,7 +555,9 @@ class Bridge:
         wanted += list(self.config.flipper_joints)
         missing = [n for n in wanted if n not in index]
         if missing:
-            raise InvalidInputError(f"joint state lacks joint(s) {', '.join(missing)}")
+            raise InvalidInputError(
+                f"joint state lacks joint(s) {', '.join(missing)}{self._flipper_hint(missing)}"
+            )
         q = np.empty(self.robot.nv)
         for i, name in enumerate(self._names):
             if self._is_flipper(i):
@@ -526,6 +570,25 @@ class Bridge:
             bad = [self._names[i] for i in np.flatnonzero(~np.isfinite(q))]
             raise InvalidInputError(f"joint state not finite for {', '.join(bad)}")
         return q
+
+    def _flipper_hint(self, missing: list[str]) -> str:
+        """When the missing joints are the flipper's, how the two ends must agree (the
+        flipper as four angles or as its slide joint)."""
+        fi = self.robot.flipper_index
+        if fi is None:
+            return ""
+        if self.config.flipper_joints and set(missing) & set(self.config.flipper_joints):
+            return (
+                " (the bridge takes the flipper as four angles, flipper_joints: the robot must "
+                "publish them; for a robot publishing flipper_height use --flipper-height)"
+            )
+        if not self.config.flipper_joints and self._names[fi] in missing:
+            return (
+                f" (the bridge takes the flipper as its slide joint {self._names[fi]} "
+                "(--flipper-height): the robot must publish it, or give the bridge the "
+                "robot's four flipper_joints)"
+            )
+        return ""
 
     def _is_flipper(self, i: int) -> bool:
         return self._flipper is not None and i == self.robot.flipper_index
@@ -635,7 +698,9 @@ class Bridge:
                 m.KeyValue("axis_distance_mm", f"{1e3 * step.axis_distance:.6f}"),
                 m.KeyValue("sigma_min", f"{sigma:.6g}"),
                 m.KeyValue("scale", f"{step.scale:.6g}"),
+                m.KeyValue("reason", why(step.limits, step.message)),
             ]
+        self.status_values = {v.key: v.value for v in values}
         status = m.DiagnosticStatus(
             level=level, name="cjik", message=message, hardware_id=self.robot.name, values=values
         )
@@ -644,6 +709,24 @@ class Bridge:
         except InvalidInputError:
             stamp = m.Time()
         self._status.write(m.DiagnosticArray(header=m.Header(stamp=stamp), status=[status]))
+
+
+def describe_status(level: int, message: str, values: Mapping[str, str]) -> str:
+    """One line of a /cjik/status (level, message, its values): ``OK following, solver ok,
+    axis distance 0.0061 mm`` or ``STALE: no joint states yet`` (no state without a Teleop
+    step; the message, the reason, after a colon when it says more than the state)."""
+    state = values.get("state", "?")
+    name = LEVELS.get(level, str(level))
+    parts = [name if state in ("stale", "fault") else f"{name} {state}"]  # (no step: no state)
+    if values.get("solver status"):
+        parts.append(f"solver {values['solver status']}")
+    if "axis_distance_mm" in values:
+        try:
+            parts.append(f"axis distance {float(values['axis_distance_mm']):.4f} mm")
+        except ValueError:
+            parts.append(f"axis distance {values['axis_distance_mm']}")
+    text = ", ".join(parts)
+    return f"{text}: {message}" if message and message != state else text
 
 
 def _level(step: TeleopStep) -> tuple[int, str]:

@@ -703,7 +703,7 @@ def video(
         frames: draw exactly this many frames, evenly spaced over the run, instead of
             real time (a short preview).
         progress: a tqdm bar of the frames on stderr (shown on a terminal only; a frame
-            costs about 0.2 s on Mesa's software renderer, minutes for a long run).
+            costs about 0.1 s on Mesa's software renderer: minutes for a long run).
 
     Raises:
         MissingExtraError: imageio-ffmpeg is not installed (``pip install "cjik[sim]"``).

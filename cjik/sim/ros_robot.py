@@ -7,8 +7,9 @@ r"""The simulated conveyor scene as a robot on the ROS 2 wire (Cyclone DDS, no R
   flipper is published as ROSI's real robot reports it: four revolute joints
   (``flipper_joints``, default :data:`FLIPPER_JOINTS` = ``flipper_front_left``,
   ``flipper_front_right``, ``flipper_rear_left``, ``flipper_rear_right``, in place of the
-  slide joint), each at α = arccos(h / l_f) with α̇ = −ḣ / (l_f sin α) — the model's height h
-  and ḣ through :func:`cjik.ros.bridge.flipper_command` (h clipped to [0, l_f], sin α kept
+  slide joint; the bridge's default too, :data:`cjik.ros.bridge.FLIPPER_JOINTS`), each at
+  α = arccos(h / l_f) with α̇ = −ḣ / (l_f sin α) — the model's height h and ḣ through
+  :func:`cjik.ros.bridge.flipper_command` (h clipped to [0, l_f], sin α kept
   ≥ ``FLIPPER_MIN_SIN`` and α̇ clipped to the flipper speed limit: the guard near α = 0).
   With ``flipper_joints=()`` the slide joint ``flipper_height`` is published as it is;
 - in ``/joint_trajectory_controller/joint_trajectory`` (trajectory_msgs/JointTrajectory): the
@@ -60,7 +61,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import mujoco
@@ -72,7 +73,13 @@ from cjik.constraints.insertion import InsertionConstraint
 from cjik.exceptions import FlipperRangeError, InvalidInputError, ModelError
 from cjik.model.robot import FLIPPER_JOINT, Robot
 from cjik.ros import messages as m
-from cjik.ros.bridge import COMMAND_TOPICS, COMMAND_TYPES, flipper_command, flipper_height
+from cjik.ros.bridge import (
+    COMMAND_TOPICS,
+    COMMAND_TYPES,
+    FLIPPER_JOINTS,
+    flipper_command,
+    flipper_height,
+)
 from cjik.ros.messages import DEFAULT_QOS, SENSOR_QOS, to_time
 from cjik.ros.transport import Participant
 from cjik.sim.scene import Scene
@@ -81,13 +88,6 @@ __all__ = ["COMMAND_TOPIC", "FLIPPER_JOINTS", "STATE_TOPIC", "SimRobot"]
 
 STATE_TOPIC = "/joint_states"
 COMMAND_TOPIC = "/joint_trajectory_controller/joint_trajectory"
-FLIPPER_JOINTS = (
-    "flipper_front_left",
-    "flipper_front_right",
-    "flipper_rear_left",
-    "flipper_rear_right",
-)
-"""The default names of the four flipper joints on the wire (revolute, angle α [rad])."""
 _TAKE_LIMIT = 256
 _CATCH_UP = 50  # at most this many physics steps between two looks at the wall clock
 
@@ -215,6 +215,7 @@ class SimRobot:
         self.steps = 0
         self.contact_steps = 0
         self.max_axis_distance = self.constraint.axis_distance(self.q0)
+        self.axis_distance = self.max_axis_distance  #: at the last physics step [m]
         self.states_published = 0
         self.commands_received = 0
         self.commands_rejected = 0
@@ -417,15 +418,23 @@ class SimRobot:
         if float(np.max(np.abs(data.qvel[idx]))) > self.motion_threshold:
             self.last_motion_time = wall
         distance = self.constraint.axis_distance(data.qpos[idx])
+        self.axis_distance = distance
         if not distance <= self.max_axis_distance:
             self.max_axis_distance = distance if math.isfinite(distance) else math.inf
         if self.steps % self.state_every == 0:
             self.publish_state(wall)
 
     # -- the process loop -------------------------------------------------------------------
-    def run(self, duration: float, stop: threading.Event | None = None) -> dict[str, Any]:
+    def run(
+        self,
+        duration: float,
+        stop: threading.Event | None = None,
+        report: Callable[[SimRobot], None] | None = None,
+        report_every: float = 1.0,
+    ) -> dict[str, Any]:
         """Step the scene, paced to the wall clock, for ``duration`` [s] of simulated time (or
-        until ``stop``); returns :meth:`metrics`."""
+        until ``stop``); ``report(self)`` is called every ``report_every`` [s] of simulated
+        time (a status line). Returns :meth:`metrics`."""
         stop = threading.Event() if stop is None else stop
         self._reset()
         dt = self.timestep
@@ -434,7 +443,12 @@ class SimRobot:
         epoch = time.time() - start  # wall = epoch + monotonic (steady, in time.time()'s origin)
         self.start_time = epoch + start
         self.publish_state(self.start_time)
+        every = max(1, round(float(report_every) / dt))
+        next_report = every
         while self.steps < total and not stop.is_set():
+            if report is not None and self.steps >= next_report:
+                report(self)
+                next_report += every
             now = time.monotonic()
             due = min(total, int((now - start) / dt) + 1)  # the steps the wall clock allows
             if due <= self.steps:

@@ -6,12 +6,15 @@ speeds to the drives exactly as :class:`cjik.sim.loop.ClosedLoop` does (MuJoCo p
 kinematics, the same disturbances and run log). Every reading delivered is kept in
 ``readings`` — (control time, stamp, twist, deadman) — which is all a replay needs: the
 simulation is deterministic, so the same readings at the same control steps give the same
-run.
+run. ``history`` (:class:`cjik.teleop.reasons.LimitHistory`) gathers every step's
+:attr:`cjik.teleop.TeleopStep.limits` into episodes (what slowed or stopped the arm, from
+when, for how long), and ``observer(t, step)``, if set, sees each step as it is made (a live
+status line).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -27,6 +30,7 @@ from cjik.sim.options import SimOptions
 from cjik.sim.scene import Scene
 from cjik.teleop.controller import State, Teleop, TeleopStep
 from cjik.teleop.devices import Device, DeviceReading
+from cjik.teleop.reasons import LimitHistory
 
 
 def reading_row(t: float, reading: DeviceReading) -> list[float]:
@@ -101,6 +105,8 @@ class TeleopLoop(ClosedLoop):
         self.rejected: list[str] = []
         self.last_step: TeleopStep | None = None  # (for a viewer's overlay)
         self.last_q = self.q0
+        self.history = LimitHistory(self.period)
+        self.observer: Callable[[float, TeleopStep], None] | None = None
 
     def _watching(self) -> Supervisor | None:
         return self.teleop.supervisor
@@ -115,6 +121,7 @@ class TeleopLoop(ClosedLoop):
         if callable(reset):
             reset()
         self.readings, self.rejected = [], []
+        self.history = LimitHistory(self.period)
         self._started = False
 
     def _control(
@@ -142,6 +149,9 @@ class TeleopLoop(ClosedLoop):
                 self.rejected.append(f"t={t:.3f} s: {exc}")
         step = tel.update(q_meas, t)
         self.last_step, self.last_q = step, q_meas
+        self.history.add(t, step.limits)
+        if self.observer is not None:
+            self.observer(t, step)
         reference = tel.reference
         log["p_des"][k], log["R_des"][k] = reference.translation, reference.rotation
         log["twist_des"][k], log["twist_cmd"][k] = tel.operator_twist, step.twist

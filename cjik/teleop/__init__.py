@@ -2,5 +2,6 @@
 MuJoCo viewer, devices and recorded files, the ROS 2 bridge — with servo-grade safety."""
 
 from cjik.teleop.controller import State, Teleop, TeleopOptions, TeleopStep
+from cjik.teleop.reasons import Limit
 
-__all__ = ["State", "Teleop", "TeleopOptions", "TeleopStep"]
+__all__ = ["Limit", "State", "Teleop", "TeleopOptions", "TeleopStep"]

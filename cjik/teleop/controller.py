@@ -44,7 +44,9 @@ behaviours; defaults side by side with MoveIt Servo's in the README):
   ``stopped`` until :meth:`Teleop.reset`.
 
 All the slow-downs scale the operator's twist uniformly (a common factor ``scale``, reported
-in each step), and the solver keeps the insertion constraint at every speed.
+in each step), and the solver keeps the insertion constraint at every speed. Each cause
+that slowed or stopped a step — and which joint or bound, how close — is named in
+:attr:`TeleopStep.limits` (:class:`cjik.teleop.reasons.Limit`).
 
 **Timing.** :meth:`Teleop.update` may be called at irregular intervals: the controller
 measures the time between calls and integrates the reference with it; the solver plans for
@@ -70,6 +72,7 @@ from cjik.limits import step_bounds
 from cjik.model.robot import Robot
 from cjik.safety.supervisor import Supervisor, SupervisorOptions
 from cjik.solvers import Solution, Solver, Status, make_solver
+from cjik.teleop.reasons import Limit
 from cjik.validation import as_finite, as_positive, as_vector
 
 FRAMES = ("world", "tool", "insertion")
@@ -167,6 +170,9 @@ class TeleopStep:
         twist: the end-effector twist ū given to the solver (world axes) (6,).
         solution: the solver's Solution (None when no solve ran).
         axis_distance: the opening's distance from the link axis at q [m].
+        limits: every cause that slowed or stopped the operator's motion this cycle
+            (:class:`cjik.teleop.reasons.Limit`: which joint or bound, how close); a report
+            of numbers the controller computed, () when following freely.
     """
 
     qdot: np.ndarray
@@ -178,6 +184,7 @@ class TeleopStep:
     twist: np.ndarray = field(default_factory=lambda: np.zeros(6))
     solution: Solution | None = None
     axis_distance: float = float("nan")
+    limits: tuple[Limit, ...] = ()
 
 
 class Teleop:
@@ -253,6 +260,11 @@ class Teleop:
         return self._smooth.copy()
 
     # -- operator input ---------------------------------------------------------------------
+    @property
+    def deadman(self) -> bool:
+        """The operator's enable as last commanded (False until a command holds it)."""
+        return self._deadman
+
     def reset(self, q: npt.ArrayLike, opening: npt.ArrayLike | None = None) -> None:
         """Engage the constraint at q (the opening at ``opening``, default where the link
         is), anchor the reference there, forget every command; state ``idle``."""
@@ -281,6 +293,7 @@ class Teleop:
         self._now: float | None = None
         self._singular_hold = False
         self._k = 0
+        self._limits: list[Limit] = []  # this cycle's, for TeleopStep.limits
         self.state = State.IDLE
 
     def command(
@@ -349,6 +362,7 @@ class Teleop:
         self._now = now
         self._q = q
         self._k += 1
+        self._limits = []
         if self.state is State.STOPPED:
             return self._stopped(q)
         if not np.all(np.isfinite(q)):
@@ -357,6 +371,8 @@ class Teleop:
         stale = self._received is None or now - self._received > self.options.command_timeout
         active = self._deadman and not stale
         twist_in = self._operator_twist(q, dt) if active else np.zeros(6)
+        if not active:
+            self._limits.extend(self._inactive(now, stale))
         why = ""
         if not active and (self.state is State.FOLLOWING or self.state is State.HALTING):
             why = "command stale" if stale else ("deadman released" if not self._deadman else "")
@@ -414,12 +430,14 @@ class Teleop:
             raw[np.abs(raw) < o.deadband * limits] = 0.0
             raw[np.asarray(o.locks)] = 0.0
             raw = raw * np.r_[[o.linear_scale] * 3, [o.angular_scale] * 3]
+            self._note_clip(raw)
             world = self._to_world(q, _clip_norms(raw, o.max_linear, o.max_angular))
         # the change limited in norm (not per component: a straight command stays straight)
         change = _clip_norms(
             world - self._smooth, o.max_linear_accel * dt, o.max_angular_accel * dt
         )
         self._smooth = self._smooth + change
+        self._note_ramp(world - self._smooth)
         return self._smooth.copy()
 
     def _towards_goal(self, dt: float) -> np.ndarray:
@@ -485,6 +503,11 @@ class Teleop:
             if s < 1.0:
                 scales.append(max(0.0, s))
                 reasons.append(f"near a singularity (σ_min(J_r) = {sigma:.3g})")
+                self._limits.append(Limit(
+                    "singularity", margin=sigma_next, scale=max(0.0, s),
+                    text=f"σ_min(J_r) {sigma_next:.3g} at q + θ̇T (slowing from "
+                    f"{o.singular_slow:g}, halting at {o.singular_halt:g})",
+                ))  # fmt: skip
                 self._singular_hold = self._singular_hold or s <= 0.0
         # range ends: distance to the end each joint moves towards, in fractions of range
         lower, upper = self.robot.position_limits
@@ -496,6 +519,7 @@ class Teleop:
         if s_range[worst] < 1.0:
             scales.append(float(s_range[worst]))
             reasons.append(f"{self.robot.joint_names[worst]} near its range end")
+        self._note_range_ends(q, qdot, s_range)
         # insertion depth inside the segment
         if self._segment is not None:
             depth, depth_next = (_depth(self.constraint, x, self._segment) for x in (q, q_next))
@@ -506,7 +530,98 @@ class Teleop:
                 room = max(0.0, (limit - depth) * np.sign(change))
                 scales.append(min(1.0, room / abs(change)))
                 reasons.append(f"insertion depth {1e3 * depth:.1f} mm at its limit")
+                side = "end" if change > 0 else "start"
+                self._limits.append(Limit(
+                    "insertion_depth", margin=room, scale=min(1.0, room / abs(change)),
+                    text=f"the opening {1e3 * depth:.1f} mm along the inserted link, "
+                    f"{1e3 * room:.1f} mm from its limit {1e3 * o.depth_margin:g} mm inside "
+                    f"the segment's {side}",
+                ))  # fmt: skip
         return min(scales), reasons
+
+    # -- the reasons (TeleopStep.limits): reports of what the cycle computed, no control --------
+    def _inactive(self, now: float, stale: bool) -> list[Limit]:
+        """Why the operator's motion is halting or held: no command yet, a stale stream
+        (margin: the last command's age [s]), the deadman released."""
+        if self._received is None:
+            return [Limit("no_command", scale=0.0, text="no command received yet")]
+        out = []
+        if stale:
+            age = now - self._received
+            out.append(Limit(
+                "stale_command", margin=age,
+                text=f"no command since {self._received:.3f} s (timeout "
+                f"{self.options.command_timeout:g} s)",
+            ))  # fmt: skip
+        if not self._deadman:
+            out.append(Limit("deadman", text="deadman released"))
+        return out
+
+    def _note_clip(self, raw: np.ndarray) -> None:
+        """The operator's command beyond max_linear / max_angular (margin: its ratio)."""
+        o = self.options
+        ratio = max(
+            float(np.linalg.norm(raw[:3])) / o.max_linear,
+            float(np.linalg.norm(raw[3:])) / o.max_angular,
+        )
+        if ratio > 1.0:
+            self._limits.append(Limit(
+                "operator_speed", margin=ratio, scale=1.0 / ratio,
+                text=f"command {ratio:.3g} × the largest ({o.max_linear:g} m/s, "
+                f"{o.max_angular:g} rad/s): clipped",
+            ))  # fmt: skip
+
+    def _note_ramp(self, lag: np.ndarray) -> None:
+        """The smoothed twist still behind the command by ``lag`` (margin: the time the
+        acceleration limits need to close it [s])."""
+        o = self.options
+        need = max(
+            float(np.linalg.norm(lag[:3])) / o.max_linear_accel,
+            float(np.linalg.norm(lag[3:])) / o.max_angular_accel,
+        )
+        if need > 1e-6:  # (a change inside the limit leaves only round-off)
+            self._limits.append(Limit(
+                "acceleration", margin=need,
+                text=f"the twist ramping at {o.max_linear_accel:g} m/s², "
+                f"{o.max_angular_accel:g} rad/s² ({need:.2f} s to the command)",
+            ))  # fmt: skip
+
+    def _note_range_ends(self, q: np.ndarray, qdot: np.ndarray, s_range: np.ndarray) -> None:
+        """Every joint the range-end slow-down scales (margin: the fraction of its range
+        left at the measured q to the end it moves towards)."""
+        lower, upper = self.robot.position_limits
+        flipper = self.robot.flipper_index
+        for j in np.flatnonzero(s_range < 1.0):
+            end, room = ("upper", upper[j] - q[j]) if qdot[j] > 0 else ("lower", q[j] - lower[j])
+            size = f"{1e3 * room:.1f} mm" if j == flipper else f"{math.degrees(room):.2f}°"
+            name = self.robot.joint_names[j]
+            self._limits.append(Limit(
+                "range_end", name, margin=float(room / self._span[j]), scale=float(s_range[j]),
+                text=f"{name} at {100 * room / self._span[j]:.1f} % of its range from its "
+                f"{end} end ({size})",
+            ))  # fmt: skip
+
+    def _note_solution(self, solution: Solution, lower: np.ndarray, upper: np.ndarray) -> None:
+        """The joints the solver holds on a step bound (margin: the bound [rad/s, m/s]),
+        and a solve that failed (zero output)."""
+        if solution.status in (Status.FAILED, Status.INFEASIBLE):
+            text = f"{solution.status.value}: {solution.message}" if solution.message else ""
+            self._limits.append(Limit("solver", scale=0.0, text=text or solution.status.value))
+        names = self.robot.joint_names
+        for name in solution.active_bounds:
+            j = names.index(name)
+            bound = float(upper[j] if solution.qdot[j] > 0 else lower[j])
+            flipper = self.robot.flipper if j == self.robot.flipper_index else None
+            size = (
+                f"{math.degrees(bound):.3g}°/s"
+                if flipper is None
+                else f"{1e3 * bound:.3g} mm/s: {math.degrees(flipper.speed_limit):g}°/s of the "
+                "flipper angle over a period"
+            )
+            self._limits.append(Limit(
+                "speed_bound", name, margin=bound,
+                text=f"{name} on its speed bound {size} (tracking reduced)",
+            ))  # fmt: skip
 
     # -- output --------------------------------------------------------------------------------
     def _supervise(
@@ -522,12 +637,15 @@ class Teleop:
                 message = (
                     f"stopped by the supervisor: {event.rule} ({event.detail})" if event else ""
                 )
+                self._limits.append(Limit("supervisor_stop", scale=0.0, text=message))
         if not np.all(np.isfinite(q)):
             q_target = np.full(self.robot.nv, np.nan)
         else:
             lower, upper = step_bounds(self.robot, q, self.period)
             qdot = np.clip(qdot, lower, upper)  # (already inside: the solvers keep them)
             q_target = q + qdot * self.period
+            if solution is not None and self.state is not State.STOPPED:
+                self._note_solution(solution, lower, upper)
         return TeleopStep(
             qdot=qdot,
             q_target=q_target,
@@ -538,6 +656,7 @@ class Teleop:
             twist=u,
             solution=solution,
             axis_distance=distance,
+            limits=tuple(self._limits),
         )
 
     def _hold(self, q: np.ndarray, message: str) -> TeleopStep:
@@ -551,6 +670,7 @@ class Teleop:
             scale=0.0,
             message=message,
             axis_distance=_axis_distance(self.constraint, q),
+            limits=tuple(self._limits),
         )
 
     def _stopped(self, q: np.ndarray) -> TeleopStep:
@@ -559,6 +679,11 @@ class Teleop:
         distance = _axis_distance(self.constraint, q)
         qdot, _ = self.supervisor.step(self._k, self._now or 0.0, q, distance, None)
         finite = bool(np.all(np.isfinite(q)))
+        event = self.supervisor.stop_event
+        why = f"{event.rule} ({event.detail}) at {event.t:.3f} s" if event else "its rule"
+        self._limits.append(
+            Limit("supervisor_stop", scale=0.0, text=f"stopped by the supervisor: {why}")
+        )
         return TeleopStep(
             qdot=qdot,
             q_target=q + qdot * self.period if finite else np.full(self.robot.nv, np.nan),
@@ -567,6 +692,7 @@ class Teleop:
             scale=0.0,
             message="stopped by the supervisor: reset() to go on",
             axis_distance=distance,
+            limits=tuple(self._limits),
         )
 
     def _anchor_here(self) -> None:

@@ -9,10 +9,13 @@ device: the controller's command timeout then halts the arm). Devices here:
 - :class:`ScriptedDevice`: a Python function of time (tests, demos);
 - :class:`SpaceMouse`: a 3Dconnexion SpaceMouse through ``pyspacemouse`` 2.x (the
   ``[teleop]`` extra);
-- :class:`KeyboardDevice`: keys pressed in the MuJoCo viewer (``cjik teleop``);
 - :class:`MouseDevice`: a target dragged with the mouse in the viewer (the scene's mocap
   body ``teleop_target``: double-click it, then Ctrl + right-drag to move it, Ctrl +
   left-drag to turn it), a pose goal for :meth:`cjik.Teleop.target`.
+
+The keyboard is the browser console's (:mod:`cjik.console.operator`: keys held, never
+toggled) and the terminal's (:mod:`cjik.ros.operator`); MuJoCo's viewer reports key presses
+only, so none is bound there.
 """
 
 from __future__ import annotations
@@ -149,61 +152,6 @@ class SpaceMouse:
         if self.deadman_button is not None:
             deadman = len(buttons) > self.deadman_button and buttons[self.deadman_button]
         return DeviceReading(np.clip(axes, -1.0, 1.0) * self.scale, deadman, now, buttons)
-
-
-#: MuJoCo viewer key codes (GLFW) → (twist component, sign)
-KEYS: dict[int, tuple[int, float]] = {
-    ord("W"): (0, 1.0), ord("S"): (0, -1.0),  # x
-    ord("A"): (1, 1.0), ord("D"): (1, -1.0),  # y
-    ord("R"): (2, 1.0), ord("F"): (2, -1.0),  # z
-    ord("I"): (3, 1.0), ord("K"): (3, -1.0),  # about x
-    ord("J"): (4, 1.0), ord("L"): (4, -1.0),  # about y
-    ord("U"): (5, 1.0), ord("O"): (5, -1.0),  # about z
-}  # fmt: skip
-DEADMAN_KEY = ord(" ")
-
-
-class KeyboardDevice:
-    """Keys in the MuJoCo viewer: W/S, A/D, R/F move along x, y, z; I/K, J/L, U/O turn
-    about them; the space bar toggles the deadman. The viewer reports key presses (and
-    their auto-repeat) only, so each press commands ``max_linear`` / ``max_angular`` along
-    its axis for ``hold`` seconds; holding a key keeps the command alive.
-    """
-
-    def __init__(self, max_linear: float = 0.02, max_angular: float = 0.1, hold: float = 0.08):
-        self.scale = np.r_[[max_linear] * 3, [max_angular] * 3]
-        self.hold = hold
-        self.deadman = False
-        self._pressed: dict[int, float] = {}  # component → time of the last press
-        self._signs = np.zeros(6)
-        self._clock = 0.0
-        self._changed = False
-
-    def reset(self) -> None:
-        self.__init__(self.scale[0], self.scale[3], self.hold)  # type: ignore[misc]
-
-    def key(self, keycode: int, now: float | None = None) -> None:
-        """The viewer's key callback (``mujoco.viewer.launch_passive(key_callback=...)``)."""
-        t = self._clock if now is None else now
-        if keycode == DEADMAN_KEY:
-            self.deadman = not self.deadman
-            self._changed = True
-        elif keycode in KEYS:
-            component, sign = KEYS[keycode]
-            self._pressed[component] = t
-            self._signs[component] = sign
-            self._changed = True
-
-    def read(self, now: float) -> DeviceReading | None:
-        self._clock = now
-        active = {c for c, t in self._pressed.items() if now - t <= self.hold}
-        if not active and not self._changed:
-            return None
-        twist = np.zeros(6)
-        for c in active:
-            twist[c] = self._signs[c] * self.scale[c]
-        self._changed = False
-        return DeviceReading(twist, self.deadman, now)
 
 
 class MouseDevice:

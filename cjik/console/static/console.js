@@ -125,8 +125,8 @@ $("gizmo-mode").onclick = () => {
   gizmo.setMode(rotate ? "rotate" : "translate");
   $("gizmo-mode").textContent = rotate ? "Target: turn" : "Target: move";
 };
-$("cam-opening").onclick = () => { follow = "opening"; framed = false; $("cam-opening").className = "on"; $("cam-robot").className = ""; };
-$("cam-robot").onclick = () => { follow = "robot"; framed = false; $("cam-robot").className = "on"; $("cam-opening").className = ""; };
+$("cam-opening").onclick = () => { follow = "opening"; framed = false; dirty = true; $("cam-opening").className = "on"; $("cam-robot").className = ""; };
+$("cam-robot").onclick = () => { follow = "robot"; framed = false; dirty = true; $("cam-robot").className = "on"; $("cam-opening").className = ""; };
 
 function geometryOf(g) {
   const [a, b, c] = g.size;
@@ -174,6 +174,7 @@ function onFrame(m) {
     const q = k.target.quaternion; target.quaternion.set(q[1], q[2], q[3], q[0]);
   }
   showStatus(m.status || {});
+  dirty = true;
 }
 
 function fmt(x, digits, unit) { return x === null || x === undefined ? "—" : `${x.toFixed(digits)}${unit}`; }
@@ -219,13 +220,13 @@ function resize() {
   const w = view.clientWidth, h = view.clientHeight;
   renderer.setSize(w, h, false); camera.aspect = w / h; camera.updateProjectionMatrix();
 }
-window.addEventListener("resize", resize);
+window.addEventListener("resize", () => { resize(); dirty = true; });
 
 function frameCamera() {
   if (!last || !last.markers || !last.markers.opening) return;
   const o = new THREE.Vector3(...last.markers.opening);
   if (follow === "opening") {
-    if (!framed) { camera.position.set(o.x + 0.35, o.y - 0.45, o.z + 0.3); framed = true; }
+    if (!framed) { camera.position.set(o.x + 0.2, o.y - 0.3, o.z + 0.22); framed = true; }
     const delta = o.clone().sub(controls.target);
     controls.target.add(delta); camera.position.add(delta);  // follow the opening
   } else if (!framed) {
@@ -234,9 +235,16 @@ function frameCamera() {
   }
 }
 
+// drawn when something changed (a frame, the camera, the gizmo), not 60 times a second: a
+// software-rendered page stays responsive, and its deadman messages keep coming
+let dirty = true;
+const redraw = () => { dirty = true; };
+if (controls) controls.addEventListener("change", redraw);
+if (gizmo) gizmo.addEventListener("change", redraw);
 function animate() {
   requestAnimationFrame(animate);
-  if (!renderer) return;
+  if (!renderer || !dirty) return;
+  dirty = false;
   frameCamera(); controls.update(); renderer.render(scene, camera);
 }
 resize(); showSpeeds(); showControl(); connect(); animate();
