@@ -20,14 +20,33 @@ from cjik.solvers.kernel import KernelSolution
 pytestmark = pytest.mark.skipif(not kernel.available(), reason=kernel.status())
 
 
-def _same(a, b, qdot_tol=1e-11, loose=1.0):
-    """Every number of a Solution as the readable path gives it (``loose`` scales the
-    tolerances of the numbers that follow from θ̇, for a readable path less exact than the
-    kernel)."""
+#: θ̇ of the kernel and of the readable path agree to ROUNDOFF · ε · cond(J_r) · max(1, ‖θ̇‖):
+#: both solve the same problem by backward-stable factorisations (the readable QP made exact
+#: on DAQP's active set by the null-space method), so their difference is round-off amplified
+#: by J_r's condition (measured: at most 42 ε cond(J_r) ‖θ̇‖ over the cases below)
+ROUNDOFF = 100.0
+
+
+def _qdot_tol(a, b) -> float:
+    """The θ̇ tolerance of a step from its conditioning (a handed-back step is the readable
+    path's own answer, computed the same way: equal to round-off)."""
+    scale = max(1.0, float(np.linalg.norm(b.qdot)))
+    if not isinstance(a, KernelSolution):
+        return 4 * np.finfo(float).eps * scale
+    B = a._record[a._layout.B].reshape((6, a._layout.n - a._layout.r), order="F")
+    s = np.linalg.svd(B, compute_uv=False)
+    return ROUNDOFF * np.finfo(float).eps * float(s[0] / s[-1]) * scale
+
+
+def _same(a, b, qdot_tol=None, loose=1.0):
+    """Every number of a Solution as the readable path gives it (``qdot_tol``: default from
+    the step's conditioning, :func:`_qdot_tol`; ``loose`` scales the tolerances of the
+    numbers that follow from θ̇)."""
     assert a.status is b.status and a.conditions == b.conditions, (a.message, b.message)
     assert a.message == b.message
     assert a.active_bounds == b.active_bounds
-    assert np.allclose(a.qdot, b.qdot, rtol=0.0, atol=qdot_tol)
+    tol = _qdot_tol(a, b) if qdot_tol is None else qdot_tol
+    assert np.allclose(a.qdot, b.qdot, rtol=0.0, atol=tol), (np.max(np.abs(a.qdot - b.qdot)), tol)
     assert np.allclose(a.twist_error, b.twist_error, atol=1e-9 * loose)
     assert np.allclose(a.constraint_velocity, b.constraint_velocity, atol=1e-11 * loose)
     assert np.allclose(a.constraint_target, b.constraint_target, rtol=1e-12, atol=1e-15)
@@ -239,7 +258,7 @@ def test_bounded_qp_steps_are_verified_optima(robot, rng):
         fast.solve(q, np.zeros(6), DT)
         twist = rng.normal(size=6) * rng.uniform(0.3, 3.0)
         a, b = fast.solve(q, twist, DT), slow.solve(q, twist, DT)
-        _same(a, b, qdot_tol=1e-10)
+        _same(a, b)
         if isinstance(a, KernelSolution) and a.status is Status.LIMITED:
             lower, upper = step_bounds(robot, q, DT)
             target = -fast.drift_gain * c.error(q)
@@ -268,7 +287,7 @@ def test_kernel_on_saturated_random_problems(name, rng):
         slow.constraint.engage(q, opening=opening)
         twist = rng.normal(size=6) * rng.choice([0.01, 0.1, 1.0, 3.0])
         a, b = fast.solve(q, twist, DT), slow.solve(q, twist, DT)
-        _same(a, b, qdot_tol=1e-10)
+        _same(a, b)
         answered += isinstance(a, KernelSolution)
         statuses[a.status] = statuses.get(a.status, 0) + 1
     assert answered >= 120, fast._fast.handbacks
