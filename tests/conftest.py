@@ -4,6 +4,7 @@ system parts some tests need (offscreen OpenGL, a virtual X server)."""
 from __future__ import annotations
 
 import os
+import random
 import subprocess
 import sys
 import time
@@ -146,3 +147,26 @@ class Procs:
                 proc.wait(timeout=5)
             except subprocess.TimeoutExpired:  # pragma: no cover
                 pass
+
+
+DDS_WAIT = 5.0  #: [s] the longest a DDS exchange on loopback may take
+
+
+@pytest.fixture
+def dds():
+    """A DDS participant on a random domain (1–200), its traffic on loopback only."""
+    pytest.importorskip("cyclonedds")
+    from cjik.ros import Participant, loopback_config
+
+    with Participant(random.randint(1, 200), loopback_config()) as participant:
+        yield participant
+
+
+def until(predicate, timeout: float = DDS_WAIT) -> None:  # type: ignore[no-untyped-def]
+    """Wait until ``predicate()`` holds, polling every 5 ms; AssertionError after ``timeout``."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return
+        time.sleep(0.005)
+    raise AssertionError(f"not within {timeout} s")

@@ -19,9 +19,11 @@ import tracemalloc
 
 import numpy as np
 import pytest
+from conftest import DDS_WAIT as WAIT
+from conftest import until as _until
 
 import cjik
-from cjik.ros import SENSOR_QOS, Participant, loopback_config, to_time
+from cjik.ros import SENSOR_QOS, to_time
 from cjik.ros import messages as m
 from cjik.ros.bridge import (
     Bridge,
@@ -33,27 +35,11 @@ from cjik.ros.bridge import (
 from cjik.teleop import State
 from cjik.teleop.reasons import why
 
-WAIT = 5.0  # [s] the longest any DDS exchange may take
 T = 1 / 40
 TRAJ = "/joint_trajectory_controller/joint_trajectory"
 FLIPPERS = ("flipper_fl", "flipper_fr", "flipper_rl", "flipper_rr")
 OK, WARN, ERROR, STALE = (m.DiagnosticStatus.OK, m.DiagnosticStatus.WARN,
                           m.DiagnosticStatus.ERROR, m.DiagnosticStatus.STALE)  # fmt: skip
-
-
-@pytest.fixture
-def dds():
-    with Participant(random.randint(1, 200), loopback_config()) as participant:
-        yield participant
-
-
-def _until(predicate, timeout: float = WAIT) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return
-        time.sleep(0.005)
-    raise AssertionError(f"not within {timeout} s")
 
 
 class Rig:

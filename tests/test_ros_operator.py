@@ -22,13 +22,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import DDS_WAIT as WAIT
 from conftest import Procs
+from conftest import until as _until
 
 pytest.importorskip("cyclonedds")
 
 from cjik.cli import main  # noqa: E402
 from cjik.exceptions import InvalidInputError  # noqa: E402
-from cjik.ros import Participant, loopback_config  # noqa: E402
+from cjik.ros import loopback_config  # noqa: E402
 from cjik.ros import messages as m  # noqa: E402
 from cjik.ros.messages import from_time  # noqa: E402
 from cjik.ros.operator import (  # noqa: E402
@@ -42,7 +44,6 @@ from cjik.teleop.devices import ScriptedDevice  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
-WAIT = 5.0  # [s] the longest a DDS exchange may take
 
 
 # -- the keyboard's hold rule (scripted key events, no terminal) -----------------------------
@@ -183,21 +184,6 @@ def test_a_keyboard_without_a_terminal_is_one_clear_error(capsys):
 
 
 # -- the messages on the wire ------------------------------------------------------------------
-@pytest.fixture
-def dds():
-    with Participant(random.randint(1, 200), loopback_config()) as participant:
-        yield participant
-
-
-def _until(predicate, timeout: float = WAIT) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return
-        time.sleep(0.005)
-    raise AssertionError(f"not within {timeout} s")
-
-
 class _FakeBridge:
     """The bridge's side of the wire, in a thread at 40 Hz until stopped: takes the twists
     and enables (often: the readers keep the last 10) and publishes a status (state

@@ -24,6 +24,7 @@ from cjik.exceptions import SolverNotFound, TaskFileError, did_you_mean
 from cjik.experiments.taskhead import (  # noqa: F401 (some re-exported for the loop builder)
     _VECTOR,
     TOP_KEYS,
+    TaskHead,
     _construct,
     _is_vector,
     _one_line,
@@ -46,18 +47,11 @@ SECONDARY_OBJECTIVES = ("joint_limits", "posture", "manipulability")
 
 
 @dataclass(frozen=True)
-class Task:
-    """A validated task file.
+class Task(TaskHead):
+    """A validated task file: its head (:class:`cjik.experiments.taskhead.TaskHead`: path,
+    name, description, robot, start, kind, body, point, axes) and the simulator's tables.
 
     Attributes:
-        path: the file; name: its name (default: the file's stem); description: free text.
-        robot: a shipped robot name or an MJCF path; start: keyframe name or joint values.
-        kind: "point" (:class:`cjik.InsertionConstraint`, the paper's material point F_r)
-            or "opening" (:class:`cjik.OpeningConstraint`, the link's point closest to
-            the opening's centre: a sliding F_r).
-        body, point, axes: the inserted link, F_r in its frame at t = 0 (it places the
-            opening), the constrained axes (as written: a string, or a tuple of names;
-            :func:`cjik.constraints.insertion.parse_axes` reads both).
         trajectory: a trajectory record (:mod:`cjik.control.trajectories`).
         solver: default solver name; drift_gain: k [1/s] for every solver;
         solver_options: extra keyword options per solver name.
@@ -72,15 +66,6 @@ class Task:
             None: no supervisor.
     """
 
-    path: Path
-    name: str
-    description: str
-    robot: str
-    start: str | tuple[float, ...]
-    kind: str
-    body: str
-    point: tuple[float, float, float]
-    axes: str | tuple[str, ...]
     trajectory: Trajectory
     solver: str
     drift_gain: float
