@@ -112,7 +112,7 @@ def console():
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     line = proc.stdout.readline()
-    assert f"http://127.0.0.1:{port}/?token={TOKEN}" in line, (line, proc.stderr.read())
+    assert line == f"console: http://127.0.0.1:{port}/?token={TOKEN}\n", (line, proc.stderr.read())
     yield port, proc
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=30)
@@ -144,7 +144,7 @@ def test_the_page_its_api_and_its_connection_need_the_token(console):
     code, scene = _get(port, f"/api/scene?token={TOKEN}")
     geoms = json.loads(scene)["geoms"]
     assert any(g["name"].startswith("hole") or "plate" in g["name"] for g in geoms), geoms[:3]
-    assert _status(port)["status"]["state"] == "idle"
+    assert _status(port)["state"] == "idle"
 
     from websockets.asyncio.client import connect
     from websockets.exceptions import InvalidStatus
@@ -183,7 +183,7 @@ def test_a_second_page_is_view_only_until_control_is_handed_over(console):
             for _ in range(10):
                 await second.send(json.dumps({"type": "input", "keys": ["KeyW"], "deadman": True}))
                 await asyncio.sleep(0.05)
-            seen.append(_status(port)["status"]["state"])
+            seen.append(_status(port)["state"])
             await first.send(json.dumps({"type": "handover"}))
             m = await control(second)
             while not m["free"]:
@@ -201,6 +201,59 @@ def test_a_second_page_is_view_only_until_control_is_handed_over(console):
         return seen
 
     assert asyncio.run(session()) == ["second view-only", "idle", "second holds", "not JSON"]
+
+
+def test_held_inputs_command_and_a_release_or_a_lost_connection_halts(console):
+    """The server's handlers with synthetic page messages: the held deadman and KeyD move
+    the arm along −y, a release halts it, a connection lost while holding halts it, and a
+    pose target 1 cm along +x is reached."""
+    port, _ = console
+    from websockets.asyncio.client import connect
+
+    url = f"ws://127.0.0.1:{port}/ws?token={TOKEN}"
+
+    async def hold(ws, keys, seconds, deadman=True):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            await ws.send(json.dumps({"type": "input", "keys": keys, "deadman": deadman}))
+            await asyncio.sleep(0.05)
+
+    async def session() -> dict:
+        out = {}
+        async with connect(url) as ws:
+            start = np.array(_status(port)["ee_position"])
+            await hold(ws, ["KeyD"], 1.5)
+            out["held"] = _status(port)
+            out["moved"] = np.array(out["held"]["ee_position"]) - start
+            await hold(ws, [], 0.5, deadman=False)
+            out["released"] = _status(port)
+        async with connect(url) as ws:  # (the controlling page left: the next one holds)
+            await hold(ws, ["KeyD"], 1.0)
+            out["before_loss"] = _status(port)
+        await asyncio.sleep(0.5)  # the connection is gone: the server released everything
+        out["lost"] = _status(port)
+        async with connect(url) as ws:
+            target = _status(port)["markers"]["target"]
+            goal = np.array(target["position"]) + [0.01, 0.0, 0.0]
+            start = np.array(_status(port)["ee_position"])
+            end = time.monotonic() + 2.5
+            while time.monotonic() < end:
+                await ws.send(json.dumps({"type": "input", "keys": [], "deadman": True}))
+                await ws.send(json.dumps({"type": "target", "position": goal.tolist(),
+                                          "quaternion": target["quaternion"]}))  # fmt: skip
+                await asyncio.sleep(0.05)
+            out["target_moved"] = np.array(_status(port)["ee_position"]) - start
+            await hold(ws, [], 0.5, deadman=False)
+        return out
+
+    out = asyncio.run(session())
+    assert out["held"]["state"] == "following" and out["held"]["jog"] == ["KeyD"]
+    assert out["moved"][1] < -0.008 and abs(out["moved"][0]) < 5e-4, out["moved"]
+    assert out["released"]["state"] == "idle" and out["released"]["speed"] == 0.0
+    assert out["before_loss"]["state"] == "following"
+    assert out["lost"]["state"] == "idle" and not out["lost"]["deadman"]
+    # the pose target 1 cm along +x: reached to 0.5 mm (the pose law's convergence)
+    assert abs(out["target_moved"][0] - 0.01) < 5e-4 and abs(out["target_moved"][1]) < 5e-4
 
 
 # -- the page in a browser, as a person drives it -------------------------------------------
@@ -229,11 +282,11 @@ def browser():
 def _wait(port, predicate, timeout=5.0):
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        s = _status(port)["status"]
+        s = _status(port)
         if predicate(s):
             return s
         time.sleep(0.02)
-    return _status(port)["status"]
+    return _status(port)
 
 
 def test_a_held_key_moves_the_arm_while_held_and_release_halts_it(console, browser, tmp_path):
@@ -246,17 +299,17 @@ def test_a_held_key_moves_the_arm_while_held_and_release_halts_it(console, brows
     time.sleep(1.5)  # the page connects and draws
     assert browser.find_element("id", "control").text == "you hold control"
     assert browser.execute_script("return document.querySelector('#view canvas') !== null")
-    start = np.array(_status(port)["status"]["ee_mm"])
+    start = 1e3 * np.array(_status(port)["ee_position"])
 
     # keys other than the jog keys change nothing (no rendering or state shortcuts)
     ActionChains(browser).send_keys("q1[").perform()
     time.sleep(0.3)
-    assert _status(port)["status"]["state"] == "idle"
+    assert _status(port)["state"] == "idle"
 
     # a jog key without the deadman moves nothing
     ActionChains(browser).key_down("w").perform()
     time.sleep(0.5)
-    assert _status(port)["status"]["state"] == "idle"
+    assert _status(port)["state"] == "idle"
     # Space held with W: the arm follows +x for as long as both are held
     ActionChains(browser).key_down(Keys.SPACE).perform()
     following = _wait(port, lambda s: s["state"] == "following")
@@ -264,9 +317,9 @@ def test_a_held_key_moves_the_arm_while_held_and_release_halts_it(console, brows
     samples = []
     for _ in range(40):  # 2 s
         time.sleep(0.05)
-        samples.append(_status(port)["status"])
+        samples.append(_status(port))
     held = samples[-1]
-    moved = np.array(held["ee_mm"]) - start
+    moved = 1e3 * np.array(held["ee_position"]) - start
     elapsed = held["t"] - following["t"]
     assert elapsed > 1.0
     assert abs(moved[1]) < 0.5 and abs(moved[2]) < 0.5, moved  # nothing across
@@ -285,14 +338,16 @@ def test_a_held_key_moves_the_arm_while_held_and_release_halts_it(console, brows
         assert stalls < 30
     assert held["axis_distance_mm"] < 0.02
     ActionChains(browser).key_up(Keys.SPACE).perform()
-    released = time.monotonic()
+    # released → at rest within 0.25 s of simulated time (the release seen on the first
+    # step without the deadman; the status is polled every 20 ms of wall time)
+    off = _wait(port, lambda s: not s["deadman"], timeout=2.0)
     still = _wait(port, lambda s: s["state"] == "idle" and s["speed"] == 0.0, timeout=2.0)
     assert still["state"] == "idle" and still["speed"] == 0.0
-    assert time.monotonic() - released < 0.6  # (0.25 s of halt, plus polling and rendering)
+    assert still["t"] - off["t"] <= 0.25 + 0.025, (off["t"], still["t"])
     ActionChains(browser).key_up("w").perform()
-    after = np.array(_status(port)["status"]["ee_mm"])
+    after = 1e3 * np.array(_status(port)["ee_position"])
     time.sleep(0.5)
-    assert np.max(np.abs(np.array(_status(port)["status"]["ee_mm"]) - after)) < 0.2
+    assert np.max(np.abs(1e3 * np.array(_status(port)["ee_position"]) - after)) < 0.2
 
     # the on-screen button held by the pointer is the deadman too
     button = browser.find_element("id", "enable")
@@ -330,7 +385,7 @@ def test_the_emergency_stop_latches_on_the_page_and_a_lost_page_halts(console, b
     browser.find_element("id", "estop").click()
     ActionChains(browser).key_down("d").key_down(Keys.SPACE).perform()
     time.sleep(0.5)
-    s = _status(port)["status"]
+    s = _status(port)
     assert s["estop"] and not s["deadman"] and s["state"] == "idle"
     assert browser.find_element("id", "estop-banner").is_displayed()
     ActionChains(browser).key_up(Keys.SPACE).key_up("d").perform()
@@ -382,9 +437,11 @@ def test_the_console_operates_the_bridge_over_dds(tmp_path):
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True),
     ]  # fmt: skip
     try:
-        assert "(bridge) at http://127.0.0.1:" in procs[2].stdout.readline()
-        heard = _wait(port, lambda s: s.get("bridge_level") is not None and "ee_mm" in s, 30.0)
-        assert heard["state"] == "idle" and "ee_mm" in heard, heard
+        assert procs[2].stdout.readline().startswith("console: http://127.0.0.1:")
+        heard = _wait(
+            port, lambda s: s.get("bridge_level") is not None and "ee_position" in s, 30.0
+        )
+        assert heard["state"] == "idle" and "ee_position" in heard, heard
 
         async def hold(seconds: float) -> None:
             async with connect(f"ws://127.0.0.1:{port}/ws?token={TOKEN}") as ws:
@@ -396,10 +453,10 @@ def test_the_console_operates_the_bridge_over_dds(tmp_path):
                 await ws.send(json.dumps({"type": "input", "keys": [], "deadman": False}))
                 await asyncio.sleep(1.0)
 
-        start = np.array(heard["ee_mm"])
+        start = 1e3 * np.array(heard["ee_position"])
         asyncio.run(hold(3.0))
-        after = _status(port)["status"]
-        moved = np.array(after["ee_mm"]) - start
+        after = _status(port)
+        moved = 1e3 * np.array(after["ee_position"]) - start
         # 1 cm/s for 3 s (measured 28.8 mm: the 0.2 s acceleration ramp, the halt), nothing across
         assert 26.0 < moved[0] < 31.0 and np.all(np.abs(moved[1:]) < 0.1), moved
         assert after["state"] == "idle" and after["axis_distance_mm"] < 0.02

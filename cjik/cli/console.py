@@ -76,8 +76,8 @@ def execute(args: argparse.Namespace) -> int:
         task = asyncio.create_task(server.serve(until, started))
         await started.wait()
         shown = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
-        print(f"cjik console: {backend.describe()['task']} ({backend.describe()['backend']}) at "
-              f"http://{shown}:{server.port}/?token={token}", flush=True)  # fmt: skip
+        print(f"console: http://{shown}:{server.port}/?token={token}", flush=True)
+        print(f"console: {backend.describe()['task']}, {backend.describe()['backend']}", flush=True)
         backend.start()
         end = loop.time() + args.duration
         while not until.is_set() and not backend.done.is_set() and loop.time() < end:

@@ -149,9 +149,10 @@ class SimBackend:
             "sigma_min": None,
             "limit_use": None,
             "limit_joint": None,
-            "realtime_factor": _finite(self.realtime_factor(), 3),
+            "real_time_factor": _finite(self.realtime_factor(), 3),
             "speed": None if step is None else _finite(float(np.max(np.abs(step.qdot))), 6),
-            "ee_mm": _finite_list(robot.ee_pose(q).translation * 1e3),
+            # the tool's true position: MuJoCo's, not the controller's model
+            "ee_position": _finite_list(data.site(robot.ee_site).xpos),
             "input_gap_ms": _finite(self.input.largest_gap() * 1e3, 1),
         }
         if step is not None and step.solution is not None:
@@ -161,7 +162,7 @@ class SimBackend:
             j = int(np.argmax(use))
             status["limit_use"] = _finite(float(use[j]), 4)
             status["limit_joint"] = robot.joint_names[j]
-        rtf = status["realtime_factor"]
+        rtf = status["real_time_factor"]
         status["behind"] = bool(
             self.realtime and rtf is not None and len(self._wall) > 20 and rtf < BEHIND
         )

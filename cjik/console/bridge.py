@@ -173,7 +173,7 @@ class BridgeBackend:
             "sigma_min": number("sigma_min"),
             "limit_use": None,
             "limit_joint": None,
-            "realtime_factor": None,
+            "real_time_factor": None,
             "behind": False,
             "speed": None,
             "input_gap_ms": _finite(self.input.largest_gap() * 1e3, 1),
@@ -181,7 +181,8 @@ class BridgeBackend:
         }
         markers: dict[str, Any] = {"opening": _finite_list(np.array(self.scene.opening_centre))}
         if self.q is not None:
-            status["ee_mm"] = _finite_list(self.robot.ee_pose(self.q).translation * 1e3)
+            # (from the joint states the robot reports, through the model)
+            status["ee_position"] = _finite_list(self.robot.ee_pose(self.q).translation)
             pose = self.constraint.pose(self.q)  # (F_r: no opening needed)
             axis = pose.rotation[:, 2]
             markers["fr"] = _finite_list(pose.translation)

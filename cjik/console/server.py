@@ -6,7 +6,9 @@ page gets on its first load; without it: 403):
 - ``GET /`` — the page (``static/index.html``); ``GET /static/...`` its scripts (three.js is
   vendored in the package: nothing is fetched from elsewhere);
 - ``GET /api/scene`` — the static geometry (JSON); ``GET /api/status`` — the last frame's
-  status (JSON);
+  status (JSON: ``t`` [s], ``state``, ``deadman``, ``solver_status``, ``message``,
+  ``ee_position`` [m, world; MuJoCo's with ``--sim``], ``axis_distance_mm``,
+  ``real_time_factor``, σ_min, depth, limit use, the markers...);
 - ``/ws`` — the live connection: the server sends ``scene`` once, ``frame``s at ``rate`` Hz
   and ``control`` (whether this page holds control); the page sends ``input`` (its held
   keys, deadman, speeds, frame), ``target`` (a pose), ``estop`` (any page), ``reset``,
@@ -113,7 +115,7 @@ class ConsoleServer:
             return self._response(200, _json(self.backend.describe()).encode(), "application/json")
         if url.path == "/api/status":
             snap = self.backend.snapshot()
-            body = {"status": snap.get("status", {}), "markers": snap.get("markers", {}),
+            body = {**snap.get("status", {}), "markers": snap.get("markers", {}),
                     "controlled": self.desk.holder is not None}  # fmt: skip
             return self._response(200, _json(body).encode(), "application/json")
         if url.path.startswith("/static/"):

@@ -191,9 +191,9 @@ function showStatus(s) {
   $("sigma").textContent = fmt(s.sigma_min, 4, "");
   $("limit").textContent = s.limit_use === null || s.limit_use === undefined ? "—" : `${(100 * s.limit_use).toFixed(0)} % (${s.limit_joint})`;
   $("scale").textContent = fmt(s.scale, 2, "");
-  $("rtf").textContent = fmt(s.realtime_factor, 2, "×");
+  $("rtf").textContent = fmt(s.real_time_factor, 2, "×");
   $("behind").hidden = !s.behind;
-  if (s.behind) $("behind").textContent = `the simulation falls behind real time (${s.realtime_factor.toFixed(2)}×)`;
+  if (s.behind) $("behind").textContent = `the simulation falls behind real time (${s.real_time_factor.toFixed(2)}×)`;
   if (s.t !== undefined && s.axis_distance_mm !== null && s.axis_distance_mm !== undefined) {
     if (history.length && s.t < history[history.length - 1][0]) history.length = 0;
     history.push([s.t, s.axis_distance_mm]);
