@@ -101,6 +101,15 @@
          margin on the paper's sine (every ranged joint >= 14 % of its range from its ends,
          sigma_min(J_r) >= 0.02 along the path); the inserted link points down and to the right -->
     <key name="home" qpos="0.21213203435596426 0 0 1.6004 0.6513 -0.1297 1.7784 0.5721 -0.956 1.2283" ctrl="0.21213203435596426 0 0 0 0 0 1.6004 0 0.6513 0 -0.1297 0 1.7784 0 0.5721 0 -0.956 0 1.2283 0" />
+    <!-- teleoperation start (tasks/teleop.toml): chosen by a search over postures for the largest
+         smallest reach of `cjik reach` along +-x, +-y, +-z: 31.7 mm (+z; home: 15 mm, +y), each
+         stopped by the flipper height's range end (the opening 56 mm from the wrist centre levers
+         the elbow 4.6 times the tool's sideways motion, and the flipper takes up the difference;
+         no searched posture reached 4 cm). The link 24 deg below horizontal through an opening beside
+         the right track, the tool beyond it; every ranged joint >= 22 % of its range from its ends,
+         sigma_min(J_r) 0.022, the scene 40 mm from the arm and >= 25 mm along the first 31.7 mm of
+         each of the six moves (along +x the forearm meets the hole's rim at 90 mm) -->
+    <key name="teleop" qpos="0.1681 0 0 0.9434 0.5809 -2.7832 -1.4395 1.8045 -0.9818 -0.4289" ctrl="0.1681 0 0 0 0 0 0.9434 0 0.5809 0 -2.7832 0 -1.4395 0 1.8045 0 -0.9818 0 -0.4289 0" />
   </keyframe>
   <actuator>
     <!-- position servo on the integrated speed command + velocity servo (speed feedforward) -->

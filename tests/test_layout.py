@@ -20,6 +20,7 @@ LAYERS = (
     ("cjik.exceptions", "cjik.validation", "cjik.linalg", "cjik.optional", "cjik.testing"),
     ("cjik.model",),
     ("cjik.constraints", "cjik.control", "cjik.limits"),
+    ("cjik.sensing",),  # on the model alone; below safety and teleop, which react to contacts
     ("cjik.solvers",),
     ("cjik.analysis",),
     ("cjik.integrations",),

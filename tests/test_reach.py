@@ -17,8 +17,8 @@ from cjik.teleop.reach import DIRECTIONS, Direction, ReachSettings, posture_reac
 
 T = 1 / 40
 #: the smallest translation reach from the shipped `teleop` keyframe, measured by
-#: `cjik reach teleop` (qp) [m]; the test allows 1 mm less
-TELEOP_SMALLEST = 0.0
+#: `cjik reach teleop` (qp: 31.7 mm along +z) [m]; the test allows 1 mm less
+TELEOP_SMALLEST = 0.0317
 TRANSLATIONS = [d for d in DIRECTIONS if d.motion == "translation"]
 
 
@@ -140,6 +140,15 @@ def test_the_teleop_posture_has_the_measured_reach(capsys, tmp_path):
     assert figure.stat().st_size > 20_000
 
 
+def test_the_teleop_keyframe_is_in_both_models():
+    """The 10-DOF file, generated from the 8-DOF one, has the keyframe with the chassis level
+    (the same tool pose)."""
+    r8, r10 = cjik.load_robot("rosi_gen3"), cjik.load_robot("rosi_gen3_10dof")
+    q8, q10 = r8.keyframes["teleop"], r10.keyframes["teleop"]
+    assert np.array_equal(q10, np.insert(q8, 1, [0.0, 0.0]))
+    assert np.allclose(r10.ee_pose(q10).homogeneous, r8.ee_pose(q8).homogeneous, atol=1e-12)
+
+
 def test_printed_lines(capsys, robot):
     """One line per direction: the name, the reach and the bound."""
     q = ",".join(f"{x:.17g}" for x in robot.q_home)
@@ -167,3 +176,36 @@ def test_bad_input_is_one_line_and_exit_1(capsys, argv, message):
     out, err = capsys.readouterr()
     assert out == "" and len(err.splitlines()) == 1
     assert err.startswith("cjik: error: ") and message in err, err
+
+
+def test_the_structure_ends_a_reach_the_controller_would_go_on_with():
+    """Along +x from the teleop posture the forearm nears the hole's rim before any bound
+    of the controller: the reach ends within --margin (5 mm) of it, and an independent
+    MuJoCo distance at the end posture agrees."""
+    import json
+    import subprocess
+    import sys
+
+    import mujoco
+
+    from cjik.experiments.build import build_loop
+    from cjik.experiments.taskfile import load_task
+
+    done = subprocess.run(
+        [sys.executable, "-m", "cjik.cli", "reach", "teleop", "--json"],
+        capture_output=True, text=True, timeout=120, check=True,
+    )  # fmt: skip
+    row = next(r for r in json.loads(done.stdout)["reaches"] if r["direction"] == "+x")
+    assert row["bound"]["kind"] == "structure", row["reason"]
+    assert 0.0 < row["bound"]["margin"] <= 0.005
+    assert row["reach_mm"] == pytest.approx(71.2, abs=2.0)  # (the controller alone: 180 mm)
+    scene = build_loop(load_task("teleop"), mode="kinematic", duration=0.025).scene
+    data = mujoco.MjData(scene.model)
+    data.qpos[scene.qpos_index] = row["q_end"]
+    mujoco.mj_kinematics(scene.model, data)
+    plate = [g for g in range(scene.model.ngeom) if scene.model.geom(g).name.startswith("plate")]
+    arm = [g for g in range(scene.model.ngeom) if scene.model.geom(g).name.endswith("link_geom")]
+    nearest = min(
+        mujoco.mj_geomDistance(scene.model, data, a, p, 0.05, None) for a in arm for p in plate
+    )
+    assert nearest == pytest.approx(row["bound"]["margin"], abs=1e-6)

@@ -33,8 +33,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(default: the task's start; write --at=-0.1,... when the first value is negative)",
     )
     p.add_argument("--solver", help="solver name (default: the task's)")
+    p.add_argument(
+        "--margin",
+        type=float,
+        default=5.0,
+        help="end a reach where the arm comes within this of the structure [mm] (5)",
+    )
     p.add_argument("--json", action="store_true", help="print the reaches as JSON")
-    p.add_argument("--figure", type=Path, help="write a PNG chart of the reaches")
+    p.add_argument("--figure", type=Path, metavar="PATH", help="write a PNG chart of the reaches")
 
 
 def posture_flag(spec: str, robot: Any) -> str | tuple[float, ...]:
@@ -82,6 +88,8 @@ def execute(args: argparse.Namespace) -> int:
 
     if args.solver is not None:
         check_solver_flag("--solver", args.solver)
+    if not (math.isfinite(args.margin) and args.margin >= 0.0):
+        raise InvalidInputError(f"--margin must be a finite number >= 0 [mm], got {args.margin}")
     task = load_task(args.task)
     if args.at is not None:
         task = dataclasses.replace(task, start=posture_flag(args.at, load_robot(task.robot)))
@@ -89,8 +97,12 @@ def execute(args: argparse.Namespace) -> int:
     # running the scene: the task's robot, constraint (opening at the posture) and solver
     base = build_loop(task, args.solver, mode="kinematic")
     teleop = Teleop(base.robot, base.constraint, base.solver, period=base.period)
-    result = posture_reach(teleop, base.q0)
-    posture = task.start if isinstance(task.start, str) else "given joint values"
+    # the controller does not see the structure: the scene's clearance ends a reach where
+    # the arm would come within --margin of it (the plate's rim, the rollers, the frame)
+    result = posture_reach(
+        teleop, base.q0, clearance=_clearance(base), margin=args.margin * 1e-3
+    )
+    posture = f"keyframe {task.start!r}" if isinstance(task.start, str) else "the given q"
     if args.figure is not None:
         from cjik.experiments.reach_figure import plot_reach
 
@@ -112,12 +124,29 @@ def execute(args: argparse.Namespace) -> int:
     return 0
 
 
+def _clearance(base: Any) -> Any:
+    """q -> (the arm's distance from the scene's structure [m], the two geoms' names)."""
+    import mujoco
+
+    scene = base.scene
+    data = mujoco.MjData(scene.model)
+    monitor = scene.monitor
+
+    def clearance(q: Any) -> tuple[float, str]:
+        data.qpos[scene.qpos_index] = q
+        mujoco.mj_kinematics(scene.model, data)
+        distance, (a, b) = monitor.clearance(data)
+        return distance, f"{a} and {b}" if a else "the structure"
+
+    return clearance
+
+
 def format_reach(result: Any, title: str) -> str:
     """The reaches, one line per direction, and the smallest of each motion."""
     s = result.settings
     lines = [
         f"reach of {title}: constant command {1e3 * s.linear_speed:g} mm/s, "
-        f"{math.degrees(s.angular_speed):.3g}°/s, up to {1e3 * s.linear_cap:g} mm, "
+        f"{s.angular_speed:g} rad/s, up to {1e3 * s.linear_cap:g} mm, "
         f"{math.degrees(s.angular_cap):g}°"
     ]
     for r in result.of("translation"):

@@ -105,7 +105,7 @@ def reach_figure(result: PostureReach, title: str = "") -> Figure:
     fig.suptitle(
         (f"{title}\n" if title else "")
         + f"until the arm stops: constant command {1e3 * s.linear_speed:g} mm/s, "
-        f"{math.degrees(s.angular_speed):.3g}°/s, the insertion constraint held",
+        f"{s.angular_speed:g} rad/s, the insertion constraint held",
         fontsize=8.5,
     )
     return fig

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -19,6 +19,9 @@ from cjik.exceptions import InvalidInputError
 from cjik.limits import step_bounds
 from cjik.model.robot import Robot
 from cjik.validation import as_positive
+
+if TYPE_CHECKING:
+    import mujoco
 
 
 class Loop(Protocol):
@@ -45,7 +48,8 @@ class Disturbance:
     The loop calls, in the order the disturbances are given: ``reset`` once before the
     run, ``measure`` on the controller's reading, ``opening`` once at t = 0 (the centre
     the controller engages the constraint with), ``command`` on the controller's output
-    once per control period, ``actuate`` on the drives' speed every physics step.
+    once per control period, ``actuate`` on the drives' speed every physics step, and
+    ``stepped`` with the simulation's data after every physics step (physics mode only).
     Hooks receive and return arrays and must not modify their input.
     """
 
@@ -68,6 +72,10 @@ class Disturbance:
     def actuate(self, dt: float, qdot: np.ndarray) -> np.ndarray:
         """The speed the drives execute over the next physics step of length dt."""
         return qdot
+
+    def stepped(self, data: mujoco.MjData) -> None:
+        """Read the simulation after a physics step (a sensor: :mod:`cjik.sim.torques`);
+        ``data`` must not be modified."""
 
 
 class SensorNoise(Disturbance):

@@ -352,6 +352,8 @@ class ClosedLoop:
             data.ctrl[self._pos_act] = q_ref
             data.ctrl[self._vel_act] = executed
             mujoco.mj_step(model, data)
+            for d in self.disturbances:
+                d.stepped(data)
             in_contact += monitor.count(data) > 0
         return in_contact
 

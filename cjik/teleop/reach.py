@@ -18,7 +18,7 @@ rotation. The bound that stopped it is read from the last step's
 :attr:`cjik.teleop.TeleopStep.limits` (:class:`cjik.teleop.reasons.Limit`): the slow-down
 with the smallest factor — a joint's range end (with the fraction of its range left), the
 insertion depth margin, σ_min(J_r) — else a joint held on its speed bound by the solver, a
-supervisor stop or a failed solve.
+supervisor stop, a failed solve, or the solver's status where it scaled the step itself.
 
 :func:`posture_reach` measures all twelve from one posture (:class:`PostureReach`). The
 module needs the core alone (no MuJoCo): a robot computer can ask how much room its arm has.
@@ -27,7 +27,7 @@ module needs the core alone (no MuJoCo): a robot computer can ask how much room 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -35,6 +35,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from cjik.exceptions import InvalidInputError
+from cjik.solvers import Status
 from cjik.teleop.controller import State, Teleop, TeleopStep
 from cjik.teleop.reasons import Limit
 from cjik.validation import as_positive
@@ -132,6 +133,7 @@ class ReachSettings:
 
 #: the bound kinds a reach can end at, besides the controller's Limit kinds
 CAP, TIME = "cap", "time"
+STRUCTURE = "structure"  #: the arm came within the margin of the scene's structure
 #: Limit kinds that scale the operator's twist, in the order that names a tie
 _SLOWDOWNS = ("range_end", "insertion_depth", "singularity")
 
@@ -142,8 +144,9 @@ class Bound:
 
     Attributes:
         kind: a :class:`cjik.teleop.reasons.Limit` kind ("range_end", "insertion_depth",
-            "singularity", "speed_bound", "supervisor_stop", "solver"), or "cap" (the
-            reach got to the cap) or "time" (``max_time`` ran out while still moving).
+            "singularity", "speed_bound", "supervisor_stop", "solver": a failed solve, or
+            a status other than ok when no Limit names a cause), "cap" (the reach got to
+            the cap), "time" (``max_time`` ran out while still moving) or "none".
         joint: the joint ("range_end", "speed_bound"), else "".
         margin: as the Limit's (range_end: the fraction of the joint's range left at the
             end of the reach; insertion_depth: the room left [m]; singularity: σ_min(J_r)
@@ -283,7 +286,8 @@ def _progress(direction: Direction, pose: pin.SE3, start: pin.SE3) -> float:
 
 def _bound(step: TeleopStep) -> Bound | None:
     """The bound a step was held back by: the slow-down with the smallest factor, else a
-    speed bound, a supervisor stop or a failed solve (None: nothing held it)."""
+    supervisor stop, a failed solve, a speed bound, or the solver's status when it is not
+    ok (None: nothing held it)."""
     slowing = [
         x for x in step.limits if x.kind in _SLOWDOWNS and math.isfinite(x.scale) and x.scale < 1
     ]
@@ -293,6 +297,8 @@ def _bound(step: TeleopStep) -> Bound | None:
         for x in step.limits:
             if x.kind == kind:
                 return Bound.of(x)
+    if step.status is not None and step.status is not Status.OK:  # the solver held it back
+        return Bound("solver", text=f"{step.status.value}: {step.message}")
     return None
 
 
@@ -309,8 +315,10 @@ def describe(bound: Bound, direction: Direction, teleop: Teleop) -> str:
         return f"{bound.joint} speed bound"
     if bound.kind == "supervisor_stop":
         return bound.text or "supervisor stop"
-    if bound.kind == "solver":
-        return f"solver: {bound.text}"
+    if bound.kind == "solver":  # its status; the solver's whole message stays in the text
+        return f"solver: {bound.text.split(':', 1)[0]}"
+    if bound.kind == STRUCTURE:
+        return f"the structure: {bound.text}"
     if bound.kind == CAP:
         cap = f"{1e3 * bound.margin:g} mm" if direction.motion == "translation" else (
             f"{math.degrees(bound.margin):g}°"
@@ -321,15 +329,24 @@ def describe(bound: Bound, direction: Direction, teleop: Teleop) -> str:
     return "no progress (no bound named)"
 
 
+#: ``clearance(q) -> (distance [m], what)``: the arm's distance from the structure at q and
+#: the pair of bodies (a scene's, e.g. :meth:`cjik.sim.scene.ContactMonitor.clearance`)
+Clearance = Callable[[np.ndarray], tuple[float, str]]
+
+
 def reach_along(
     teleop: Teleop,
     q0: npt.ArrayLike,
     direction: Direction,
     settings: ReachSettings | None = None,
+    clearance: Clearance | None = None,
+    margin: float = 0.0,
 ) -> Reach:
     """The reach from q0 along ``direction`` (module docstring): a kinematic closed loop of
     ``teleop`` (reset at q0: the opening where the link is) under a constant world-frame
-    command, q += θ̇ T at the controller's period T.
+    command, q += θ̇ T at the controller's period T. With ``clearance`` the reach also ends
+    where the arm comes within ``margin`` [m] of the structure (the bound "structure": the
+    controller does not see the structure, an operator's arm would touch it there).
 
     Raises:
         InvalidInputError: q0 not finite or of the wrong length.
@@ -345,8 +362,8 @@ def reach_along(
     stall_steps = max(1, math.ceil(settings.stall_time / T - 1e-9))
     max_steps = math.ceil(settings.time_limit(direction) / T)
     floor = settings.stall_fraction * speed * T  # the advance per step that counts
-    reached, still, worst, bound = 0.0, 0, 0.0, None
-    step: TeleopStep | None = None
+    reached, still, worst = 0.0, 0, 0.0
+    bound = Bound(TIME)  # unless something ends the run first
     k = 0
     while k < max_steps:
         t = k * T
@@ -358,6 +375,12 @@ def reach_along(
         now = _progress(direction, robot.ee_pose(q), start)
         still = still + 1 if now - reached < floor else 0
         reached = now
+        if clearance is not None:
+            distance, what = clearance(q)
+            if distance <= margin:
+                bound = Bound(STRUCTURE, margin=distance, text=f"{what} within "
+                              f"{1e3 * max(distance, 0.0):.1f} mm")  # fmt: skip
+                break
         if reached >= cap:
             bound = Bound(CAP, margin=cap)
             break
@@ -367,9 +390,6 @@ def reach_along(
         if still >= stall_steps:
             bound = _bound(step) or Bound("none", text=step.message)
             break
-    else:
-        bound = Bound(TIME)
-    assert step is not None  # (max_steps ≥ 1)
     return Reach(
         direction=direction,
         reach=reached,
@@ -389,12 +409,14 @@ def posture_reach(
     q0: npt.ArrayLike,
     settings: ReachSettings | None = None,
     directions: Sequence[Direction] = DIRECTIONS,
+    clearance: Clearance | None = None,
+    margin: float = 0.0,
 ) -> PostureReach:
     """The reach from q0 along each of ``directions`` (default: all twelve), each from a
-    fresh :meth:`Teleop.reset` at q0."""
+    fresh :meth:`Teleop.reset` at q0 (``clearance``, ``margin``: :func:`reach_along`)."""
     settings = ReachSettings() if settings is None else settings
     q = teleop.robot.check_q(q0, "q0")
-    rows = tuple(reach_along(teleop, q, d, settings) for d in directions)
+    rows = tuple(reach_along(teleop, q, d, settings, clearance, margin) for d in directions)
     return PostureReach(q.copy(), teleop.robot.joint_names, rows, settings, teleop.period)
 
 
