@@ -438,9 +438,8 @@ def test_the_console_operates_the_bridge_over_dds(tmp_path):
     ]  # fmt: skip
     try:
         assert procs[2].stdout.readline().startswith("console: http://127.0.0.1:")
-        heard = _wait(
-            port, lambda s: s.get("bridge_level") is not None and "ee_position" in s, 30.0
-        )
+        # the bridge engaged (idle: it has the robot's joint states), the page has them too
+        heard = _wait(port, lambda s: s["state"] == "idle" and "ee_position" in s, 30.0)
         assert heard["state"] == "idle" and "ee_position" in heard, heard
 
         async def hold(seconds: float) -> None:

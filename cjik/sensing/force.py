@@ -195,10 +195,10 @@ class LateralForceEstimator:
         """J_p (3 × nv): the world velocity of the material point per joint speed."""
         q = self.robot.check_q(q)
         p = self.point if point is None else as_vector(point, 3, "point")
-        return self._jacobian(q, p)
+        return self._jacobian(self._pose(q), p)
 
-    def _jacobian(self, q: np.ndarray, p: np.ndarray) -> np.ndarray:
-        pose = self._pose(q)
+    def _jacobian(self, pose: pin.SE3, p: np.ndarray) -> np.ndarray:
+        """J_p from the joint Jacobians of the last :meth:`_pose` (``pose``: the body's)."""
         J = pin.getFrameJacobian(
             self.robot.model, self._data, self.frame_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         )
@@ -226,10 +226,11 @@ class LateralForceEstimator:
         base = self.point if point is None else as_vector(point, 3, "point")
         P = self.axes if self.axial else self.axes[:, :2]
         p = base
-        R = np.asarray(self._pose(q).rotation)
+        pose = self._pose(q)
+        R = np.asarray(pose.rotation)
         passes = 3 if self.radius > 0 else 1
         for k in range(passes):
-            A = self._jacobian(q, p)[:, self.index].T @ P  # (m, 3) or (m, 2)
+            A = self._jacobian(pose, p)[:, self.index].T @ P  # (m, 3) or (m, 2)
             fit = damped_least_squares(A, r, self.threshold, self.max_damping)
             if k == passes - 1:
                 break
@@ -249,5 +250,5 @@ class LateralForceEstimator:
             fit_error=float(np.linalg.norm(r - A @ a)),
             sigma_min=fit.sigma_min,
             damping=fit.damping,
-            point=np.asarray(self._pose(q).translation) + R @ p,
+            point=np.asarray(pose.translation) + R @ p,
         )

@@ -28,19 +28,29 @@ appears on the measured rows as J_Sᵀ f, with J_S the contact Jacobian's measur
 :mod:`cjik.sensing.force`.)
 
 **Discrete time** (sample period Δt, samples k = 0, 1, …). τ_k is the torque held over
-(t_{k−1}, t_k], the reading that comes with (q_k, q̇_k); β = Cᵀq̇ − g is taken at the
-interval's start (a rectangle rule: τ the interval's torque, β forward Euler), which is
-the semi-implicit Euler step a simulator takes (MuJoCo evaluates the drives' torque and
-the bias forces at the step's start state):
+(t_{k−1}, t_k] — the reading that comes with (q_k, q̇_k); a drive's torque is held
+between its samples, and a simulator's step applies the torque of its start state
+(:mod:`cjik.sim.torques`). β = Cᵀq̇ − g is integrated over the interval by the
+trapezoidal rule (``rule="trapezoid"``, the default: second order for a robot that moves
+continuously between samples) or at the interval's start (``rule="euler"``: the
+semi-implicit Euler step MuJoCo takes, which evaluates the bias forces at the step's
+start state):
 
-.. math::  \Delta_k = p_k - p_{k-1} - \Delta t\,(\tau_k + \beta_{k-1}),\qquad
-           r_k = a\,r_{k-1} + (1 - a)\,\Delta_k / \Delta t,\qquad a = e^{-K_O \Delta t}
+.. math::  \Delta_k = p_k - p_{k-1} - \Delta t\,\big(\tau_k + \bar\beta_k\big),\quad
+           \bar\beta_k = \tfrac12(\beta_{k-1} + \beta_k)\ \text{or}\ \beta_{k-1},\qquad
+           r_k = a\,r_{k-1} + (1 - a)\,\Delta_k / \Delta t,\quad a = e^{-K_O \Delta t}
 
 with r_0 = 0; Δ_k / Δt is the mean external torque over the interval. Written as the
-integral above: r_k = K_d (p_k − p_0 − Σ_{j=1..k} Δt (τ_j + β_{j−1} + r_{j−1})) with the
+integral above: r_k = K_d (p_k − p_0 − Σ_{j=1..k} Δt (τ_j + β̄_j + r_{j−1})) with the
 discrete gain K_d = (1 − e^{−K_O Δt}) / Δt (→ K_O for K_O Δt → 0). With K_d instead of
 K_O the response to a step of τ_ext is exactly 1 − e^{−K_O t} at the samples, for any
 K_O Δt (forward Euler's (1 − K_O Δt)^k would oscillate past K_O Δt = 1).
+
+Measured in free motion at Δt = 1 ms (tests/test_sensing.py): on an arm integrated in
+continuous time (RK4, Pinocchio; torques up to 16 N·m, speeds up to 1 rad/s), |r| ≤
+1.2e-5 N·m with the trapezoid, 2.4e-3 N·m with the Euler rule; on MuJoCo's scene (the paper's task) 4.7e-4 N·m with the trapezoid,
+4.4e-6 N·m with the Euler rule once the start transient (≤ 4.2e-4 N·m) has passed —
+both far below a Gen3 torque sensor's noise.
 
 **Inertia.** The armature (the reflected rotor inertia, MJCF ``armature``, Pinocchio
 ``model.armature``) sits on the motor's side of a joint torque sensor: by default it is
@@ -79,6 +89,8 @@ class MomentumObserver:
             (default: the arm's revolute joints ``joint_1`` … ``joint_7``).
         armature: include the model's armature in M (True: τ is the motor's torque;
             False, the default: a joint torque sensor's reading).
+        rule: how β = Cᵀq̇ − g is integrated over a sample interval: "trapezoid"
+            (default) or "euler" (at the interval's start; module docstring).
 
     Attributes:
         joints: the measured joints' names; index: their velocity indices.

@@ -26,8 +26,8 @@ t_{k+1} (what :func:`joint_torques` returns after ``mj_step``) is therefore
 Contacts (``qfrc_constraint``) and ``qfrc_applied`` / ``xfrc_applied`` act on the links
 directly: the sensor does not read them, they are the external torque an observer finds.
 With that reading the links obey M_link(q_k) q̈ + C q̇_k + g(q_k) = τ_s + J_cᵀ f
-exactly (M_link without the armature): checked against Pinocchio's ``rnea`` on the
-shipped scene to 1e-12 N·m (tests/test_sensing.py). The reading pairs with the state
+exactly (M_link without the armature): checked against Pinocchio's ``rnea`` over the
+paper's 40 s task to 1.7e-13 N·m, for torques up to 15 N·m (tests/test_sensing.py). The reading pairs with the state
 *after* the step (``qpos``, ``qvel``): it is the torque held over the interval that ends
 there, as :meth:`cjik.sensing.MomentumObserver.update` takes it.
 
