@@ -99,9 +99,7 @@ def execute(args: argparse.Namespace) -> int:
     teleop = Teleop(base.robot, base.constraint, base.solver, period=base.period)
     # the controller does not see the structure: the scene's clearance ends a reach where
     # the arm would come within --margin of it (the plate's rim, the rollers, the frame)
-    result = posture_reach(
-        teleop, base.q0, clearance=_clearance(base), margin=args.margin * 1e-3
-    )
+    result = posture_reach(teleop, base.q0, clearance=_clearance(base), margin=args.margin * 1e-3)
     posture = f"keyframe {task.start!r}" if isinstance(task.start, str) else "the given q"
     if args.figure is not None:
         from cjik.experiments.reach_figure import plot_reach

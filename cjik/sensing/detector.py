@@ -59,8 +59,8 @@ class Thresholds:
         offset = as_vector(
             np.atleast_1d(np.asarray(self.offset, dtype=float)), n, "thresholds offset"
         )
-        peak = np.asarray(self.peak, dtype=float)
-        peak = np.full(n, np.nan) if peak.size == 0 else np.broadcast_to(peak, (n,)).copy()
+        peak = np.atleast_1d(np.asarray(self.peak, dtype=float))
+        peak = np.full(n, np.nan) if peak.size == 0 else as_vector(peak, n, "thresholds peak")
         if n == 0 or not np.all(on > 0):
             raise InvalidInputError(f"thresholds on must be > 0 per joint, got {on.tolist()}")
         if not np.all((off >= 0) & (off < on)):

@@ -13,7 +13,8 @@ t_{k+1} (what :func:`joint_torques` returns after ``mj_step``) is therefore
 
 - τ_act = ``qfrc_actuator`` (the servos: k_p (q_ref − q_k) + k_v (θ̇ − q̇_k)) and
   τ_passive = ``qfrc_passive`` (gravity compensation, joint damping and springs: the
-  drive's side), both evaluated by MuJoCo at the step's start state;
+  drive's side; the shipped scene has no damping, springs or fluid forces, which would be
+  counted here too), both evaluated by MuJoCo at the step's start state;
 - h D q̈: the ``implicitfast`` integrator takes the velocity-dependent forces at the
   step's *end* velocity, (M − h D) q̈ = f with D = ∂(τ_act + τ_passive)/∂q̇ (``qDeriv``:
   −k_v for a velocity servo), so the torque the drive really applied over the step is

@@ -241,10 +241,17 @@ let dirty = true;
 const redraw = () => { dirty = true; };
 if (controls) controls.addEventListener("change", redraw);
 if (gizmo) gizmo.addEventListener("change", redraw);
-function animate() {
+// and at most a third of the time: a slow (software) renderer must leave the page free to
+// send the deadman (a page silent for 0.25 s counts as released)
+let lastRender = 0, renderCost = 0;
+function animate(now) {
   requestAnimationFrame(animate);
-  if (!renderer || !dirty) return;
+  if (!renderer || !dirty || now - lastRender < Math.max(50, 3 * renderCost)) return;
   dirty = false;
+  const start = performance.now();
   frameCamera(); controls.update(); renderer.render(scene, camera);
+  renderer.getContext().finish();  // (the cost of the frame, not of its queueing)
+  renderCost = performance.now() - start;
+  lastRender = now;
 }
-resize(); showSpeeds(); showControl(); connect(); animate();
+resize(); showSpeeds(); showControl(); connect(); requestAnimationFrame(animate);
