@@ -64,7 +64,7 @@ def _independent_redundant_qp(robot, c, q, twist, dt, solver):
     f = -(M.T @ np.concatenate([twist, b]))
     lower, upper = step_bounds(robot, q, dt)
     x = qpsolvers.solve_qp(P, f, None, None, A, b, lower, upper, solver="quadprog")
-    return x, P, f, (lower, upper)
+    return x, P, f, (lower, upper), A
 
 
 def test_bounded_redundant_steps_are_the_stated_rules_optimum(rng):
@@ -83,11 +83,22 @@ def test_bounded_redundant_steps_are_the_stated_rules_optimum(rng):
         sol = solver.solve(q, twist, DT)
         if not sol.active_bounds or sol.status is not cjik.Status.LIMITED:
             continue
-        x, P, f, (lower, upper) = _independent_redundant_qp(robot, c, q, twist, DT, solver)
+        x, P, f, (lower, upper), A = _independent_redundant_qp(robot, c, q, twist, DT, solver)
         assert x is not None
         ours, theirs = (0.5 * v @ P @ v + f @ v for v in (sol.qdot, x))
         assert np.max(np.abs(sol.qdot - x)) <= 1e-9, sol.qdot - x
         assert ours <= theirs + 1e-12 * max(1.0, abs(theirs))
+        # KKT: the gradient Pθ̇ + f is Aᵀ's on the free speeds, and pushes against the bound
+        # on the fixed ones (multipliers of the right sign)
+        v = sol.qdot
+        g = P @ v + f
+        at_lo, at_hi = np.isclose(v, lower, atol=1e-12), np.isclose(v, upper, atol=1e-12)
+        free = ~(at_lo | at_hi)
+        nu = np.linalg.lstsq(A[:, free].T, -g[free], rcond=None)[0]
+        z = g + A.T @ nu
+        tol = 1e-9 * max(1.0, float(np.max(np.abs(g))))
+        assert np.max(np.abs(z[free])) <= tol
+        assert np.all(z[at_lo] >= -tol) and np.all(z[at_hi] <= tol)
         assert np.all(sol.qdot >= lower) and np.all(sol.qdot <= upper)
         checked += 1
     assert checked >= 15
