@@ -301,10 +301,14 @@ def test_a_held_key_moves_the_arm_while_held_and_release_halts_it(console, brows
     assert browser.execute_script("return document.querySelector('#view canvas') !== null")
     start = 1e3 * np.array(_status(port)["ee_position"])
 
-    # keys other than the jog keys change nothing (no rendering or state shortcuts)
+    # keys other than the jog keys change nothing (no rendering or state shortcuts), and
+    # Space is the deadman only, even with a button focused (here: "Hand over control")
     ActionChains(browser).send_keys("q1[").perform()
+    browser.execute_script("document.getElementById('handover').focus()")
+    ActionChains(browser).key_down(Keys.SPACE).key_up(Keys.SPACE).perform()
     time.sleep(0.3)
     assert _status(port)["state"] == "idle"
+    assert browser.find_element("id", "control").text == "you hold control"
 
     # a jog key without the deadman moves nothing
     ActionChains(browser).key_down("w").perform()

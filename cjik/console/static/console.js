@@ -52,7 +52,8 @@ window.addEventListener("keydown", (e) => {
   if (JOG.has(e.code)) { e.preventDefault(); if (!held.has(e.code)) { held.add(e.code); sendInput(); } }
 });
 window.addEventListener("keyup", (e) => {
-  if (e.code === "Space") { spaceHeld = false; showEnable(); sendInput(); return; }
+  // (Space is the deadman only: it must not also press a focused button)
+  if (e.code === "Space") { e.preventDefault(); spaceHeld = false; showEnable(); sendInput(); return; }
   if (held.delete(e.code)) sendInput();
 });
 function releaseAll() { held.clear(); spaceHeld = false; pointerHeld = false; showEnable(); sendInput(); }
@@ -65,6 +66,8 @@ for (const name of ["pointerup", "pointercancel", "lostpointercapture"])
   enable.addEventListener(name, () => { pointerHeld = false; showEnable(); sendInput(); });
 function showEnable() { enable.classList.toggle("held", spaceHeld || pointerHeld); }
 
+// a clicked button gives the focus back: no key may act on it afterwards
+document.addEventListener("click", (e) => { if (e.target.tagName === "BUTTON") e.target.blur(); });
 $("estop").onclick = () => send({ type: "estop" });
 $("reset").onclick = () => send({ type: "reset" });
 $("take").onclick = () => send({ type: "take" });
