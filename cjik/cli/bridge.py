@@ -112,7 +112,7 @@ def execute(args: argparse.Namespace) -> int:
     with Participant(domain, dds_config) as dds:
         bridge = Bridge(robot, constraint, dds, config=config, solver=solver)
         timed = _Timed(bridge)
-        cycles = bridge.run(rate, args.duration, report=_report)
+        cycles = bridge.run(rate, args.duration, report=_Report())
     level = LEVELS.get(bridge.level, str(bridge.level))
     lat = sorted(timed.latencies)
     latency = (
@@ -137,13 +137,23 @@ def execute(args: argparse.Namespace) -> int:
     return 0
 
 
-def _report(bridge, cycles: int, elapsed: float) -> None:  # type: ignore[no-untyped-def]
+class _Report:
     """The 1 Hz status line: cycles, commands published, and the status the bridge last
-    published (level, state, solver status, axis distance, the reason)."""
-    from cjik.ros.bridge import describe_status
+    published (level, state, solver status, axis distance, the reason); and a line
+    ``bridge: effort ...`` when the joint states' effort changes (absent, ignored, present)."""
 
-    status = describe_status(bridge.level, bridge.message, bridge.status_values)
-    print(
-        f"bridge {elapsed:.1f} s: {cycles} cycles, {bridge.commands_published} commands, {status}",
-        flush=True,
-    )
+    def __init__(self) -> None:
+        self.effort = ""
+
+    def __call__(self, bridge, cycles: int, elapsed: float) -> None:  # type: ignore[no-untyped-def]
+        from cjik.ros.bridge import describe_status
+
+        if bridge.effort_status != self.effort:
+            self.effort = bridge.effort_status
+            print(f"bridge: effort {self.effort}", flush=True)
+        status = describe_status(bridge.level, bridge.message, bridge.status_values)
+        print(
+            f"bridge {elapsed:.1f} s: {cycles} cycles, {bridge.commands_published} commands, "
+            f"{status}",
+            flush=True,
+        )

@@ -3,6 +3,10 @@
 The MuJoCo scene (physics, 1 kHz, paced to the wall clock) on the ROS 2 wire: it publishes
 ``/joint_states`` at 100 Hz and executes ``/joint_trajectory_controller/joint_trajectory``
 (:mod:`cjik.sim.ros_robot`), so ``cjik bridge`` can drive it as it would drive the real robot.
+Each joint state carries ``effort``, one value per name: the arm joints' measured torques
+[N·m] (:class:`cjik.sim.torques.TorqueSensors`, gravity included, as ros2_kortex reports the
+Gen3's), NaN for the flipper joints (no sensor); ``--torque-noise SIGMA`` adds white noise
+σ [N·m] (seeded by ``--torque-seed``, default 0).
 The flipper goes on the wire as ROSI's four revolute flipper joints (angle α = arccos(h/l_f),
 α̇ = −ḣ/(l_f sin α)), named by ``--flipper-joints a,b,c,d`` (default: ``--config``'s
 ``flipper_joints``, else ``flipper_front_left, flipper_front_right, flipper_rear_left,
@@ -58,6 +62,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--hold-after", type=float, default=0.1, help="robot-side watchdog [s] (default 0.1)"
     )
     p.add_argument(
+        "--torque-noise",
+        type=float,
+        default=0.0,
+        metavar="SIGMA",
+        help="white noise σ [N·m] on the published joint torques (effort) (default 0)",
+    )
+    p.add_argument(
+        "--torque-seed", type=int, default=0, help="seed of the torque noise (default 0)"
+    )
+    p.add_argument(
         "--config", type=Path, help="the bridge's configuration (TOML), for the same wire"
     )
     add_wire_arguments(p)
@@ -81,6 +95,8 @@ def execute(args: argparse.Namespace) -> int:
     check_duration_flag(args.duration)
     if not (math.isfinite(args.hold_after) and args.hold_after > 0):
         raise InvalidInputError(f"--hold-after must be > 0 s, got {args.hold_after!r}")
+    if not (math.isfinite(args.torque_noise) and args.torque_noise >= 0):
+        raise InvalidInputError(f"--torque-noise must be >= 0 N·m, got {args.torque_noise!r}")
     config = wire_config(args)
     domain, dds_config, where = dds_settings(args, config)
     qos = {"default": DEFAULT_QOS, "sensor": SENSOR_QOS}
@@ -101,11 +117,15 @@ def execute(args: argparse.Namespace) -> int:
             joint_names=config.joint_names,
             state_qos=qos[config.qos["joint_states"]],
             command_qos=qos[config.qos["command"]],
+            torque_noise=args.torque_noise,
+            torque_seed=args.torque_seed,
         )
         print(
             f"sim-robot start: {task.name} (MuJoCo physics at {1 / sim.timestep:g} Hz, real "
             f"time) on DDS domain {domain} ({where}); out {config.topics['joint_states']} at "
-            f"100 Hz ({flipper_text(sim.flipper_joints)}); in {config.topics['command']} "
+            f"100 Hz ({flipper_text(sim.flipper_joints)}; effort: the torques of "
+            f"{len(sim.sensors.joints)} arm joints [N·m], noise σ {args.torque_noise:g} N·m, "
+            f"NaN elsewhere); in {config.topics['command']} "
             f"({config.command_type}), held after {args.hold_after:g} s without a command; "
             f"for {args.duration:g} s",
             flush=True,

@@ -43,6 +43,18 @@ reports ``flipper_height`` [m] directly (under its mapped name,
   older than the previous one → status ERROR and no motion command;
 - a stale operator stream or a released deadman → :class:`cjik.Teleop`'s own halt.
 
+**Effort.** The ``effort`` of each valid joint state is read by name (any order) into
+:attr:`Bridge.torques` [N·m], one per robot joint in velocity order: the arm's torque-sensed
+joints (``joint_<k>``, :func:`cjik.sensing.joints.arm_joints`; the Gen3 reports its actuator
+torques, gravity included), NaN for every other joint and where the robot gave NaN (a joint
+without a sensor). ROS allows ``effort`` to be empty or one value per name: an empty one
+means no torques (all NaN, contact sensing off); one of another length, or with an infinite
+value, is ignored (all NaN) and the positions are still used. Nothing reacts to the torques
+yet: the commands and the status level are those without them. When the effort situation
+changes (absent, ignored, present) the next status carries one more value, ``effort``
+(``absent: contact sensing off``, ``ignored: ...`` or ``present: N arm joints``), once;
+:attr:`Bridge.effort_status` keeps it.
+
 "No command" is literal for ``"trajectory"`` and ``"position"`` (the controllers hold the
 last target); with ``"velocity"`` (a forward velocity controller keeps the last speed) zero
 speeds are published instead. On an exit of :meth:`Bridge.run` (its ``duration``, the
@@ -68,12 +80,19 @@ from typing import Any
 import numpy as np
 
 from cjik.constraints.insertion import InsertionConstraint
-from cjik.exceptions import CjikError, FlipperRangeError, InvalidInputError, did_you_mean
+from cjik.exceptions import (
+    CjikError,
+    FlipperRangeError,
+    InvalidInputError,
+    ModelError,
+    did_you_mean,
+)
 from cjik.model.flippers import Flipper
 from cjik.model.robot import FLIPPER_JOINT, Robot
 from cjik.ros import messages as m
 from cjik.ros.messages import DEFAULT_QOS, SENSOR_QOS, from_time, to_duration, to_time, topic_name
 from cjik.ros.transport import Participant, Security, _domain
+from cjik.sensing.joints import arm_joints
 from cjik.solvers import Status
 from cjik.teleop.controller import State, Teleop, TeleopStep
 from cjik.teleop.reasons import why
@@ -353,7 +372,14 @@ class Bridge:
             a command computed from them was published).
         level, message: the last status published.
         status_values: its values (``state``, and from a Teleop step ``solver status``,
-            ``axis_distance_mm``, ``sigma_min``, ``scale``), as /cjik/status carries them.
+            ``axis_distance_mm``, ``sigma_min``, ``scale``; once after a change, ``effort``),
+            as /cjik/status carries them.
+        torques: the measured joint torques of the latest valid joint state [N·m] (nv,),
+            velocity order; NaN where absent (module docstring, **Effort**).
+        torque_stamp: that joint state's stamp [s] (NaN before one).
+        torque_joints: the indices of the joints whose effort is read (the arm's).
+        effort_status: ``""`` before a joint state, else the effort situation (module
+            docstring); ``efforts_ignored`` counts the efforts ignored.
     """
 
     def __init__(
@@ -428,6 +454,16 @@ class Bridge:
         self.message = "no joint states yet"
         self.status_values: dict[str, str] = {"state": "stale"}
         self.commands_published = 0
+        try:
+            arm = arm_joints(robot)
+        except ModelError:  # a robot without joint_<k>: no torque is read
+            arm = ()
+        self.torque_joints: tuple[int, ...] = tuple(robot.joint_names.index(n) for n in arm)
+        self.torques = np.full(robot.nv, math.nan)
+        self.torque_stamp = math.nan
+        self.effort_status = ""
+        self.efforts_ignored = 0
+        self._effort_note: str | None = None  # said in the next status, once
 
     # -- one cycle -------------------------------------------------------------------------
     def spin_once(self, now: float) -> TeleopStep | None:
@@ -543,7 +579,36 @@ class Bridge:
                 continue
             self._measured = _Measured(q, stamp, now)
             self._state_fault = None
+            self._read_effort(msg, stamp)
         return self._state_fault
+
+    def _read_effort(self, msg: m.JointState, stamp: float) -> None:
+        """The effort of a valid joint state → :attr:`torques` (module docstring)."""
+        torques = np.full(self.robot.nv, math.nan)
+        effort = msg.effort
+        if len(effort) == 0:
+            situation = "absent: contact sensing off"
+        elif len(effort) != len(msg.name):
+            situation = (
+                f"ignored: {len(effort)} values for {len(msg.name)} joint names (effort must be "
+                "empty or one per name)"
+            )
+        else:
+            index = {name: k for k, name in enumerate(msg.name)}
+            found = [i for i in self.torque_joints if self._names[i] in index]
+            values = np.array([effort[index[self._names[i]]] for i in found], dtype=float)
+            if np.any(np.isinf(values)):
+                bad = [self._names[i] for i, v in zip(found, values, strict=True) if np.isinf(v)]
+                situation = f"ignored: effort infinite for {', '.join(bad)}"
+            else:
+                torques[list(found)] = values
+                situation = f"present: {int(np.sum(np.isfinite(values)))} arm joints"
+        if situation.startswith("ignored"):
+            self.efforts_ignored += 1
+        self.torques, self.torque_stamp = torques, stamp
+        if situation != self.effort_status:
+            self.effort_status = situation
+            self._effort_note = situation
 
     def _q_of(self, msg: m.JointState) -> np.ndarray:
         if len(msg.position) < len(msg.name):
@@ -700,6 +765,9 @@ class Bridge:
                 m.KeyValue("scale", f"{step.scale:.6g}"),
                 m.KeyValue("reason", why(step.limits, step.message)),
             ]
+        if self._effort_note is not None:
+            values.append(m.KeyValue("effort", self._effort_note))
+            self._effort_note = None
         self.status_values = {v.key: v.value for v in values}
         status = m.DiagnosticStatus(
             level=level, name="cjik", message=message, hardware_id=self.robot.name, values=values

@@ -3,7 +3,12 @@ r"""The simulated conveyor scene as a robot on the ROS 2 wire (Cyclone DDS, no R
 :class:`SimRobot` stands where the real robot's ros2_control stack would:
 
 - out ``/joint_states`` (sensor_msgs/JointState, sensor-data QoS) at ``state_rate`` (100 Hz):
-  the robot's joint names, positions, velocities, stamped with the wall clock (ROS time). The
+  the robot's joint names, positions, velocities and efforts, stamped with the wall clock
+  (ROS time). ``effort`` has one value per name: each arm joint's measured torque [N·m], as
+  ros2_kortex reports the Gen3's (the actuator's torque sensor, gravity included), read by
+  :class:`cjik.sim.torques.TorqueSensors` after the physics step that ends at the state
+  (with ``torque_noise`` σ [N·m], seeded by ``torque_seed``); NaN for every joint without
+  a sensor (the flipper joints, or ``flipper_height``, and any other platform joint). The
   flipper is published as ROSI's real robot reports it: four revolute joints
   (``flipper_joints``, default :data:`FLIPPER_JOINTS` = ``flipper_front_left``,
   ``flipper_front_right``, ``flipper_rear_left``, ``flipper_rear_right``, in place of the
@@ -83,6 +88,7 @@ from cjik.ros.bridge import (
 from cjik.ros.messages import DEFAULT_QOS, SENSOR_QOS, to_time
 from cjik.ros.transport import Participant
 from cjik.sim.scene import Scene
+from cjik.sim.torques import TorqueSensors
 
 __all__ = ["COMMAND_TOPIC", "FLIPPER_JOINTS", "STATE_TOPIC", "SimRobot"]
 
@@ -123,6 +129,12 @@ class SimRobot:
         joint_names: robot joint name → name on the wire, for joints named differently
             (the bridge's ``joint_names``).
         state_qos, command_qos: the QoS of the two topics (ROS's sensor-data and default).
+        torque_noise: the torque sensors' white noise σ [N·m] (≥ 0) on the published effort.
+        torque_seed: the seed of that noise (restarted by every :meth:`run`).
+
+    Attributes:
+        sensors: the :class:`cjik.sim.torques.TorqueSensors` of the arm joints.
+        effort: the effort last published, wire order [N·m] (NaN: no sensor).
     """
 
     def __init__(
@@ -143,6 +155,8 @@ class SimRobot:
         joint_names: Mapping[str, str] | None = None,
         state_qos: Qos = SENSOR_QOS,
         command_qos: Qos = DEFAULT_QOS,
+        torque_noise: float = 0.0,
+        torque_seed: int = 0,
     ) -> None:
         if command_type not in COMMAND_TYPES:
             raise InvalidInputError(
@@ -198,6 +212,23 @@ class SimRobot:
         kind = m.JointTrajectory if command_type == "trajectory" else m.Float64MultiArray
         self._commands = participant.subscriber(command_topic, kind, command_qos)
         self._lower, self._upper = (np.asarray(x, dtype=float) for x in robot.position_limits)
+        noise = float(torque_noise)
+        if not (math.isfinite(noise) and noise >= 0):
+            raise InvalidInputError(
+                f"torque_noise must be a finite σ >= 0 N·m, got {torque_noise!r}"
+            )
+        self.sensors = TorqueSensors(self.model, noise=noise, seed=int(torque_seed))
+        sensed = []
+        for name in self.sensors.joints:
+            if name not in robot.joint_names:
+                raise ModelError(f"the scene's torque-sensed joint {name!r} is not {robot.name}'s")
+            sensed.append(robot.joint_names.index(name))
+        if any(i == self._fi for i in sensed):  # pragma: no cover - joint_<k> is never it
+            raise ModelError("the flipper joint cannot carry a torque sensor")
+        # wire positions of the sensed joints (the flipper, before them, spans 4 with flippers)
+        wire_of = [i + (3 if self._fi is not None and i > self._fi else 0) for i in sensed]
+        self._sensed_wire = np.array(wire_of, dtype=int)
+        self.effort: list[float] = [math.nan] * len(names)
         self.data = mujoco.MjData(self.model)
         self._reset()
 
@@ -205,7 +236,10 @@ class SimRobot:
         data, idx = self.data, self.scene.qpos_index
         mujoco.mj_resetData(self.model, data)
         data.qpos[idx] = self.q0
+        data.ctrl[self._pos_act] = self.q0  # the servos at rest on q0: the first reading is g(q0)
+        data.ctrl[self._vel_act] = 0.0
         mujoco.mj_forward(self.model, data)
+        self.sensors.reset()
         self.q_ref = self.q0.copy()
         self.qdot_cmd = np.zeros(self.robot.nv)
         self.q_cmd: np.ndarray | None = None  # position commands: the latest setpoint
@@ -364,8 +398,16 @@ class SimRobot:
         return np.clip((q_cmd - self.q_ref) / span, -limits, limits)
 
     # -- output -----------------------------------------------------------------------------
+    def read_effort(self) -> list[float]:
+        """The effort of the current state, wire order [N·m]: the torque sensors' reading of
+        the last physics step (with their noise) on the arm joints, NaN on the others."""
+        effort = np.full(len(self.wire_names), math.nan)
+        effort[self._sensed_wire] = self.sensors.read(self.data)
+        return [float(x) for x in effort]
+
     def publish_state(self, wall: float) -> None:
-        """Publish the current joint positions and velocities, stamped ``wall`` [s]."""
+        """Publish the current joint positions, velocities and efforts (module docstring),
+        stamped ``wall`` [s]."""
         idx = self.scene.qpos_index
         positions = [float(x) for x in self.data.qpos[idx]]
         velocities = [float(x) for x in self.data.qvel[idx]]
@@ -382,8 +424,9 @@ class SimRobot:
             name=list(self.wire_names),
             position=positions,
             velocity=velocities,
-            effort=[],
+            effort=self.read_effort(),
         )
+        self.effort = list(msg.effort)
         self._states.write(msg)
         self.states_published += 1
 
@@ -486,6 +529,8 @@ class SimRobot:
             "joint_names": list(self.robot.joint_names),
             "wire_joint_names": list(self.wire_names),
             "flipper_joints": list(self.flipper_joints),
+            "torque_joints": list(self.sensors.joints),
+            "torque_noise": float(self.sensors.noise[0]) if len(self.sensors.noise) else 0.0,
             "flipper_alpha_range": (
                 [float(self.flipper_alpha_min), float(self.flipper_alpha_max)]
                 if self.flipper_joints and self.states_published
