@@ -25,7 +25,15 @@ find_package(nanobind CONFIG REQUIRED)
 find_package(pinocchio CONFIG REQUIRED)
 message(STATUS "cjik kernel: Pinocchio ${pinocchio_VERSION} from ${pinocchio_DIR}")
 
+# what is compiled and how long it took, on the installer's terminal (cjik/_kernel/say.sh)
+string(TIMESTAMP CJIK_BUILD_START "%s")
+set(CJIK_SAY sh "${CMAKE_CURRENT_SOURCE_DIR}/say.sh")
+execute_process(COMMAND ${CJIK_SAY}
+  "cjik: compiling the step kernel (C++17 on Pinocchio ${pinocchio_VERSION}: step.cpp, model_text.cpp; about 2 minutes on 2 cores)")
+
 nanobind_add_module(_step NOMINSIZE step.cpp model_text.cpp)
+add_custom_command(TARGET _step POST_BUILD
+  COMMAND ${CJIK_SAY} "cjik: the step kernel compiled" "${CJIK_BUILD_START}" VERBATIM)
 # the algorithms and serialisation only (not the parsers, collision or visualisers); NumPy's
 # C API for the step's arguments and record
 target_link_libraries(_step PRIVATE pinocchio::pinocchio_default Python::NumPy)
