@@ -140,7 +140,7 @@ def execute(args: argparse.Namespace) -> int:
 class _Report:
     """The 1 Hz status line: cycles, commands published, and the status the bridge last
     published (level, state, solver status, axis distance, the reason); and a line
-    ``bridge: effort ...`` when the joint states' effort changes (absent, ignored, present)."""
+    ``bridge effort: ...`` when the joint states' effort changes (absent, ignored, present)."""
 
     def __init__(self) -> None:
         self.effort = ""
@@ -150,7 +150,7 @@ class _Report:
 
         if bridge.effort_status != self.effort:
             self.effort = bridge.effort_status
-            print(f"bridge: effort {self.effort}", flush=True)
+            print(f"bridge effort: {self.effort}", flush=True)  # ("bridge:" starts the summary)
         status = describe_status(bridge.level, bridge.message, bridge.status_values)
         print(
             f"bridge {elapsed:.1f} s: {cycles} cycles, {bridge.commands_published} commands, "
