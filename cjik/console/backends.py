@@ -35,7 +35,20 @@ from cjik.teleop.reasons import why
 BEHIND = 0.95
 
 
-def _finite(x: float, digits: int = 6) -> float | None:
+def input_status(device: ConsoleInput) -> dict[str, Any]:
+    """The page's side of a status: deadman (as held now), e-stop, jog keys, frame, and the
+    longest wait between the page's messages over the last second [ms]."""
+    deadman, keys = device.held()
+    return {
+        "deadman": deadman,
+        "estop": device.estop,
+        "jog": sorted(keys),
+        "frame": device.frame,
+        "input_gap_ms": json_number(device.largest_gap() * 1e3, 1),
+    }
+
+
+def json_number(x: float, digits: int = 6) -> float | None:
     """A number for strict JSON (None for NaN or infinity)."""
     return round(float(x), digits) if math.isfinite(x) else None
 
@@ -134,33 +147,28 @@ class SimBackend:
         loop, step = self.loop, self.loop.last_step
         robot, c = loop.robot, loop.constraint
         q = loop.last_q
-        deadman, keys = self.input.held()
         status: dict[str, Any] = {
             "t": round(t, 4),
             "state": "idle" if step is None else step.state.value,
-            "deadman": deadman,
-            "estop": self.input.estop,
-            "jog": sorted(keys),
-            "frame": self.input.frame,
+            **input_status(self.input),
             "solver_status": None if step is None or step.status is None else step.status.value,
             "message": "" if step is None else why(step.limits, step.message),
-            "scale": None if step is None else _finite(step.scale, 4),
-            "axis_distance_mm": None if step is None else _finite(step.axis_distance * 1e3, 5),
+            "scale": None if step is None else json_number(step.scale, 4),
+            "axis_distance_mm": None if step is None else json_number(step.axis_distance * 1e3, 5),
             "sigma_min": None,
             "limit_use": None,
             "limit_joint": None,
-            "real_time_factor": _finite(self.realtime_factor(), 3),
-            "speed": None if step is None else _finite(float(np.max(np.abs(step.qdot))), 6),
+            "real_time_factor": json_number(self.realtime_factor(), 3),
+            "speed": None if step is None else json_number(float(np.max(np.abs(step.qdot))), 6),
             # the tool's true position: MuJoCo's, not the controller's model
-            "ee_position": _finite_list(data.site(robot.ee_site).xpos),
-            "input_gap_ms": _finite(self.input.largest_gap() * 1e3, 1),
+            "ee_position": json_vector(data.site(robot.ee_site).xpos),
         }
         if step is not None and step.solution is not None:
-            status["sigma_min"] = _finite(step.solution.sigma_min, 5)
+            status["sigma_min"] = json_number(step.solution.sigma_min, 5)
         if step is not None:
             use = np.abs(step.qdot) / np.asarray(robot.velocity_limits)
             j = int(np.argmax(use))
-            status["limit_use"] = _finite(float(use[j]), 4)
+            status["limit_use"] = json_number(float(use[j]), 4)
             status["limit_joint"] = robot.joint_names[j]
         rtf = status["real_time_factor"]
         status["behind"] = bool(
@@ -171,11 +179,11 @@ class SimBackend:
             pose = c.pose(q)
             axis = pose.rotation[:, 2]
             markers = {
-                "opening": _finite_list(c.opening),
-                "fr": _finite_list(pose.translation),
+                "opening": json_vector(c.opening),
+                "fr": json_vector(pose.translation),
                 "axis": [
-                    _finite_list(pose.translation - 0.15 * axis),
-                    _finite_list(pose.translation + 0.15 * axis),
+                    json_vector(pose.translation - 0.15 * axis),
+                    json_vector(pose.translation + 0.15 * axis),
                 ],  # fmt: skip
                 "target": _pose_list(loop.teleop.reference) if step is not None else None,
             }
@@ -184,8 +192,8 @@ class SimBackend:
                 length = float(np.linalg.norm(end - start))
                 o_body = c.placement.act(pose.actInv(c.opening))  # the opening, body frame
                 depth = float((end - start) @ (o_body - start) / length)
-                status["depth_mm"] = _finite(depth * 1e3, 2)
-                status["segment_mm"] = _finite(length * 1e3, 2)
+                status["depth_mm"] = json_number(depth * 1e3, 2)
+                status["segment_mm"] = json_number(length * 1e3, 2)
         snapshot = {"type": "frame", "poses": poses(data), "status": status, "markers": markers}
         with self._lock:
             self._snapshot = snapshot
@@ -198,11 +206,11 @@ class SimBackend:
         return {"type": "scene", "task": self.task, "backend": "sim", **self.geometry}
 
 
-def _finite_list(v: np.ndarray) -> list[float | None]:
-    return [_finite(x) for x in np.asarray(v, dtype=float)]
+def json_vector(v: np.ndarray) -> list[float | None]:
+    return [json_number(x) for x in np.asarray(v, dtype=float)]
 
 
 def _pose_list(pose: Any) -> dict[str, list[float | None]]:
     quat = np.empty(4)
     mujoco.mju_mat2Quat(quat, np.asarray(pose.rotation, dtype=float).ravel())
-    return {"position": _finite_list(pose.translation), "quaternion": _finite_list(quat)}
+    return {"position": json_vector(pose.translation), "quaternion": json_vector(quat)}

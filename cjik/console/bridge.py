@@ -19,7 +19,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from cjik.console.backends import _finite, _finite_list
+from cjik.console.backends import input_status, json_number, json_vector
 from cjik.console.geometry import describe, poses
 from cjik.console.operator import ConsoleInput
 from cjik.exceptions import InvalidInputError
@@ -148,11 +148,10 @@ class BridgeBackend:
     def _publish(self, now: float) -> None:
         heard = self.operator.status
         values = heard.values
-        deadman, keys = self.input.held()
 
         def number(key: str, scale: float = 1.0, digits: int = 5) -> float | None:
             try:
-                return _finite(float(values[key]) * scale, digits)
+                return json_number(float(values[key]) * scale, digits)
             except (KeyError, ValueError):
                 return None
 
@@ -160,10 +159,7 @@ class BridgeBackend:
         status: dict[str, Any] = {
             "t": round(now, 3),
             "state": state,
-            "deadman": deadman,
-            "estop": self.input.estop,
-            "jog": sorted(keys),
-            "frame": self.input.frame,
+            **input_status(self.input),
             "solver_status": values.get("solver status") or None,
             "message": values.get("reason")
             or heard.message
@@ -176,18 +172,17 @@ class BridgeBackend:
             "real_time_factor": None,
             "behind": False,
             "speed": None,
-            "input_gap_ms": _finite(self.input.largest_gap() * 1e3, 1),
             "bridge_level": heard.level,
         }
-        markers: dict[str, Any] = {"opening": _finite_list(np.array(self.scene.opening_centre))}
+        markers: dict[str, Any] = {"opening": json_vector(np.array(self.scene.opening_centre))}
         if self.q is not None:
             # (from the joint states the robot reports, through the model)
-            status["ee_position"] = _finite_list(self.robot.ee_pose(self.q).translation)
+            status["ee_position"] = json_vector(self.robot.ee_pose(self.q).translation)
             pose = self.constraint.pose(self.q)  # (F_r: no opening needed)
             axis = pose.rotation[:, 2]
-            markers["fr"] = _finite_list(pose.translation)
-            markers["axis"] = [_finite_list(pose.translation - 0.15 * axis),
-                               _finite_list(pose.translation + 0.15 * axis)]  # fmt: skip
+            markers["fr"] = json_vector(pose.translation)
+            markers["axis"] = [json_vector(pose.translation - 0.15 * axis),
+                               json_vector(pose.translation + 0.15 * axis)]  # fmt: skip
         snapshot = {"type": "frame", "poses": poses(self.data), "status": status,
                     "markers": markers}  # fmt: skip
         with self._lock:

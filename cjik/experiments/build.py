@@ -70,7 +70,7 @@ def build_loop(
         robot = load_robot(task.robot)
     except CjikError as exc:
         raise TaskFileError(f"{task.path}: robot.name: {_one_line(exc)}") from exc
-    q0 = _start(task, robot)
+    q0 = start_posture(task, robot)
     try:
         controller = faults.controller_robot(robot)
     except CjikError as exc:
@@ -153,8 +153,3 @@ def _supervisor_options(
     if supervisor is True:
         return task.supervisor or SupervisorOptions()
     return supervisor or None
-
-
-def _start(task: Task, robot: Robot) -> np.ndarray:
-    """The start posture: the ``robot.start`` keyframe, or its joint values, checked."""
-    return start_posture(task, robot)

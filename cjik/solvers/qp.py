@@ -74,7 +74,7 @@ from cjik.model.robot import Robot
 from cjik.optional import require
 from cjik.solvers import kernel
 from cjik.solvers.backends import DEFAULT_BACKEND, backend_settings, check_backend
-from cjik.solvers.base import BOUND_TOL, Attempt, Solver, Status, Step
+from cjik.solvers.base import BOUND_TOL, Attempt, Solver, Status, Step, _max_abs
 from cjik.validation import as_positive, as_vector, read_only
 
 SINGULAR_RTOL = 1e-9  #: A is singular when σ_min(A) < SINGULAR_RTOL · max(1, σ_max(A))
@@ -123,17 +123,9 @@ def least_squares(
     return np.vstack(rows), np.concatenate(rhs)
 
 
-def objective(
-    step: Step,
-    sqrt_w: np.ndarray,
-    damping: float,
-    secondary_weight: float,
-    self_motions: np.ndarray | None = None,
-    self_motion_weight: float = 0.0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(P, f) of ½ θ̇ᵀPθ̇ + fᵀθ̇, the cost of :func:`least_squares`: P = KᵀK, f = −Kᵀh."""
-    K, h = least_squares(step, sqrt_w, damping, secondary_weight, self_motions, self_motion_weight)
-    return K.T @ K, -(h @ K)  # (KᵀK exactly symmetric: numpy uses syrk for XᵀX)
+def _normal(K: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(P, f) = (KᵀK, −Kᵀh) of the cost ½‖Kθ̇ − h‖² (KᵀK exactly symmetric: syrk)."""
+    return K.T @ K, -(h @ K)
 
 
 def polish(step: Step, x: np.ndarray, K: np.ndarray, h: np.ndarray) -> np.ndarray | None:
@@ -262,10 +254,6 @@ def _polished(
     return x, note
 
 
-def _max_abs(x: np.ndarray) -> float:
-    return float(np.max(np.abs(x))) if x.size else 0.0
-
-
 class QPSolver(Solver):
     """Joint speeds from a QP with the insertion constraint as a hard equality.
 
@@ -374,7 +362,7 @@ class QPSolver(Solver):
         fields["rank"] = int(np.sum(sj > 1e-12 * max(float(sj[0]), 1e-300))) if sj.size else 0
         fields["sigma_min"] = float(sj[-1]) if sj.size else 0.0
         K, h = self.least_squares(step, self_motions, float(sj[0]) if sj.size else 0.0)
-        P, f = K.T @ K, -(h @ K)  # (KᵀK exactly symmetric: numpy uses syrk for XᵀX)
+        P, f = _normal(K, h)
         t1 = time.perf_counter()
         tol = self.constraint_tol * max(1.0, float(np.linalg.norm(step.twist)))
         ls = (K, h)
@@ -412,8 +400,7 @@ class QPSolver(Solver):
         self, step: Step, self_motions: np.ndarray | None = None, sigma_max: float = 0.0
     ) -> tuple[np.ndarray, np.ndarray]:
         """(P, f) of this solver's QP at a step: P = KᵀK, f = −Kᵀh of :meth:`least_squares`."""
-        K, h = self.least_squares(step, self_motions, sigma_max)
-        return K.T @ K, -(h @ K)
+        return _normal(*self.least_squares(step, self_motions, sigma_max))
 
     def _solve_checked(
         self,
