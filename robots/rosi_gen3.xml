@@ -2,7 +2,7 @@
   ROSI tracked inspection platform carrying a Kinova Gen3 7-DOF arm (spherical wrist).
 
   Kinematics: Kinova Gen3 chain figures as published in Kinova's kortex_description
-  (body placements, joint axes, ranges, masses); ROSI figures from Rocha et al. (2021)
+  (body placements, joint axes, ranges); ROSI figures from Rocha et al. (2021)
   and the seed paper (flipper length, 45 deg/s flipper speed). The four flippers,
   driven in sync, raise the chassis like a prismatic joint: h = l_f cos(alpha)
   (paper eq. 4), modelled as the slide joint `flipper_height` with range [0, l_f].
@@ -16,6 +16,36 @@
   a velocity servo (speed feedforward); gravity is compensated on every body
   (gravcomp), as the Gen3's own low-level loop and the flipper drives do.
   Speed limits are stored as <custom> numerics (MJCF joints carry none).
+
+  Arm dynamics: Kinova's URDF export of the Gen3 7-DOF with the vision module,
+  github.com/Kinovarobotics/ros_kortex, kortex_description/arms/gen3/7dof/urdf/
+  GEN3-7DOF-VISION_ARM_URDF_V12.urdf at commit 5f66bbd1be84cb699020621dc7c8f3df01394960
+  (release 2.5.2, 2023-07-10; unchanged at 6cd75d45, 2024-03-19). Each URDF inertial
+  has rpy = 0 and each URDF link frame is the MJCF body frame (the body pos/quat are the
+  URDF joint origins), so the figures go in as printed: mass, centre of mass (body frame)
+  and the full tensor at the centre of mass (fullinertia = ixx iyy izz ixy ixz iyz, the
+  URDF's matrix entries). Torque limits: the URDF efforts, 39 N m on joints 1-4 and 9 N m
+  on joints 5-7, as each joint's actuatorfrcrange (the clamp on the sum of its position
+  and velocity servos; gravcomp is passive and not counted).
+
+  link                    mass     CoM x      y          z          | ixx      iyy      izz      ixy      ixz      iyz
+                          [kg]     [m]                              | [kg m^2]
+  base_link               1.697    -0.000648  -0.000166   0.084487  | 0.004622 0.004495 0.002079  9e-06    6e-05    9e-06
+  shoulder_link           1.3773   -2.3e-05   -0.010364  -0.07336   | 0.00457  0.004831 0.001409  1e-06    2e-06    0.000448
+  half_arm_1_link         1.1636   -4.4e-05   -0.09958   -0.013278  | 0.011088 0.001072 0.011255  5e-06    0       -0.000691
+  half_arm_2_link         1.1636   -4.4e-05   -0.006641  -0.117892  | 0.010932 0.011127 0.001043  0       -7e-06    0.000606
+  forearm_link            0.9302   -1.8e-05   -0.075478  -0.015006  | 0.008147 0.000631 0.008316 -1e-06    0       -0.0005
+  spherical_wrist_1_link  0.6781    1e-06     -0.009432  -0.063883  | 0.001596 0.001607 0.000399  0        0        0.000256
+  spherical_wrist_2_link  0.6781    1e-06     -0.045483  -0.00965   | 0.001641 0.00041  0.001641  0        0       -0.000278
+  bracelet_link           0.5006   -0.000281  -0.011402  -0.029798  | 0.000587 0.000369 0.000609  3e-06    3e-06    0.000118
+
+  Bracelet: kortex_description's gen3_macro.xacro (ros_kortex since release 2.2, and
+  ros2_kortex) gives the vision bracelet CoM (0.000281, 0.011402, -0.029798), 0.5 kg and
+  iyz -0.000118: the figures of the 6-DOF arm (GEN3-6DOF_VISION_URDF_ARM_V01.urdf), whose
+  bracelet frame is turned 180 deg about z from the 7-DOF's. In the 7-DOF frame the vision
+  module lies on -y (bracelet_with_vision_link.STL reaches y = -0.0747 m, its volume
+  centroid is at y = -0.0107 m), as in the V12 export used here. The other links' figures
+  are the same in both xacros.
 -->
 <mujoco model="rosi_gen3">
   <compiler angle="radian" autolimits="true"/>
@@ -62,35 +92,35 @@
 
       <!-- Kinova Gen3 on the chassis' front deck -->
       <body name="base_link" pos="0.25 0 0.35" gravcomp="1">
-        <inertial pos="-0.000648 -0.000166 0.084487" mass="1.697" diaginertia="0.004622 0.004495 0.002079"/>
+        <inertial pos="-0.000648 -0.000166 0.084487" mass="1.697" fullinertia="0.004622 0.004495 0.002079 9e-06 6e-05 9e-06"/>
         <geom name="base_link_geom" type="capsule" fromto="0 0 0.01 0 0 0.12" size="0.045"/>
         <body name="shoulder_link" pos="0 0 0.15643" quat="0 1 0 0" gravcomp="1">
-          <joint name="joint_1" axis="0 0 1"/>
-          <inertial pos="-2.3e-05 -0.010364 -0.07336" mass="1.3773" diaginertia="0.00457 0.004831 0.001409"/>
+          <joint name="joint_1" axis="0 0 1" actuatorfrcrange="-39 39"/>
+          <inertial pos="-2.3e-05 -0.010364 -0.07336" mass="1.3773" fullinertia="0.00457 0.004831 0.001409 1e-06 2e-06 0.000448"/>
           <geom name="shoulder_link_geom" type="capsule" fromto="0 0 0 0 0 -0.10" size="0.045"/>
           <body name="half_arm_1_link" pos="0 0.005375 -0.12838" quat="0.7071067811865476 0.7071067811865476 0 0" gravcomp="1">
-            <joint name="joint_2" axis="0 0 1" range="-2.2497 2.2497"/>
-            <inertial pos="-4.4e-05 -0.09958 -0.013278" mass="1.1636" diaginertia="0.011088 0.001072 0.011255"/>
+            <joint name="joint_2" axis="0 0 1" range="-2.2497 2.2497" actuatorfrcrange="-39 39"/>
+            <inertial pos="-4.4e-05 -0.09958 -0.013278" mass="1.1636" fullinertia="0.011088 0.001072 0.011255 5e-06 0 -0.000691"/>
             <geom name="half_arm_1_link_geom" type="capsule" fromto="0 0 0 0 -0.18 0" size="0.043"/>
             <body name="half_arm_2_link" pos="0 -0.21038 -0.006375" quat="0.7071067811865476 -0.7071067811865476 0 0" gravcomp="1">
-              <joint name="joint_3" axis="0 0 1"/>
-              <inertial pos="-4.4e-05 -0.006641 -0.117892" mass="1.1636" diaginertia="0.010932 0.011127 0.001043"/>
+              <joint name="joint_3" axis="0 0 1" actuatorfrcrange="-39 39"/>
+              <inertial pos="-4.4e-05 -0.006641 -0.117892" mass="1.1636" fullinertia="0.010932 0.011127 0.001043 0 -7e-06 0.000606"/>
               <geom name="half_arm_2_link_geom" type="capsule" fromto="0 0 0 0 0 -0.18" size="0.043"/>
               <body name="forearm_link" pos="0 0.006375 -0.21038" quat="0.7071067811865476 0.7071067811865476 0 0" gravcomp="1">
-                <joint name="joint_4" axis="0 0 1" range="-2.5796 2.5796"/>
-                <inertial pos="-1.8e-05 -0.075478 -0.015006" mass="0.9302" diaginertia="0.008147 0.000631 0.008316"/>
+                <joint name="joint_4" axis="0 0 1" range="-2.5796 2.5796" actuatorfrcrange="-39 39"/>
+                <inertial pos="-1.8e-05 -0.075478 -0.015006" mass="0.9302" fullinertia="0.008147 0.000631 0.008316 -1e-06 0 -0.0005"/>
                 <geom name="forearm_link_geom" type="capsule" fromto="0 0 0 0 -0.175 0" size="0.04"/>
                 <body name="spherical_wrist_1_link" pos="0 -0.20843 -0.006375" quat="0.7071067811865476 -0.7071067811865476 0 0" gravcomp="1" childclass="wrist">
-                  <joint name="joint_5" axis="0 0 1"/>
-                  <inertial pos="1e-06 -0.009432 -0.063883" mass="0.6781" diaginertia="0.001596 0.001607 0.000396"/>
+                  <joint name="joint_5" axis="0 0 1" actuatorfrcrange="-9 9"/>
+                  <inertial pos="1e-06 -0.009432 -0.063883" mass="0.6781" fullinertia="0.001596 0.001607 0.000399 0 0 0.000256"/>
                   <geom name="spherical_wrist_1_link_geom" type="capsule" fromto="0 0 -0.01 0 0 -0.085" size="0.035"/>
                   <body name="spherical_wrist_2_link" pos="0 0.00017505 -0.10593" quat="0.7071067811865476 0.7071067811865476 0 0" gravcomp="1">
-                    <joint name="joint_6" axis="0 0 1" range="-2.0996 2.0996"/>
-                    <inertial pos="1e-06 -0.045483 -0.00965" mass="0.6781" diaginertia="0.001641 0.00041 0.001641"/>
+                    <joint name="joint_6" axis="0 0 1" range="-2.0996 2.0996" actuatorfrcrange="-9 9"/>
+                    <inertial pos="1e-06 -0.045483 -0.00965" mass="0.6781" fullinertia="0.001641 0.00041 0.001641 0 0 -0.000278"/>
                     <geom name="spherical_wrist_2_link_geom" type="capsule" fromto="0 0 0 0 -0.085 0" size="0.035"/>
                     <body name="bracelet_link" pos="0 -0.10593 -0.00017505" quat="0.7071067811865476 -0.7071067811865476 0 0" gravcomp="1">
-                      <joint name="joint_7" axis="0 0 1"/>
-                      <inertial pos="-9.3e-05 0.000132 -0.022905" mass="0.5" diaginertia="0.000587 0.000369 0.000609"/>
+                      <joint name="joint_7" axis="0 0 1" actuatorfrcrange="-9 9"/>
+                      <inertial pos="-0.000281 -0.011402 -0.029798" mass="0.5006" fullinertia="0.000587 0.000369 0.000609 3e-06 3e-06 0.000118"/>
                       <geom name="bracelet_link_geom" type="capsule" fromto="0 0 0 0 0 -0.045" size="0.035"/>
                       <site name="end_effector" pos="0 0 -0.061525" quat="0 1 0 0" size="0.01" rgba="1 0 0 1"/>
                     </body>
@@ -123,7 +153,8 @@
   </keyframe>
 
   <actuator>
-    <!-- position servo on the integrated speed command + velocity servo (speed feedforward) -->
+    <!-- position servo on the integrated speed command + velocity servo (speed feedforward);
+         the arm joints' actuatorfrcrange clamps their sum to Kinova's torque limit -->
     <position name="flipper_height_pos" joint="flipper_height" kp="200000"/>
     <velocity name="flipper_height_vel" joint="flipper_height" kv="20000"/>
     <position name="joint_1_pos" joint="joint_1" kp="2000"/>

@@ -53,35 +53,35 @@
           <geom name="flipper_rr" type="capsule" fromto="-0.32 -0.36 0.16 -0.53 -0.36 -0.05" size="0.04" contype="0" conaffinity="0" rgba="0.2 0.2 0.2 1" />
           <!-- Kinova Gen3 on the chassis' front deck -->
           <body name="base_link" pos="0.25 0 0.35" gravcomp="1">
-            <inertial pos="-0.000648 -0.000166 0.084487" mass="1.697" diaginertia="0.004622 0.004495 0.002079" />
+            <inertial pos="-0.000648 -0.000166 0.084487" mass="1.697" fullinertia="0.004622 0.004495 0.002079 9e-06 6e-05 9e-06" />
             <geom name="base_link_geom" type="capsule" fromto="0 0 0.01 0 0 0.12" size="0.045" />
             <body name="shoulder_link" pos="0 0 0.15643" quat="0 1 0 0" gravcomp="1">
-              <joint name="joint_1" axis="0 0 1" />
-              <inertial pos="-2.3e-05 -0.010364 -0.07336" mass="1.3773" diaginertia="0.00457 0.004831 0.001409" />
+              <joint name="joint_1" axis="0 0 1" actuatorfrcrange="-39 39" />
+              <inertial pos="-2.3e-05 -0.010364 -0.07336" mass="1.3773" fullinertia="0.00457 0.004831 0.001409 1e-06 2e-06 0.000448" />
               <geom name="shoulder_link_geom" type="capsule" fromto="0 0 0 0 0 -0.10" size="0.045" />
               <body name="half_arm_1_link" pos="0 0.005375 -0.12838" quat="0.7071067811865476 0.7071067811865476 0 0" gravcomp="1">
-                <joint name="joint_2" axis="0 0 1" range="-2.2497 2.2497" />
-                <inertial pos="-4.4e-05 -0.09958 -0.013278" mass="1.1636" diaginertia="0.011088 0.001072 0.011255" />
+                <joint name="joint_2" axis="0 0 1" range="-2.2497 2.2497" actuatorfrcrange="-39 39" />
+                <inertial pos="-4.4e-05 -0.09958 -0.013278" mass="1.1636" fullinertia="0.011088 0.001072 0.011255 5e-06 0 -0.000691" />
                 <geom name="half_arm_1_link_geom" type="capsule" fromto="0 0 0 0 -0.18 0" size="0.043" />
                 <body name="half_arm_2_link" pos="0 -0.21038 -0.006375" quat="0.7071067811865476 -0.7071067811865476 0 0" gravcomp="1">
-                  <joint name="joint_3" axis="0 0 1" />
-                  <inertial pos="-4.4e-05 -0.006641 -0.117892" mass="1.1636" diaginertia="0.010932 0.011127 0.001043" />
+                  <joint name="joint_3" axis="0 0 1" actuatorfrcrange="-39 39" />
+                  <inertial pos="-4.4e-05 -0.006641 -0.117892" mass="1.1636" fullinertia="0.010932 0.011127 0.001043 0 -7e-06 0.000606" />
                   <geom name="half_arm_2_link_geom" type="capsule" fromto="0 0 0 0 0 -0.18" size="0.043" />
                   <body name="forearm_link" pos="0 0.006375 -0.21038" quat="0.7071067811865476 0.7071067811865476 0 0" gravcomp="1">
-                    <joint name="joint_4" axis="0 0 1" range="-2.5796 2.5796" />
-                    <inertial pos="-1.8e-05 -0.075478 -0.015006" mass="0.9302" diaginertia="0.008147 0.000631 0.008316" />
+                    <joint name="joint_4" axis="0 0 1" range="-2.5796 2.5796" actuatorfrcrange="-39 39" />
+                    <inertial pos="-1.8e-05 -0.075478 -0.015006" mass="0.9302" fullinertia="0.008147 0.000631 0.008316 -1e-06 0 -0.0005" />
                     <geom name="forearm_link_geom" type="capsule" fromto="0 0 0 0 -0.175 0" size="0.04" />
                     <body name="spherical_wrist_1_link" pos="0 -0.20843 -0.006375" quat="0.7071067811865476 -0.7071067811865476 0 0" gravcomp="1" childclass="wrist">
-                      <joint name="joint_5" axis="0 0 1" />
-                      <inertial pos="1e-06 -0.009432 -0.063883" mass="0.6781" diaginertia="0.001596 0.001607 0.000396" />
+                      <joint name="joint_5" axis="0 0 1" actuatorfrcrange="-9 9" />
+                      <inertial pos="1e-06 -0.009432 -0.063883" mass="0.6781" fullinertia="0.001596 0.001607 0.000399 0 0 0.000256" />
                       <geom name="spherical_wrist_1_link_geom" type="capsule" fromto="0 0 -0.01 0 0 -0.085" size="0.035" />
                       <body name="spherical_wrist_2_link" pos="0 0.00017505 -0.10593" quat="0.7071067811865476 0.7071067811865476 0 0" gravcomp="1">
-                        <joint name="joint_6" axis="0 0 1" range="-2.0996 2.0996" />
-                        <inertial pos="1e-06 -0.045483 -0.00965" mass="0.6781" diaginertia="0.001641 0.00041 0.001641" />
+                        <joint name="joint_6" axis="0 0 1" range="-2.0996 2.0996" actuatorfrcrange="-9 9" />
+                        <inertial pos="1e-06 -0.045483 -0.00965" mass="0.6781" fullinertia="0.001641 0.00041 0.001641 0 0 -0.000278" />
                         <geom name="spherical_wrist_2_link_geom" type="capsule" fromto="0 0 0 0 -0.085 0" size="0.035" />
                         <body name="bracelet_link" pos="0 -0.10593 -0.00017505" quat="0.7071067811865476 -0.7071067811865476 0 0" gravcomp="1">
-                          <joint name="joint_7" axis="0 0 1" />
-                          <inertial pos="-9.3e-05 0.000132 -0.022905" mass="0.5" diaginertia="0.000587 0.000369 0.000609" />
+                          <joint name="joint_7" axis="0 0 1" actuatorfrcrange="-9 9" />
+                          <inertial pos="-0.000281 -0.011402 -0.029798" mass="0.5006" fullinertia="0.000587 0.000369 0.000609 3e-06 3e-06 0.000118" />
                           <geom name="bracelet_link_geom" type="capsule" fromto="0 0 0 0 0 -0.045" size="0.035" />
                           <site name="end_effector" pos="0 0 -0.061525" quat="0 1 0 0" size="0.01" rgba="1 0 0 1" />
                         </body>
@@ -112,7 +112,8 @@
     <key name="teleop" qpos="0.1681 0 0 0.9434 0.5809 -2.7832 -1.4395 1.8045 -0.9818 -0.4289" ctrl="0.1681 0 0 0 0 0 0.9434 0 0.5809 0 -2.7832 0 -1.4395 0 1.8045 0 -0.9818 0 -0.4289 0" />
   </keyframe>
   <actuator>
-    <!-- position servo on the integrated speed command + velocity servo (speed feedforward) -->
+    <!-- position servo on the integrated speed command + velocity servo (speed feedforward);
+         the arm joints' actuatorfrcrange clamps their sum to Kinova's torque limit -->
     <position name="flipper_height_pos" joint="flipper_height" kp="200000" />
     <position name="chassis_roll_pos" joint="chassis_roll" kp="50000" />
     <velocity name="chassis_roll_vel" joint="chassis_roll" kv="5000" />

@@ -77,7 +77,8 @@ def test_kinova_figures(robot):
     assert hi[robot.joint_index("joint_6")] == pytest.approx(2.0996)
     assert np.isinf(hi[robot.joint_index("joint_1")])  # continuous
     masses = mj_model(robot).body_mass[mj_model(robot).body("base_link").id :]
-    assert np.allclose(masses, [1.697, 1.3773, 1.1636, 1.1636, 0.9302, 0.6781, 0.6781, 0.5])
+    # the vision arm (GEN3-7DOF-VISION_ARM_URDF_V12.urdf); tensors: tests/test_model_dynamics.py
+    assert np.allclose(masses, [1.697, 1.3773, 1.1636, 1.1636, 0.9302, 0.6781, 0.6781, 0.5006])
 
 
 def test_flipper_parameters_and_home(robot):
