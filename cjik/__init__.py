@@ -40,9 +40,13 @@ _LAZY: dict[str, str] = {
     "Robot": "cjik.model.robot",
     "load_robot": "cjik.model.robot",
     "Flipper": "cjik.model.flippers",
+    "JointLimits": "cjik.model.limits",
+    "limit_profiles": "cjik.model.limits",
     "InsertionConstraint": "cjik.constraints.insertion",
     "selection_matrix": "cjik.constraints.insertion",
     "OpeningConstraint": "cjik.constraints.opening",
+    "Clearance": "cjik.constraints.clearance",
+    "OpeningGeometry": "cjik.constraints.clearance",
     "PoseLaw": "cjik.control.pose",
     "quaternion_error": "cjik.control.pose",
     "ConstrainedJacobianSolver": "cjik.solvers",
@@ -79,6 +83,7 @@ _LAZY: dict[str, str] = {
 __all__ = [
     "BackendNotFound",
     "CjikError",
+    "Clearance",
     "ClosedLoop",
     "ConstrainedJacobianSolver",
     "ConstraintDefinitionError",
@@ -90,9 +95,11 @@ __all__ = [
     "FlipperSingularityError",
     "InsertionConstraint",
     "InvalidInputError",
+    "JointLimits",
     "MissingExtraError",
     "ModelError",
     "OpeningConstraint",
+    "OpeningGeometry",
     "PoseLaw",
     "QPSolver",
     "Robot",
@@ -116,6 +123,7 @@ __all__ = [
     "available_solvers",
     "build_loop",
     "build_scene",
+    "limit_profiles",
     "load_robot",
     "load_task",
     "make_solver",
@@ -145,6 +153,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see
     from cjik.experiments.build import build_loop
     from cjik.experiments.taskfile import Task, load_task
     from cjik.model.flippers import Flipper
+    from cjik.model.limits import JointLimits, limit_profiles
     from cjik.model.robot import Robot, load_robot
     from cjik.safety.supervisor import Supervisor, SupervisorOptions
     from cjik.sim.disturbances import Disturbance

@@ -1,34 +1,71 @@
-r"""Joint speed bounds for one control step: the one implementation every solver, the fast
-kernel, the supervisor's stop ramp and the simulated drives use.
+r"""The bounds of one control step: the one implementation every solver, the fast kernel
+(``cjik/_kernel/step.cpp``, mirrored line by line), the supervisor's stop ramp, Teleop's
+last clip and the simulated drives use. The figures come from the robot's limit profile
+(:attr:`cjik.Robot.limits`, :mod:`cjik.model.limits`).
+
+**Speed and range** (every step). For a step of T from q:
 
 .. math::
 
-    \max\!\big(\underline{\dot\theta},\ \min(0, (q_{min} - q)/T)\big) \;\le\; \dot\theta
-    \;\le\; \min\!\big(\overline{\dot\theta},\ \max(0, (q_{max} - q)/T)\big)
+    \ell = \max\!\big(-v_{max},\ \min(0, (q_{min} - q)/T)\big) \;\le\; \dot\theta
+    \;\le\; \min\!\big(v_{max},\ \max(0, (q_{max} - q)/T)\big) = u
 
-For the arm's joints :math:`\overline{\dot\theta} = -\underline{\dot\theta}` is the rated
-speed. For the flipper height they are the mean height speeds the flippers can make over the
-step at 45 °/s inside their angle range (:meth:`cjik.Flipper.height_step_bounds`, from
-h = l_f cos α, eq. 4), not the instantaneous l_f sin α · α̇_max of eq. 5, which is zero at
-α = 0 and too small near it for a whole step. The position part keeps q + θ̇ T inside the
-joint ranges. Zero is always inside the bounds, so stopping is always allowed.
+For the arm's joints v_max is the profile's speed. For the flipper height the bounds are the
+mean height speeds the flippers can make over the step at 45 °/s inside their angle range
+(:meth:`cjik.Flipper.height_step_bounds`, from h = l_f cos α, eq. 4), not the instantaneous
+l_f sin α · α̇_max of eq. 5, which is zero at α = 0 and too small near it for a whole step.
+The position part keeps q + θ̇ T inside the joint ranges. Zero is always inside [ℓ, u].
+
+**Acceleration** (when the caller gives the previous step's speed θ̇⁻, for the joints with a
+finite a_max). First the range ends are made reachable at a_max: towards an end at distance
+d the speed is at most the one from which decelerating at a_max still stops before it
+(a step at θ̇, then a ramp: θ̇T + θ̇²/(2a) ≤ d),
+
+.. math::
+
+    u \leftarrow \min\!\big(u,\ -aT + \sqrt{(aT)^2 + 2a\max(0, q_{max} - q)}\big), \qquad
+    \ell \leftarrow \max\!\big(\ell,\ aT - \sqrt{(aT)^2 + 2a\max(0, q - q_{min})}\big)
+
+(within it the next step's bound still admits θ̇ − aT: braking at a_max is always allowed
+again), then the change from θ̇⁻ is bounded by a_max T, **the speed and the range winning**
+where the two conflict:
+
+.. math::
+
+    \underline{\dot\theta} = \min\!\big(\max(\dot\theta^- - aT,\ \ell),\ u\big) \;\le\;
+    \dot\theta \;\le\; \max\!\big(\min(\dot\theta^- + aT,\ u),\ \ell\big) = \overline{\dot\theta}
+
+i.e. [θ̇⁻ − aT, θ̇⁻ + aT] ∩ [ℓ, u] where they meet, and where they do not (a joint that
+came to a range end faster than a_max can stop it — a measurement off the commanded
+motion, a profile changed on the way — or a previous speed beyond v_max) the end of [ℓ, u]
+nearest that window: the speed limit and the range are kept, the acceleration limit exceeded
+by as little as they allow. The bounds are never empty. **Zero is not always inside them**:
+only where |θ̇⁻| ≤ a_max T (a joint moving faster cannot stop in one step); the speed inside
+the bounds closest to standing still is :func:`slowest` (zero where zero is inside). Without
+a previous speed (``previous=None``) or with a_max = ∞ (the ``"urdf"`` profile) the
+acceleration part is absent and the bounds are [ℓ, u].
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from weakref import WeakKeyDictionary
 
 import numpy as np
+import numpy.typing as npt
 
+from cjik.model.limits import JointLimits, Profile, limit_profiles
 from cjik.model.robot import Robot
+from cjik.validation import as_vector
 
 
 class StepBounds:
-    """The step bounds of one robot, on Python floats (for a handful of joints several
-    times faster than NumPy calls; the solvers call it every step).
+    """The step bounds of one robot (module docstring), on Python floats (for a handful of
+    joints several times faster than NumPy calls; the solvers call it every step).
 
     Args:
-        robot: the robot (speed limits, ranges, flipper).
+        robot: the robot (its limits: speeds, accelerations, ranges; its flipper).
     """
 
     def __init__(self, robot: Robot) -> None:
@@ -36,24 +73,57 @@ class StepBounds:
         self.joints = list(
             zip(robot.velocity_limits.tolist(), qmin.tolist(), qmax.tolist(), strict=True)
         )
+        self.acceleration = robot.acceleration_limits.tolist()
         self.flipper = robot.flipper
         self.flip = robot.flipper_index
 
-    def __call__(self, q: list[float], dt: float) -> tuple[list[float], list[float]]:
-        """(lower, upper) for a step of dt [s] from q (finite, nv values)."""
+    def __call__(
+        self, q: Sequence[float] | None, dt: float, previous: Sequence[float] | None = None
+    ) -> tuple[list[float], list[float]]:
+        """(lower, upper) for a step of dt [s] from q (finite, nv values), given the previous
+        step's speeds (nv finite values; None: no acceleration bound). ``q=None``: the speed
+        and acceleration parts alone (no range, the flipper height's largest speed), for a
+        measurement that is not finite."""
         lower, upper = [], []
-        for (v, a, b), x in zip(self.joints, q, strict=True):
-            # max(−v, min(0, (q_min − q)/dt)) and min(v, max(0, (q_max − q)/dt))
-            lo = (a - x) / dt
-            lo = -v if lo < -v else (0.0 if lo > 0.0 else lo)
-            hi = (b - x) / dt
-            hi = v if hi > v else (0.0 if hi < 0.0 else hi)
-            lower.append(lo)
-            upper.append(hi)
-        if self.flipper is not None and self.flip is not None:
-            i = self.flip
-            lo, hi = self.flipper.height_step_bounds(q[i], dt)
-            lower[i], upper[i] = max(lower[i], lo), min(upper[i], hi)
+        if q is None:
+            for v, _, _ in self.joints:
+                lower.append(-v)
+                upper.append(v)
+        else:
+            for (v, a, b), x in zip(self.joints, q, strict=True):
+                # max(−v, min(0, (q_min − q)/dt)) and min(v, max(0, (q_max − q)/dt))
+                lo = (a - x) / dt
+                lo = -v if lo < -v else (0.0 if lo > 0.0 else lo)
+                hi = (b - x) / dt
+                hi = v if hi > v else (0.0 if hi < 0.0 else hi)
+                lower.append(lo)
+                upper.append(hi)
+            if self.flipper is not None and self.flip is not None:
+                i = self.flip
+                lo, hi = self.flipper.height_step_bounds(q[i], dt)
+                lower[i], upper[i] = max(lower[i], lo), min(upper[i], hi)
+        if previous is None:
+            return lower, upper
+        for i, (p, acc) in enumerate(zip(previous, self.acceleration, strict=True)):
+            if acc == math.inf:
+                continue
+            lo, hi, step = lower[i], upper[i], acc * dt
+            if q is not None:
+                # braking: the fastest speed towards a range end that a_max still stops before it
+                _, qmin, qmax = self.joints[i]
+                x = q[i]
+                room = qmax - x
+                brake = math.sqrt(step * step + 2.0 * acc * room) - step if room > 0.0 else 0.0
+                hi = brake if brake < hi else hi
+                room = x - qmin
+                brake = step - math.sqrt(step * step + 2.0 * acc * room) if room > 0.0 else 0.0
+                lo = brake if brake > lo else lo
+            # [p − aT, p + aT] ∩ [lo, hi]; disjoint: the end of [lo, hi] nearest it (ranges win)
+            down, up = p - step, p + step
+            down = lo if down < lo else down
+            lower[i] = hi if down > hi else down
+            up = hi if up > hi else up
+            upper[i] = lo if up < lo else up
         return lower, upper
 
 
@@ -68,10 +138,34 @@ def step_bounds_of(robot: Robot) -> StepBounds:
     return bounds
 
 
-def step_bounds(robot: Robot, q: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """(lower, upper) joint speed bounds for a step of length dt from q (a finite (nv,) array)."""
-    lower, upper = step_bounds_of(robot)(np.asarray(q, dtype=float).tolist(), float(dt))
+def step_bounds(
+    robot: Robot,
+    q: np.ndarray | None,
+    dt: float,
+    previous: npt.ArrayLike | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) joint speed bounds for a step of length dt from q (a finite (nv,)
+    array; None: no range part), given the previous step's speeds ``previous`` ((nv,)
+    finite; None: no acceleration bound). Module docstring: the equations."""
+    prev = None if previous is None else as_vector(previous, robot.nv, "previous").tolist()
+    where = None if q is None else np.asarray(q, dtype=float).tolist()
+    lower, upper = step_bounds_of(robot)(where, float(dt), prev)
     return np.array(lower), np.array(upper)
+
+
+def slowest(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """The speeds inside [lower, upper] closest to standing still, joint by joint: zero where
+    the bounds contain it, else the bound nearest it (a joint that cannot stop within the
+    step's acceleration bound)."""
+    return np.minimum(np.maximum(0.0, lower), upper)
+
+
+def can_stop(robot: Robot, q: np.ndarray, dt: float, previous: npt.ArrayLike | None) -> bool:
+    """Whether zero is inside the step's bounds: every joint can come to rest this step
+    from ``previous`` (always without acceleration bounds; with them, where every
+    |θ̇⁻_i| ≤ a_i T)."""
+    lower, upper = step_bounds(robot, q, dt, previous)
+    return bool(np.all(lower <= 0.0) and np.all(upper >= 0.0))
 
 
 def bound_violation(qdot: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> float:
@@ -129,11 +223,16 @@ def mean_flipper_speed(flipper, h: np.ndarray, dt: float) -> np.ndarray:  # type
 
 
 __all__ = [
+    "JointLimits",
+    "Profile",
     "StepBounds",
     "active_bounds",
     "bound_violation",
+    "can_stop",
     "largest_feasible_scale",
+    "limit_profiles",
     "mean_flipper_speed",
+    "slowest",
     "step_bounds",
     "step_bounds_of",
 ]

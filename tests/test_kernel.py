@@ -429,3 +429,81 @@ def test_bench_reports_accuracy_and_the_kernels_share_of_every_entry():
     assert set(batch["paths_us"]) == {"kernel", "kernel_one_thread", "numpy"}
     text = format_report(report)
     assert "× faster than mink" in text and "kernel answered" in text and "available" in text
+
+
+# -- acceleration bounds: the previous step's speeds ---------------------------------------------
+def _accelerating_loop(robot, name, solver_options, rng, steps=60):
+    """A kinematic loop driven by the readable solver with the previous command passed on
+    (the ros2_kortex profile's acceleration bounds), random twists (one in 5 saturating,
+    reversed every 15 steps: the arm has to brake), the opening a little off the axis."""
+    q = robot.q_home + rng.normal(size=robot.nv) * 0.05
+    lo, hi = robot.position_limits
+    q = np.clip(q, lo + 1e-3, hi - 1e-3)
+    opening = cjik.InsertionConstraint(robot).pose(q).translation + rng.normal(size=3) * 2e-4
+    made = [
+        cjik.make_solver(name, robot, cjik.InsertionConstraint(robot, opening=opening),
+                         fast=fast, **solver_options)
+        for fast in (True, False)
+    ]  # fmt: skip
+    previous = np.zeros(robot.nv)
+    direction = rng.normal(size=6)
+    for k in range(steps):
+        if k % 15 == 0:
+            direction = -direction + 0.3 * rng.normal(size=6)
+        twist = direction * (0.3 if k % 5 == 0 else 0.05) + rng.normal(size=6) * 0.01
+        yield q, twist, previous, made
+        qdot = made[1].solve(q, twist, DT, previous=previous).qdot
+        q, previous = q + qdot * DT, qdot
+
+
+@pytest.mark.parametrize("robot_name", ["rosi_gen3", "rosi_gen3_10dof"])
+@pytest.mark.parametrize(
+    "name, solver_options",
+    [("cj", {}), ("cj", {"discrete": False}), ("qp", {}), ("qp", {"discrete": False})],
+)
+def test_kernel_gives_the_readable_numbers_with_acceleration_bounds(
+    robot_name, name, solver_options, rng
+):
+    """The ros2_kortex profile, previous speeds from the loop: every step of the kernel is the
+    readable path's (θ̇ to round-off, statuses, messages, active bounds), on steps whose
+    bounds leave zero out (the arm too fast to stop in one step) most of the time."""
+    robot = cjik.load_robot(robot_name, limits="ros2_kortex")
+    used, moving, steps = 0, 0, 0
+    for _ in range(3):
+        for q, twist, previous, (fast, slow) in _accelerating_loop(
+            robot, name, solver_options, rng
+        ):
+            a, b = fast.solve(q, twist, DT, previous), slow.solve(q, twist, DT, previous)
+            _same(a, b)
+            lower, upper = step_bounds(robot, q, DT, previous)
+            assert np.all(a.qdot <= upper + 1e-15) and np.all(a.qdot >= lower - 1e-15)
+            used += isinstance(a, KernelSolution)
+            moving += bool(np.any(lower > 0.0) or np.any(upper < 0.0))
+            steps += 1
+    assert moving >= steps // 2, (moving, steps)
+    if name == "qp" and robot.nv - 2 > 6:  # a bound active on every step: the readable QP's rule
+        assert set(fast._fast.handbacks) <= {kernel.HANDBACK_REASONS[9], kernel.HANDBACK_REASONS[2]}
+    else:
+        assert used >= steps * 2 // 3, (used, steps, fast._fast.handbacks)
+
+
+def test_kernel_reads_previous_speeds_like_q(rng):
+    robot = cjik.load_robot("rosi_gen3", limits="ros2_kortex")
+    solver = cjik.make_solver("qp", robot, cjik.InsertionConstraint(robot))
+    solver.solve(robot.q_home, np.zeros(6), DT)  # engage
+    q, twist = robot.q_home + 0.01, np.r_[0.05, 0.0, 0.0, 0.0, 0.0, 0.1]
+    previous = solver.solve(q, twist, DT, np.zeros(8)).qdot * 3.0
+    reference = solver.solve(q, twist, DT, previous)
+    assert isinstance(reference, KernelSolution)
+    for other in (np.repeat(previous, 2)[::2], previous.astype(">f8"), list(previous)):
+        step = solver.solve(q, twist, DT, previous=other)
+        assert isinstance(step, KernelSolution) and np.array_equal(step.qdot, reference.qdot)
+    assert np.array_equal(solver.solve(q=q, twist=twist, dt=DT, previous=previous).qdot,
+                          reference.qdot)  # fmt: skip
+    assert not np.array_equal(solver.solve(q, twist, DT).qdot, reference.qdot)
+    assert np.array_equal(solver.solve(q, twist, DT, None).qdot, solver.solve(q, twist, DT).qdot)
+    for bad in (np.full(8, np.nan), np.zeros(7), "fast"):
+        with pytest.raises(cjik.InvalidInputError, match="previous"):
+            solver.solve(q, twist, DT, previous=bad)
+    with pytest.raises(TypeError):
+        solver.solve(q, twist, DT, previous, None)  # (five arguments)

@@ -430,3 +430,73 @@ def test_bad_input_raises(q, twist, dt, match, robot, constraint):
 def test_unknown_solver_lists_qp(robot, constraint):
     with pytest.raises(cjik.SolverNotFound, match="unknown solver 'qpp'.*qp"):
         cjik.make_solver("qpp", robot, constraint)
+
+
+# -- acceleration bounds (the previous step's speeds: solve(..., previous=)) ----------------------
+def _kortex_case(rng, robot, speed):
+    """A posture near home, an opening a little off the axis, and a previous command of
+    about ``speed`` × v_max that kept the link in the opening (A θ̇⁻ = 0), inside the speed
+    and range bounds at q (where they are not, they win over the acceleration bound)."""
+    q = robot.q_home + rng.normal(size=robot.nv) * np.where(
+        np.arange(robot.nv) == robot.flipper_index, 0.01, 0.1
+    )
+    lo, hi = robot.position_limits
+    q = np.clip(q, lo + 0.05, hi - 0.05)
+    c = cjik.InsertionConstraint(robot)
+    engage_displaced(c, q, rng.normal(size=2) * 2e-5)
+    previous = rng.uniform(-1, 1, robot.nv) * robot.velocity_limits * speed
+    A = c.jacobian(q)
+    previous -= np.linalg.lstsq(A, A @ previous, rcond=None)[0]
+    return q, c, np.clip(previous, *step_bounds(robot, q, DT))  # (a speed it could have)
+
+
+@pytest.mark.parametrize("name", ["qp", "cj"])
+def test_steps_keep_the_acceleration_bounds(name, rng):
+    """With the ros2_kortex profile and a previous speed, θ̇ is inside [θ̇⁻ − aT, θ̇⁻ + aT] ∩
+    the speed and range bounds — zero outside them on most steps — the opening is never
+    worse than standing on (promise met where the bounds allow it); without a previous speed
+    the acceleration part is absent; with the "urdf" profile previous changes nothing."""
+    kortex = cjik.load_robot("rosi_gen3", limits="ros2_kortex")
+    urdf = cjik.load_robot("rosi_gen3")
+    a, v = kortex.acceleration_limits, kortex.velocity_limits
+    moving = promised = 0
+    for _ in range(60):
+        q, c, previous = _kortex_case(rng, kortex, rng.choice([0.1, 0.5, 1.0]))
+        solver = cjik.make_solver(name, kortex, c, fast=False)
+        twist = rng.normal(size=6) * TWIST_SCALE * rng.choice([0.3, 3.0])
+        sol = solver.solve(q, twist, DT, previous=previous)
+        lower, upper = step_bounds(kortex, q, DT, previous)
+        assert np.all(sol.qdot <= upper + 1e-15) and np.all(sol.qdot >= lower - 1e-15)
+        assert np.all(np.abs(sol.qdot - previous) <= a * DT * (1 + 1e-12) + 1e-15)
+        assert np.all(np.abs(sol.qdot) <= v * (1 + 1e-12))
+        assert sol.bound_violation <= 1e-15 and sol.status is not Status.LIMITS_EXCEEDED
+        moving += not (np.all(lower <= 0) and np.all(upper >= 0))
+        if sol.status in (Status.OK, Status.LIMITED):
+            assert_promise(sol)
+            promised += 1
+        free = solver.solve(q, twist, DT)  # no previous speed: the bounds of before
+        lo0, hi0 = step_bounds(kortex, q, DT)
+        assert np.all(free.qdot <= hi0 + 1e-15) and np.all(free.qdot >= lo0 - 1e-15)
+        plain = cjik.make_solver(name, urdf, cjik.InsertionConstraint(urdf, opening=c.opening))
+        plain.constraint.engage(q, opening=c.opening)
+        assert np.array_equal(
+            plain.solve(q, twist, DT, previous=previous).qdot, plain.solve(q, twist, DT).qdot
+        )
+    assert moving >= 40 and promised >= 40, (moving, promised)
+
+
+@pytest.mark.parametrize("name", ["qp", "cj"])
+def test_bad_previous_speeds_are_refused(name, robot, constraint):
+    solver = cjik.make_solver(name, robot, constraint)
+    solver.solve(robot.q_home, np.zeros(6), DT)
+    for bad, match in (
+        (np.zeros(7), r"previous must have shape \(8,\)"),
+        (np.full(8, np.nan), "previous has non-finite entries"),
+        (["a"] * 8, "previous must be numeric"),
+    ):
+        with pytest.raises(cjik.InvalidInputError, match=match):
+            solver.solve(robot.q_home, np.zeros(6), DT, previous=bad)
+        with pytest.raises(cjik.InvalidInputError, match=match):
+            step_bounds(robot, robot.q_home, DT, bad)
+    sol = solver.solve(robot.q_home, np.zeros(6), DT, previous=None)
+    assert np.array_equal(sol.qdot, solver.solve(robot.q_home, np.zeros(6), DT).qdot)

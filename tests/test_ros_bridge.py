@@ -441,3 +441,40 @@ def test_a_flipper_mismatch_names_the_fix(robot, dds):
     status = rig.last_status()
     assert status.level == ERROR and "flipper_height" in status.message
     assert "flipper_joints" in status.message
+
+
+def test_the_status_goes_out_at_its_rate_and_at_once_on_a_change(robot, dds):
+    """10 Hz while nothing changes (of a 100 Hz cycle), and in the very cycle the state
+    changes; the twist-to-command latency of the last second in its values."""
+    rate, age = 100.0, 0.003  # each twist stamped 3 ms before the cycle that uses it
+    rig = Rig(robot, dds, BridgeConfig(rate=rate, status_rate=10.0, flipper_joints=()))
+    _press(rig)
+    q, seen = robot.q_home.copy(), []
+    for k in range(150):  # 1.5 s
+        t = 10.0 + k / rate
+        rig.command(np.r_[0.01, 0, 0, 0, 0, 0], t - age)
+        traj = rig.step(q, t)
+        q = rig.q_of(traj)
+        seen += [(t, s.status[0]) for s in rig.status.take()]
+    following = [
+        (t, s) for t, s in seen if {kv.key: kv.value for kv in s.values}["state"] == "following"
+    ]
+    assert 14 <= len(following) <= 17  # 1.5 s at 10 Hz (+ the change from idle)
+    assert rig.bridge.statuses_published == len(seen)
+    values = {
+        kv.key: float(kv.value) for kv in following[-1][1].values if kv.key.startswith("latency")
+    }
+    assert set(values) == {"latency_p50_ms", "latency_p99_ms", "latency_max_ms"}
+    assert (
+        1e3 * age
+        <= values["latency_p50_ms"]
+        <= values["latency_p99_ms"]
+        <= values["latency_max_ms"]
+    )
+    assert values["latency_max_ms"] < 1e3 * age + 50  # the stamp's age and this cycle's work
+    # the release: halting, said in the same cycle
+    _press(rig, False)
+    t = 10.0 + 150 / rate
+    rig.step(q, t)
+    status = rig.last_status()
+    assert {kv.key: kv.value for kv in status.values}["state"] == "halting"

@@ -26,7 +26,7 @@ DT = 1e-3
 ARM = tuple(f"joint_{k}" for k in range(1, 8))
 OK, WARN, ERROR = m.DiagnosticStatus.OK, m.DiagnosticStatus.WARN, m.DiagnosticStatus.ERROR
 #: at rest on q0 the reading equals Pinocchio's g(q) to 1.5e-13 N·m (measured, |g| up to
-#: 14.7 N·m on joint 2): the gravity compensation holds the arm, the servos do not sag
+#: 14.8 N·m on joint 2): the gravity compensation holds the arm, the servos do not sag
 GRAVITY_TOL = 1e-9
 
 
@@ -129,7 +129,10 @@ class FakeRobot:
     def __init__(self, robot: cjik.Robot, dds) -> None:
         self.robot = robot
         self.bridge = Bridge(
-            robot, cjik.InsertionConstraint(robot), dds, BridgeConfig(flipper_joints=())
+            robot,
+            cjik.InsertionConstraint(robot),
+            dds,
+            BridgeConfig(flipper_joints=(), status_rate=40.0),  # a status every cycle
         )
         self.states = dds.publisher("/joint_states", m.JointState, SENSOR_QOS)
         self.status = dds.subscriber("/cjik/status", m.DiagnosticArray)

@@ -97,6 +97,15 @@ def _samples() -> list:
         m.Vector3(1.0, -2.0, 3.5),
         m.Twist(linear=m.Vector3(0.01, 0.0, 0.0), angular=m.Vector3(0.0, 0.0, -0.1)),
         m.TwistStamped(header=header, twist=m.Twist(angular=m.Vector3(z=1.0))),
+        m.Quaternion(0.5, -0.5, 0.5, 0.5),
+        m.Transform(translation=m.Vector3(0.1, 0.2, 0.3), rotation=m.Quaternion(w=1.0)),
+        m.TransformStamped(header=header, child_frame_id="end_effector"),
+        m.TFMessage(
+            transforms=[
+                m.TransformStamped(child_frame_id="a"),
+                m.TransformStamped(child_frame_id="b"),
+            ]
+        ),  # fmt: skip
         point,
         m.JointTrajectory(header=header, joint_names=["joint_1", "joint_2"], points=[point, point]),
         m.KeyValue("key", "value"),
@@ -172,6 +181,10 @@ ROS_NAMES = {
     m.Vector3: "geometry_msgs::msg::dds_::Vector3_",
     m.Twist: "geometry_msgs::msg::dds_::Twist_",
     m.TwistStamped: "geometry_msgs::msg::dds_::TwistStamped_",
+    m.Quaternion: "geometry_msgs::msg::dds_::Quaternion_",
+    m.Transform: "geometry_msgs::msg::dds_::Transform_",
+    m.TransformStamped: "geometry_msgs::msg::dds_::TransformStamped_",
+    m.TFMessage: "tf2_msgs::msg::dds_::TFMessage_",
     m.JointTrajectoryPoint: "trajectory_msgs::msg::dds_::JointTrajectoryPoint_",
     m.JointTrajectory: "trajectory_msgs::msg::dds_::JointTrajectory_",
     m.KeyValue: "diagnostic_msgs::msg::dds_::KeyValue_",

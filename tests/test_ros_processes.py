@@ -34,7 +34,10 @@ HOLD_AFTER = 0.1  # the sim-robot's watchdog [s]
 DT = 1e-3  # physics step [s]
 # operator's last twist -> arm still (max |qdot| <= 1e-4): the bridge's stale timeout, its
 # halting ramp, one period, transport, and the servo settling (measured ~0.34-0.36 s)
-STOP_BAR = COMMAND_TIMEOUT + HALT_TIME + PERIOD + 0.3  # measured 0.41-0.43 s: servos settle
+# and the braking of the bridge's default limit profile, ros2_kortex (1 rad/s² on joints 1-4:
+# the halt cannot take the arm's speeds to zero faster), measured +0.09-0.13 s
+BRAKE = 0.15
+STOP_BAR = COMMAND_TIMEOUT + HALT_TIME + PERIOD + 0.3 + BRAKE  # measured 0.45-0.61 s
 # bridge killed: the last command -> the arm still (max |qdot| <= 1e-4): the watchdog 0.1 s,
 # then the servos stop the arm from full speed (measured ~0.23 s after the hold)
 SETTLE_BAR = HOLD_AFTER + 0.4  # measured 0.33-0.34 s

@@ -145,7 +145,7 @@ def test_arm_joints_and_subsets():
 def test_residual_vanishes_in_free_motion(name, trapezoid, euler):
     """Every joint moving (flipper and chassis too, their torques unmeasured): |r| ≤ 1.2e-5
     N·m with the trapezoid and 2.4e-3 N·m with the Euler rule on 8 DOF (torques up to
-    16 N·m, speeds up to 1.0 rad/s), 4.9e-5 and 7.8e-3 N·m on 10 DOF (19 N·m, 1.5 rad/s)."""
+    16 N·m, speeds up to 1.0 rad/s), 4.9e-5 and 7.8e-3 N·m on 10 DOF (19 N·m, 1.4 rad/s)."""
     robot = cjik.load_robot(name)
     t, q, qdot, tau, ext = simulate(robot, 1.5)
     assert np.abs(qdot).max() > 0.5 and np.abs(tau).max() > 5.0  # a real motion
@@ -171,7 +171,7 @@ def test_external_torque_first_order_response_and_force():
     r = observe(robot, q, qdot, tau, gain=gains)
     # against the response of the held external torque (exact up to integration): 4.1e-7
     assert np.abs(r - first_order(ext, gains)).max() < 6e-7
-    # against K_O's exponential of the external torque: 4.2e-4 N·m for |τ_ext| ≤ 1.3 N·m
+    # against K_O's exponential of the external torque: 4.1e-4 N·m for |τ_ext| ≤ 1.3 N·m
     # (the held arm yields a little under the push: τ_ext drifts by 1.9e-3 N·m)
     after = t[1:] - t_a  # the force acts over (t_a, t_a + Δt] first
     response = 1 - np.exp(-np.outer(np.clip(after, 0, None), gains))
@@ -254,7 +254,7 @@ def contact_run(paper_task, scene_model):
 
 def test_sim_sensor_is_the_link_side_torque(free_run):
     """τ_s over each step equals Pinocchio's inverse dynamics of the links alone (no
-    armature) at the step's start state and its acceleration (v_{k+1} − v_k)/h: 1.6e-13 N·m
+    armature) at the step's start state and its acceleration (v_{k+1} − v_k)/h: 1.7e-13 N·m
     (torques up to 15 N·m); the readings carry the asked noise."""
     loop, rec = free_run
     assert rec.contacts.sum() == 0 and len(rec.t) == 40000
@@ -300,7 +300,7 @@ def test_sim_sensor_offset_drift_and_seed(scene_model):
 
 def test_mujoco_free_motion_residual(free_run):
     """The paper's task without noise: |r| ≤ 4.7e-4 N·m (trapezoid), 4.2e-4 (Euler rule, its
-    largest at the start's servo transient) and 4.4e-6 N·m past the first 0.2 s."""
+    largest at the start's servo transient) and 4.5e-6 N·m past the first 0.2 s."""
     loop, rec = free_run
     r = observe(loop.robot, rec.q, rec.qdot, rec.tau_true)
     assert np.abs(r).max() < 6e-4
@@ -311,19 +311,21 @@ def test_mujoco_free_motion_residual(free_run):
 
 def test_residual_matches_the_contact_forces(contact_run):
     """Pushed into the rim: the residual of the (noise-free) sensed torques equals the
-    first-order response to J_cᵀ f of MuJoCo's contact forces to 8.0e-3 N·m (joint 2), for
-    contact torques of 79, 132, 68 and 19 N·m on joints 1-4 at their peaks (6e-5 of the
-    largest); joints 6 and 7 feel no contact and their residual stays under 8.8e-4 N·m."""
+    first-order response to J_cᵀ f of MuJoCo's contact forces to 8.1e-3 N·m (joint 2), for
+    contact torques of 39, 39, 28 and 14 N·m on joints 1-4 at their peaks (joints 1 and 2
+    push at their 39 N·m torque limit; 2.1e-4 of the largest); joints 6 and 7 feel no
+    contact and their residual stays under 9.4e-4 N·m."""
     loop, rec, constraint, mapped, force = contact_run
     assert rec.contacts.sum() > 100
     # the contacts' J_cᵀ f (mj_contactForce, mj_jac) is MuJoCo's own constraint force:
-    # 5.7e-14 N·m for 240 N·m (no joint limit or friction loss is active)
+    # 1.4e-14 N·m for 68 N·m (no joint limit or friction loss is active)
     assert np.abs(mapped - constraint).max() < 5e-13
     assert np.allclose(rec.external, mapped[:, 1:], rtol=0, atol=1e-12)
     r = observe(loop.robot, rec.q, rec.qdot, rec.tau_true)
     target = first_order(rec.external)
     peak = np.abs(target).max(axis=0)
-    assert np.all(peak[:3] > 60.0) and peak[3] > 15.0 and np.all(peak[5:] == 0.0)
+    assert np.all(peak[:2] > 35.0) and peak[2] > 25.0 and peak[3] > 12.0
+    assert np.all(peak[5:] == 0.0)
     error = np.abs(r - target).max(axis=0)
     assert error.max() < 1e-2 and np.all(error[5:] < 1e-3)
 
@@ -331,9 +333,9 @@ def test_residual_matches_the_contact_forces(contact_run):
 def test_force_estimate_at_the_rim(contact_run):
     """The lateral force from the residual against MuJoCo's contact forces (both through
     the same first-order response), every 5 ms of contact with more than 1 N: with the
-    axial part fitted and the link's radius (35 mm), 8.9 % at most (median 4.0 %) and
-    2.2° of direction; on the axis, 18 % (median 9.5 %) and 2.1°; the two-component fit
-    is wrong by 78 % median, 48° of direction (the friction along the link, which MuJoCo
+    axial part fitted and the link's radius (35 mm), 8.6 % at most (median 3.7 %) and
+    1.8° of direction; on the axis, 13 % (median 8.5 %) and 1.3°; the two-component fit
+    is wrong by 70 % median, 39° of direction (the friction along the link, which MuJoCo
     puts as large as the lateral force, leaks into it)."""
     loop, rec, _, _, force = contact_run
     robot, scene = loop.robot, loop.scene
@@ -382,7 +384,7 @@ def test_detector_no_false_alarm_and_detects_the_contact(
     0.016 / 0.008 N·m rms, peaks 0.07 / 0.037): no detection on another run (another noise
     draw: MuJoCo is deterministic, so a second run differs by its noise alone); the push
     into the rim is detected on the first sample with a contact (delay 0 ms: the impact
-    gives 8 N·m at once)."""
+    gives 10 N·m at once)."""
     loop, rec = free_run
     assert np.all(thresholds.on < 0.12) and np.all(thresholds.on[4:] < 0.06)
     other = TorqueSensors(scene_model, noise=SIGMA, seed=2)

@@ -344,3 +344,51 @@ def test_paper_sine_x(solver):
     assert whole["contacts"]["min_clearance_mm"] > 0
     assert whole["speed_limits"]["max_flipper_deg_s"] <= 45.0
     assert all(row["ok"] for row in m["checks"].values())
+
+
+# -- the ros2_kortex profile: speed and acceleration bounds in closed loop -------------------------
+def _kortex_run(solver, mode, fast):
+    import dataclasses
+
+    task = dataclasses.replace(load_task("speed_limit"), limits="ros2_kortex")
+    loop = build_loop(task, solver, mode=mode, solver_options={"fast": fast})
+    return loop, loop.run()
+
+
+@pytest.mark.parametrize(
+    "solver, mode", [("qp", "kinematic"), ("cj", "kinematic"), ("qp", "physics")]
+)
+def test_speed_limit_task_keeps_the_kortex_limits(solver, mode):
+    """speed_limit (5 cm out and back in 2 s) with ros2_kortex's joint_limits.yaml: no
+    commanded speed beyond 0.8727 rad/s, no change between commands (the first from rest)
+    beyond a_max T, the opening held within 0.1 mm of the link axis (measured: 0.2 µm
+    kinematic, 0.07 mm with MuJoCo's servos), the compiled kernel and the readable path
+    commanding the same speeds."""
+    runs = {fast: _kortex_run(solver, mode, fast) for fast in (True, False)}
+    for loop, log in runs.values():
+        robot, T = loop.robot, loop.period
+        cmd = log.qdot_cmd
+        arm = [robot.joint_index(f"joint_{k}") for k in range(1, 8)]
+        assert np.max(np.abs(cmd[:, arm])) <= 0.8727 * (1 + 1e-12)
+        change = np.abs(np.diff(np.vstack([np.zeros(robot.nv), cmd]), axis=0))
+        assert np.all(change <= robot.acceleration_limits * T * (1 + 1e-9) + 1e-15)
+        assert np.max(change[:, arm] / (robot.acceleration_limits[arm] * T)) > 0.99  # (reached)
+        distance = max(loop.constraint.axis_distance(q) for q in log.q)
+        assert distance <= 1e-4, distance
+        assert set(log.status) <= {"ok", "limited"}
+        assert np.allclose(log.qdot_drive, cmd, rtol=0, atol=1e-15)  # the drives' clip: round-off
+    assert np.max(np.abs(runs[True][1].qdot_cmd - runs[False][1].qdot_cmd)) <= 1e-9
+    if mode == "kinematic":
+        assert not runs[True][0].solver._fast.handbacks
+
+
+def test_drives_saturate_the_acceleration_too():
+    """Saturation (the simulated drives) clips to the step bounds given what they executed
+    last period: a command jump is spread at a_max T a period."""
+    robot = cjik.load_robot("rosi_gen3", limits="ros2_kortex")
+    sat = Saturation(robot)
+    sat.reset(SimpleNamespace(period=0.025))
+    jump = np.r_[0.0, 0.8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    out = [sat.command(k, jump, robot.q_home) for k in range(40)]
+    assert out[0][1] == pytest.approx(0.025) and out[1][1] == pytest.approx(0.05)
+    assert out[-1][1] == pytest.approx(0.8)

@@ -205,3 +205,58 @@ def test_the_log_keeps_the_events(paper, tmp_path):
     assert again.events == log.events and again.stop_rule == "solver_status"
     assert again.stop_time == log.stop_time and list(again.supervisor) == list(log.supervisor)
     assert np.array_equal(again.believed_axis_distance, log.believed_axis_distance)
+
+
+# -- the stop with acceleration limits (the ros2_kortex profile) --------------------------------
+class SickNow(Sick):
+    """Sick, for a loop that passes the previous command (robots with acceleration limits)."""
+
+    def solve(self, q, u, dt, previous=None):
+        sol = self.inner.solve(q, u, dt, previous=previous)
+        self.calls += 1
+        if self.calls > self.k:
+            sol = dataclasses.replace(sol, status=self.status, message="test")
+        return sol
+
+
+def test_the_stop_brakes_within_the_acceleration_limits():
+    """A stop at speed (speed_limit, 0.75 s, the arm at 0.7 rad/s): the ramp is as steep as
+    a_max allows and no steeper — zero after about max |θ̇_ref,i| / a_i (not stop_time = 0.1
+    s) — and the link is kept in the opening while the arm brakes (measured: 0.08 µm; the
+    fixed direction of the ramp alone took it 2.7 mm off)."""
+    task = dataclasses.replace(load_task("speed_limit"), limits="ros2_kortex")
+    loop = build_loop(task, "qp", duration=2.5, mode="kinematic", supervisor=True)
+    loop.solver = SickNow(loop.solver, 30, Status.SINGULAR)
+    log = loop.run()
+    robot, T = loop.robot, loop.period
+    assert log.stop_rule == "solver_status" and log.stop_time == pytest.approx(30 * T)
+    cmd, a = log.qdot_cmd, robot.acceleration_limits
+    change = np.abs(np.diff(np.vstack([np.zeros(robot.nv), cmd]), axis=0))
+    assert np.all(change <= a * T * (1 + 1e-9) + 1e-15)
+    for k in range(30, len(cmd)):
+        lower, upper = step_bounds(robot, log.q_measured[k], T, cmd[k - 1])
+        assert np.all(cmd[k] <= upper + 1e-15) and np.all(cmd[k] >= lower - 1e-15)
+    ref = cmd[29]
+    least = float(np.max(np.abs(ref) / a))
+    moving = [k for k in range(30, len(cmd)) if np.any(cmd[k])]
+    rest = (moving[-1] + 1 - 30) * T
+    assert least > 0.5 and least - T <= rest <= 1.5 * least, (rest, least)
+    assert np.all(cmd[moving[-1] + 1 :] == 0.0)
+    assert max(loop.constraint.axis_distance(q) for q in log.q) <= 1e-6
+    # the ramp keeps θ̇_ref's direction, up to the correction that holds the opening
+    for k in moving[: len(moving) // 2]:
+        cos = cmd[k] @ ref / (np.linalg.norm(cmd[k]) * np.linalg.norm(ref))
+        assert cos > 0.9, (k, cos)
+
+
+def test_the_ramp_without_a_measurement_keeps_the_acceleration_limits():
+    robot = cjik.load_robot("rosi_gen3", limits="ros2_kortex")
+    sup = Supervisor()
+    sup.reset(robot, 0.025)
+    solution = cjik.make_solver("qp", robot, cjik.InsertionConstraint(robot)).solve(
+        robot.q_home, np.r_[0.05, 0, 0, 0, 0, 0], 0.025
+    )
+    solution = dataclasses.replace(solution, qdot=np.r_[0.0, 0.5, 0, 0, 0, 0, 0, 0])
+    sup.step(0, 0.0, robot.q_home, 0.0, solution)
+    cmd, state = sup.step(1, 0.025, np.full(8, np.nan), np.nan, None)  # non_finite: stop
+    assert state == "stop" and cmd[1] == pytest.approx(0.475)  # 1.0 rad/s² · 0.025 s less

@@ -107,6 +107,13 @@ GOOD = """
         (GOOD + "[scene]\nhole_sides = 3\n", "scene", "hole_sides"),
         (GOOD + "[robot]\nstart = 'home'\nname = 3\n", "robot.name", "must be a string"),
         (
+            GOOD + "[robot]\nlimits = 'ros2-kortex'\n",
+            "robot.limits",
+            "unknown limit profile 'ros2-kortex'; valid names: ros2_kortex, urdf — did you mean",
+        ),
+        (GOOD + "[robot]\nlimits = 1\n", "robot.limits", "must be a string, got integer"),
+        (GOOD + "[robot]\nlimit = 'urdf'\n", "robot.limit", "unknown key 'limit' — did you mean"),
+        (
             "[trajectory]\ntype = 'twist_stream'\nfile = 'nowhere.csv'\n",
             "trajectory",
             "cannot read twist stream",
@@ -251,3 +258,22 @@ def test_opening_kind_builds_a_sliding_constraint(tmp_path):
     bad = _write(tmp_path, GOOD + "[insertion]\nkind = 'slot'\n", "bad.toml")
     with pytest.raises(cjik.TaskFileError, match=r"insertion\.kind: must be one of point, opening"):
         load_task(bad)
+
+
+def test_the_robots_limit_profile(tmp_path):
+    """``[robot] limits``: the profile the task's robot is loaded with (default "urdf")."""
+    from cjik.experiments.taskhead import build_controller, load_task_head
+
+    plain = load_task(_write(tmp_path, GOOD))
+    assert plain.limits is None and plain.limit_profile == "urdf"
+    path = _write(tmp_path, GOOD + "[robot]\nlimits = 'ros2_kortex'\n", "kortex.toml")
+    task = load_task(path)
+    assert task.limits == task.limit_profile == "ros2_kortex"
+    assert load_task_head(path).limits == "ros2_kortex"
+    loop = build_loop(task, "qp", duration=0.1, mode="kinematic")
+    assert loop.robot.limits.profile == "ros2_kortex"
+    assert loop.robot.acceleration_limits[1] == 1.0
+    robot, _, _ = build_controller(task)
+    assert robot.limits.profile == "ros2_kortex"
+    assert build_controller(task, "urdf")[0].limits.profile == "urdf"  # (the bridge's choice)
+    assert build_loop(plain, "qp", duration=0.1, mode="kinematic").robot.limits.profile == "urdf"

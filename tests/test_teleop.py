@@ -370,3 +370,78 @@ def test_the_mouse_needs_a_target_in_the_scene(robot):
     model = mujoco.MjModel.from_xml_path(str(robot.mjcf_path))  # the robot alone: no target
     with pytest.raises(cjik.InvalidInputError, match="no mocap body 'teleop_target'"):
         MouseDevice().attach(model, mujoco.MjData(model))
+
+
+# -- the ros2_kortex profile: acceleration bounds in the stream ----------------------------------
+def _kortex_stream(solver, fast, twist, commanded, steps):
+    """Teleop on the ros2_kortex robot, fed ``twist`` (world) for ``commanded`` steps, then
+    silent; kinematic. Returns (worst arm |θ̇|, worst |Δθ̇| / (a_max T), worst axis distance
+    [m], the time from the last command to θ̇ = 0 [s] or None, the arm's speed then)."""
+    robot = cjik.load_robot("rosi_gen3", limits="ros2_kortex")
+    c = cjik.InsertionConstraint(robot)
+    tel = Teleop(robot, c, solver, period=T, solver_options={"fast": fast})
+    q = robot.q_home.copy()
+    tel.reset(q)
+    a = robot.acceleration_limits
+    arm = [robot.joint_index(f"joint_{k}") for k in range(1, 8)]
+    previous = np.zeros(robot.nv)
+    speed = change = distance = 0.0
+    stopped, at_last = None, 0.0
+    for k in range(steps):
+        if k < commanded:
+            tel.command(twist, stamp=k * T, frame="world", deadman=True)
+        step = tel.update(q, k * T)
+        speed = max(speed, float(np.max(np.abs(step.qdot[arm]))))
+        change = max(change, float(np.max(np.abs(step.qdot - previous) / (a * T))))
+        if k == commanded - 1:
+            at_last = float(np.max(np.abs(step.qdot[arm])))
+        if k >= commanded and stopped is None and not np.any(step.qdot):
+            stopped = (k - commanded + 1) * T
+        if stopped is not None:
+            assert not np.any(step.qdot)  # (and stays at rest)
+        previous, q = step.qdot, q + step.qdot * T
+        distance = max(distance, c.axis_distance(q))
+    if getattr(tel.solver, "_fast", None) is not None:
+        assert not tel.solver._fast.handbacks
+    return speed, change, distance, stopped, at_last
+
+
+@pytest.mark.parametrize("solver", ["qp", "cj"])
+def test_a_saturating_stream_keeps_the_kortex_limits(solver):
+    """A constant twist far beyond max_linear / max_angular for 10 s (the arm runs into its
+    range ends' slow-downs), then silence: no arm joint beyond 0.8727 rad/s, no change
+    beyond a_max T, the opening held (measured: 0.1 µm), the same for the kernel and the
+    readable path."""
+    twist = np.array([1.0, -1.0, 1.0, 2.0, -2.0, 2.0])
+    runs = [_kortex_stream(solver, fast, twist, 400, 480) for fast in (True, False)]
+    for speed, change, distance, stopped, _ in runs:
+        assert speed <= 0.8727 * (1 + 1e-12) and speed > 0.87  # (the speed limit reached)
+        assert change <= 1.0 + 1e-9
+        assert distance <= 1e-4, distance
+        assert stopped is not None
+    assert runs[0][:3] == pytest.approx(runs[1][:3], rel=1e-6)
+
+
+def test_the_stale_halt_takes_as_long_as_the_acceleration_limits_need():
+    """The stream stops with the arm at speed: the halt (0.1 s timeout, 0.15 s ramp: done in
+    0.25 s without acceleration limits) brakes at a_max until zero is inside the bounds —
+    from 0.85 rad/s at 1.0 rad/s² that is 0.85 s more — and no faster than the limits allow;
+    the opening held all along."""
+    twist = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 3.0])  # joint_3 near 0.87 rad/s at 0.85 s
+    speed, change, distance, stopped, at_last = _kortex_stream("qp", True, twist, 34, 120)
+    assert at_last > 0.8 and change <= 1.0 + 1e-9 and distance <= 1e-6
+    least = 0.1 + at_last / 1.0  # the timeout, then braking at 1.0 rad/s² from that speed
+    assert least - T <= stopped <= least + 0.1, (stopped, least)
+    assert stopped - 0.1 > 0.25 + 0.5  # (not within 0.25 s of the timeout: 0.6 s more)
+    plain = cjik.load_robot("rosi_gen3")  # without acceleration limits: within 0.25 s
+    tel = Teleop(plain, cjik.InsertionConstraint(plain), "qp", period=T)
+    q = plain.q_home.copy()
+    tel.reset(q)
+    for k in range(60):
+        if k < 34:
+            tel.command(twist, stamp=k * T, deadman=True)
+        step = tel.update(q, k * T)
+        q = q + step.qdot * T
+        if k >= 34 and not np.any(step.qdot):
+            break
+    assert (k - 33) * T - tel.options.command_timeout <= 0.25 + T  # within 0.25 s of the timeout

@@ -163,3 +163,57 @@ def test_inputs_that_are_no_physical_command_are_refused(
     solver.solve(robot.q_home, np.zeros(6), DT)  # (engaged: the kernel's own call is tried)
     with pytest.raises(InvalidInputError, match=match):
         solver.solve(robot.q_home, twist, dt)
+
+
+@pytest.mark.parametrize(
+    "robot_name, solver", [("rosi_gen3", "qp"), ("rosi_gen3", "cj"), ("rosi_gen3_10dof", "cj")]
+)
+def test_kernel_and_readable_agree_with_acceleration_bounds(robot_name, solver):
+    """The differential check with the ros2_kortex profile and a previous speed on every step
+    (one that held the constraint, up to the speed limits): zero outside the bounds on most
+    steps; the kernel and the readable path agree wherever the kernel answers."""
+    if not kernel.available():
+        pytest.skip(kernel.status())
+    from cjik.experiments.differential import check
+
+    report = check(robot_name, solver, steps=600, seed=5, limits="ros2_kortex")
+    assert report.accelerating >= 400, report
+    assert report.qdot_differs == 0 and report.worst_qdot <= 1e-9, report
+    assert report.status_differs == 0 and report.active_differs == 0, report
+    assert report.not_repeatable == 0, report
+    # (openings up to 3 mm off the axis: most steps cannot meet the drift correction inside
+    # [θ̇⁻ − aT, θ̇⁻ + aT], and the kernel hands those, relaxed, to the readable path)
+    assert report.kernel_answered >= 30, report
+
+
+def _accelerating_loop(robot_name: str, speed: float, swing: float, steps: int = 400):
+    """_smooth_loop with the ros2_kortex profile and the previous command passed on:
+    (largest change of θ̇ between steps / (a_max T), largest |θ̇| of an arm joint, largest
+    axis distance [m])."""
+    robot = cjik.load_robot(robot_name, limits="ros2_kortex")
+    c = cjik.InsertionConstraint(robot)
+    q = robot.q_home.copy()
+    c.engage(q)
+    solver = cjik.make_solver("qp", robot, c)
+    a, arm = robot.acceleration_limits, [robot.joint_index(f"joint_{k}") for k in range(1, 8)]
+    previous, change, fastest, distance = np.zeros(robot.nv), 0.0, 0.0, 0.0
+    for k in range(steps):
+        w = 2 * np.pi * k * DT / 8.0
+        twist = np.array([0, speed * np.cos(w), speed * np.sin(w), swing * np.sin(w), 0, 0])
+        qdot = solver.solve(q, twist, DT, previous=previous).qdot
+        change = max(change, float(np.max(np.abs(qdot - previous) / (a * DT))))
+        fastest = max(fastest, float(np.max(np.abs(qdot[arm]))))
+        previous, q = qdot, q + qdot * DT
+        distance = max(distance, c.axis_distance(q))
+    return change, fastest, distance
+
+
+@pytest.mark.parametrize("robot_name", ["rosi_gen3", "rosi_gen3_10dof"])
+@pytest.mark.parametrize("speed, swing", [(0.03, 0.05), (0.1, 0.3)])
+def test_with_acceleration_bounds_no_step_jumps(robot_name, speed, swing):
+    """The loops where consecutive steps jumped by up to 2.4 rad/s (the "urdf" profile): with
+    the ros2_kortex profile no change exceeds a_max T, no arm joint 0.8727 rad/s, and the
+    opening stays held (measured: 0.2 µm at most)."""
+    change, fastest, distance = _accelerating_loop(robot_name, speed, swing)
+    assert change <= 1.0 + 1e-9 and fastest <= 0.8727 * (1 + 1e-12)
+    assert distance <= 1e-6, distance

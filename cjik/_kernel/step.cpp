@@ -7,7 +7,9 @@
 //                c = H [d; log3(R_refᵀ R_r)], d = R_rᵀ (p_r − o)  (the opening error)
 //                A = H J_r^B (eq. 11), J_c = H [[I, [d]×], [0, Jlog3]] J_r^B (exact ∂c/∂q)
 //   bounds       max(−v, min(0, (q_min − q)/T)) ≤ θ̇ ≤ min(v, max(0, (q_max − q)/T)), the
-//                flipper height's exact per-step bounds (cjik.limits)
+//                flipper height's exact per-step bounds; given the previous speeds θ̇⁻, the
+//                braking speed towards each range end and [θ̇⁻ − aT, θ̇⁻ + aT] clamped into
+//                them (the speed and the range win) (cjik.limits)
 //   equality     A θ̇ = −k c (velocity level), or in the discrete-time form the sequential
 //                linearisation of c(q + θ̇T) = (1 − min(kT, 1)) c(q), with backtracking and
 //                the no-growth guard (cjik.solvers.base)
@@ -136,6 +138,7 @@ enum Scalar : int {
   S_MISS,
   S_RANK,
   S_CONSTRAINT_RANK,
+  S_NO_GROWTH_MET,  // with NO_GROWTH: 1 the ceiling met, 0 the least growth (zero outside the bounds)
   S_COUNT
 };
 
@@ -328,6 +331,7 @@ class StepKernel {
              nb::ndarray<const double, nb::shape<4, 4>, nb::c_contig, nb::device::cpu> placement,
              nb::ndarray<const double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu> H,
              nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu> vlim,
+             nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu> alim,
              nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu> qmin,
              nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu> qmax,
              int flipper_index, double flipper_length, double alpha_min, double alpha_max,
@@ -364,10 +368,14 @@ class StepKernel {
       if (hits != 1 || H_(i, at) != 1.0) unit_rows_ = false;
       rows_[i] = at;
     }
-    if ((int)vlim.shape(0) != n_ || (int)qmin.shape(0) != n_ || (int)qmax.shape(0) != n_)
+    if ((int)vlim.shape(0) != n_ || (int)alim.shape(0) != n_ || (int)qmin.shape(0) != n_ ||
+        (int)qmax.shape(0) != n_)
       throw std::invalid_argument("limits must have nv entries");
-    vlim_.resize(n_), qmin_.resize(n_), qmax_.resize(n_);
-    for (int i = 0; i < n_; ++i) vlim_[i] = vlim(i), qmin_[i] = qmin(i), qmax_[i] = qmax(i);
+    vlim_.resize(n_), alim_.resize(n_), qmin_.resize(n_), qmax_.resize(n_);
+    for (int i = 0; i < n_; ++i) {
+      vlim_[i] = vlim(i), alim_[i] = alim(i), qmin_[i] = qmin(i), qmax_[i] = qmax(i);
+      if (!(alim_[i] > 0.0)) throw std::invalid_argument("acceleration limits must be > 0 (inf: none)");
+    }
     flip_ = flipper_index;
     lf_ = flipper_length, amin_ = alpha_min, amax_ = alpha_max, aspeed_ = flipper_speed;
     qp_ = qp;
@@ -411,13 +419,14 @@ class StepKernel {
     conditions_ = std::move(conditions);
   }
 
-  // The solver's solve: Python to its Solution in one call. q (nv) and the twist (6) are read
-  // in place when they are float64 vectors, C-contiguous, aligned, in native byte order; the
-  // record, θ̇ (a view of it, kernel.py: _Layout) and the KernelSolution are made here. Where
-  // the constraint's opening changed since it was sent, an argument cannot be read in place,
-  // or the step is handed back, the bound ``fallback(q, twist, dt, reason)`` answers (reason
-  // −1: not solved; else why it was handed back).
-  nb::object call(nb::handle q_in, nb::handle u_in, nb::handle dt) {
+  // The solver's solve: Python to its Solution in one call. q (nv), the twist (6) and the
+  // previous speeds (nv, or None: no acceleration bound) are read in place when they are
+  // float64 vectors, C-contiguous, aligned, in native byte order; the record, θ̇ (a view of
+  // it, kernel.py: _Layout) and the KernelSolution are made here. Where the constraint's
+  // opening changed since it was sent, an argument cannot be read in place, or the step is
+  // handed back, the bound ``fallback(q, twist, dt, previous, reason)`` answers (reason −1:
+  // not solved; else why it was handed back).
+  nb::object call(nb::handle q_in, nb::handle u_in, nb::handle dt, nb::handle prev_in) {
     if (!fallback_.is_valid()) throw std::logic_error("the compiled step is not bound");
     nb::object version = nb::steal(PyObject_GetAttr(constraint_.ptr(), key_version_.ptr()));
     if (!version.is_valid()) throw nb::python_error();
@@ -429,11 +438,14 @@ class StepKernel {
     if (T == -1.0 && PyErr_Occurred()) PyErr_Clear(), T = NaN;
     const double* q = vector_data(q_in.ptr(), n_);
     const double* u = vector_data(u_in.ptr(), 6);
-    if (v != version_ || q == nullptr || u == nullptr || !(T > 0.0 && T < INF))
-      return fallback_(q_in, u_in, dt, -1);
+    const bool given = prev_in.ptr() != Py_None;
+    const double* prev = given ? vector_data(prev_in.ptr(), n_) : nullptr;
+    if (v != version_ || q == nullptr || u == nullptr || (given && prev == nullptr) ||
+        !(T > 0.0 && T < INF))
+      return fallback_(q_in, u_in, dt, prev_in, -1);
     nb::object record, qdot;
-    const int flags = run(q, u, T, record, qdot);
-    if (flags & HANDBACK) return fallback_(q_in, u_in, dt, reason_);
+    const int flags = run(q, u, T, prev, record, qdot);
+    if (flags & HANDBACK) return fallback_(q_in, u_in, dt, prev_in, reason_);
     PyObject* conditions = PyTuple_GET_ITEM(conditions_.ptr(), flags);
     nb::object fields = nb::steal(PyDict_New());
     nb::object solution = nb::steal(PyBaseObject_Type.tp_new(
@@ -450,12 +462,13 @@ class StepKernel {
   }
 
   // The step into a new record (and θ̇, a view of it) unless handed back; returns the flags
-  int run(const double* q, const double* u, double T, nb::object& record, nb::object& qdot) {
+  int run(const double* q, const double* u, double T, const double* prev, nb::object& record,
+          nb::object& qdot) {
     npy_intp size = record_size();
     record = nb::steal(PyArray_SimpleNew(1, &size, NPY_DOUBLE));
     if (!record.is_valid()) throw nb::python_error();
     auto* rec = reinterpret_cast<PyArrayObject*>(record.ptr());
-    const int flags = solve(q, u, T, static_cast<double*>(PyArray_DATA(rec)));
+    const int flags = solve(q, u, T, prev, static_cast<double*>(PyArray_DATA(rec)));
     if (flags & HANDBACK) return flags;
     npy_intp n = n_;
     qdot = nb::steal(PyArray_New(&PyArray_Type, 1, &n, NPY_DOUBLE, nullptr,
@@ -480,7 +493,8 @@ class StepKernel {
   }
 
   // The whole step: ``out`` (record_size doubles) receives the record; returns the flags.
-  int solve(const double* q_in, const double* u_in, double T, double* out) {
+  // ``prev``: the previous step's speeds (nv), or nullptr (no acceleration bound).
+  int solve(const double* q_in, const double* u_in, double T, const double* prev, double* out) {
     const auto t0 = Clock::now();
     reason_ = R_INPUT;
     if (!engaged_ || !(T >= MIN_DT && T <= MAX_DT)) return HANDBACK;
@@ -488,6 +502,11 @@ class StepKernel {
     u_ = Eigen::Map<const Vec6>(u_in);
     if (!q_.allFinite() || !u_.allFinite() || !(u_.cwiseAbs().maxCoeff() <= MAX_TWIST))
       return HANDBACK;
+    has_prev_ = prev != nullptr;
+    if (has_prev_) {
+      prev_ = Eigen::Map<const Eigen::VectorXd>(prev, n_);
+      if (!prev_.allFinite()) return HANDBACK;
+    }
     reason_ = R_NONE;
     T_ = T;
     unorm_ = u_.norm();
@@ -737,7 +756,7 @@ class StepKernel {
 
   // -- bounds (cjik.limits.StepBounds) ------------------------------------------------------
   void bounds() {
-    lo_.resize(n_), hi_.resize(n_);
+    lo_.resize(n_), hi_.resize(n_), rest_.resize(n_);
     for (int i = 0; i < n_; ++i) {
       const double v = vlim_[i], x = q_[i];
       double lo = (qmin_[i] - x) / T_;
@@ -755,6 +774,34 @@ class StepKernel {
       const double down = lf_ * (std::cos(std::min(alpha + swing, amax_)) - c) / T_;
       lo_[flip_] = std::max(lo_[flip_], std::min(down, 0.0));
       hi_[flip_] = std::min(hi_[flip_], std::max(up, 0.0));
+    }
+    moving_ = false;
+    if (has_prev_) {
+      for (int i = 0; i < n_; ++i) {
+        const double acc = alim_[i];
+        if (acc == INF) continue;
+        double lo = lo_[i], hi = hi_[i];
+        const double step = acc * T_, x = q_[i];
+        // braking: the fastest speed towards a range end that a_max still stops before it
+        double room = qmax_[i] - x;
+        double brake = room > 0.0 ? std::sqrt(step * step + 2.0 * acc * room) - step : 0.0;
+        hi = brake < hi ? brake : hi;
+        room = x - qmin_[i];
+        brake = room > 0.0 ? step - std::sqrt(step * step + 2.0 * acc * room) : 0.0;
+        lo = brake > lo ? brake : lo;
+        // [p − aT, p + aT] ∩ [lo, hi]; disjoint: the end of [lo, hi] nearest it (ranges win)
+        const double p = prev_[i];
+        double down = p - step, up = p + step;
+        down = down < lo ? lo : down;
+        lo_[i] = down > hi ? hi : down;
+        up = up > hi ? hi : up;
+        hi_[i] = up < lo ? lo : up;
+      }
+    }
+    // the speeds closest to standing still (cjik.limits.slowest): zero where it is inside
+    for (int i = 0; i < n_; ++i) {
+      rest_[i] = std::min(std::max(0.0, lo_[i]), hi_[i]);
+      if (rest_[i] != 0.0) moving_ = true;
     }
   }
 
@@ -787,7 +834,8 @@ class StepKernel {
 
   // -- the equality-constrained solve (see Subproblem) --------------------------------------
   // free[i]: x_i free; else fixed at fixed[i]. kind 0: cj (λ = 0, W = I, min-norm ν);
-  // 1: the QP's objective; 2: the bounded least squares of the equality (no J_e term).
+  // 1: the QP's objective; 2: the bounded least squares of the equality (no J_e term);
+  // 3: the least-norm speed that holds the equality, min ½‖x‖² (cj's origin: cjik.solvers.qp.reachable).
   // σ_min(B) ≥ 1/‖L⁻¹‖_F with BBᵀ = LLᵀ (from the solve's factor G = B Bᵀ + λI when unweighted:
   // then σ_min(B)² ≥ 1/‖L⁻¹‖²_F − λ); sets sp.certificate and sp.B (false: no factor)
   template <typename BType>
@@ -867,6 +915,24 @@ class StepKernel {
       double t = 0.0;
       for (int j = 0; j <= i; ++j) t += Rinv[j][i] * bp[j];
       v[i] = t;
+    }
+    if (kind == 3) {
+      // x_F = Q [R⁻ᵀ b'; 0] = A_F^† b'; g = x, ν = −R⁻¹ (Qᵀ x_F)[:r], z = x + Aᵀν
+      Vec xF = v;
+      qr.apply_q(xF);
+      for (int j = 0; j < nf; ++j) sp.x[idx[j]] = xF[j];
+      if (gradient) {
+        Vec t = xF;
+        qr.apply_qt(t);
+        Vec nu(r);
+        for (int i = 0; i < r; ++i) {
+          double acc = 0.0;
+          for (int j = i; j < r; ++j) acc += Rinv[i][j] * t[j];
+          nu[i] = -acc;
+        }
+        sp.z = sp.x + A.transpose().lazyProduct(nu);
+      }
+      return true;
     }
     Mat6x JQ(6, nf);
     for (int j = 0; j < nf; ++j) JQ.col(j) = Je_.col(idx[j]);
@@ -950,7 +1016,7 @@ class StepKernel {
       // "inside or not" (and the scale) a toss-up the readable path must call itself
       att.qdot = sp.x;
       if (near_a_bound(att.qdot)) return fail(R_NEAR_BOUND);
-      if (!inside(att.qdot) && !scale(sp.particular(r_), att)) return fail(R_NEAR_BOUND);
+      if (!inside(att.qdot) && !scale(sp, A, b, att)) return fail(R_NEAR_BOUND);
     } else if (inside(sp.x)) {
       att.qdot = sp.x;
     } else if (n_ - r_ > 6) {
@@ -980,17 +1046,31 @@ class StepKernel {
 
   // false where a round-off-sized part of θ̇ meets a bound it sits on (the scale is then 0
   // or not by the sign of round-off)
-  // base: the minimum-norm particular part x_p = A^† b of the law's θ̇ (zero on the joints
-  // after the point), from the all-free subproblem's factorisation
-  [[gnu::noinline]] bool scale(Vec base, Attempt& att) {
+  // The origin o of the blend o + s(θ̇ − o), A o = b (cjik.solvers.cj): the minimum-norm
+  // particular part x_p = A^† b of the law's θ̇ (zero on the joints after the point), from the
+  // all-free subproblem's factorisation; where it is outside the bounds and zero is too (the
+  // acceleration bounds), the bounded least squares of the equality (cjik.solvers.qp.reachable:
+  // the slowest speeds inside the bounds that hold A o = b; none holds it: the readable path)
+  [[gnu::noinline]] bool scale(const Subproblem& sp, const Mat& A, const Vec& b, Attempt& att) {
     Vec qdot = att.qdot;
-    Vec homogeneous = qdot - base;
+    Vec base = sp.particular(r_);
     bool outside = false;
     for (int i = 0; i < n_; ++i) {
       const double slack = BOUND_TOL * std::max(1.0, std::max(std::abs(lo_[i]), std::abs(hi_[i])));
       if (base[i] > hi_[i] + slack || base[i] < lo_[i] - slack) outside = true;
     }
-    Vec from = Vec::Zero(n_), dir = qdot;
+    if (outside && moving_) {
+      Vec xls = rest_;  // (inside the bounds: a feasible start)
+      if (!primal_active_set(A, b, 2, xls)) return fail(R_REACHABLE);
+      if (!enforce(A, b, xls)) return fail(R_REACHABLE);  // relaxed: the readable path
+      // from that feasible point, the least-norm one (a problem of condition 1)
+      if (!primal_active_set(A, b, 3, xls)) return fail(R_REACHABLE);
+      if (!enforce(A, b, xls)) return fail(R_REACHABLE);
+      base = xls;
+      outside = false;
+    }
+    Vec homogeneous = qdot - base;
+    Vec from = rest_, dir = qdot - rest_;
     if (!outside) {
       for (int i = 0; i < n_; ++i) base[i] = std::min(std::max(base[i], lo_[i]), hi_[i]);
       from = base;
@@ -1002,7 +1082,7 @@ class StepKernel {
     }
     const double s = largest_feasible_scale(from, dir);
     if (outside) {
-      att.qdot = s * qdot;
+      att.qdot = rest_ + s * dir;
       att.relaxed = true;
       att.scale_all = s;
     } else {
@@ -1134,6 +1214,7 @@ class StepKernel {
   double multiplier_tol(const Mat& A, const Vec& b, int kind, const Subproblem& sp) const {
     const double a = A.norm(), x = sp.x.norm();
     if (kind == 2) return MULTIPLIER_ROUNDOFF * a * (a * x + b.norm());
+    if (kind == 3) return MULTIPLIER_ROUNDOFF * (1.0 + (sp.sigma_A > 0.0 ? a / sp.sigma_A : INF)) * x;
     const double j = Je_.norm() * (weighted_ ? sqrt_w_.maxCoeff() : 1.0);
     const double amplification = 1.0 + (sp.sigma_A > 0.0 ? a / sp.sigma_A : INF);
     return MULTIPLIER_ROUNDOFF * amplification * (j * (j * x + unorm_) + damping_ * x);
@@ -1160,7 +1241,7 @@ class StepKernel {
     // which the bounded least squares of the equality gives when there is one
     reason_ = R_NONE;
     // the bounded least squares of the equality: the target the bounds can reach
-    Vec xls = Vec::Zero(n_);  // (zero is inside the bounds)
+    Vec xls = rest_;  // (inside the bounds: a feasible start)
     if (!primal_active_set(A, b, 2, xls)) return fail(R_REACHABLE);
     if (!enforce(A, b, xls)) return fail(R_REACHABLE);  // (readable: keeps x_ls; rare)
     Vec reached = A * xls;
@@ -1255,25 +1336,49 @@ class StepKernel {
       promised = goal.norm();
       const double ceiling = std::max(standing, dtol_ / kT);
       if (predicted > ceiling) {
-        // θ̇ scaled by the largest 2⁻ʲ (j ≤ 20, else 0) with |c(q + sθ̇T)| ≤ ceiling
-        double s = 1.0;
-        bool met = false;
+        // θ̇ blended towards the slowest speeds θ̇_0 (zero where the bounds contain it),
+        // θ̇_0 + s(θ̇ − θ̇_0), by the largest 2⁻ʲ (j ≤ 20, else 0) with |c(q⁺)| ≤ ceiling; with
+        // θ̇_0 ≠ 0 and no blend meeting it, the blend (θ̇ itself among them) of least |c(q⁺)|
+        const Vec dir = att.qdot - rest_;
+        double s = 1.0, best_norm = predicted, best_s = 1.0;
+        bool met = false, have_best = false, guard = true;
+        Vec best_c;
         for (int j = 0; j < 20; ++j) {
           s *= 0.5;
-          placement_error(Vec(q_ + s * att.qdot * T_));
-          if (error_.norm() <= ceiling) {
+          placement_error(Vec(q_ + (rest_ + s * dir) * T_));
+          const double norm = error_.norm();
+          if (norm <= ceiling) {
             met = true;
             break;
           }
+          if (norm < best_norm) best_norm = norm, best_s = s, best_c = error_, have_best = true;
         }
         Vec cn = error_;
-        if (!met) s = 0.0, cn = c0_;
-        att.qdot = s * att.qdot;
-        att.relaxed = true;
-        no_growth_scale_ = s;
-        flags |= NO_GROWTH;
-        predicted = cn.norm();
-        residual = max_abs(cn - goal);
+        if (!met) {
+          s = 0.0;
+          if (!moving_) {
+            met = true;
+            cn = c0_;
+          } else {
+            placement_error(Vec(q_ + rest_ * T_));
+            const double norm = error_.norm();
+            cn = error_;
+            met = norm <= ceiling;
+            if (!met && norm >= best_norm) {
+              if (have_best) s = best_s, cn = best_c;
+              else guard = false;  // θ̇ itself grows the error least
+            }
+          }
+        }
+        if (guard) {
+          att.qdot = rest_ + s * dir;
+          att.relaxed = true;
+          no_growth_scale_ = s;
+          no_growth_met_ = met;
+          flags |= NO_GROWTH;
+          predicted = cn.norm();
+          residual = max_abs(cn - goal);
+        }
       }
       flags |= DECAY;
     }
@@ -1325,6 +1430,7 @@ class StepKernel {
     o[S_SCALE_ALL] = att.scale_all;
     o[S_RELAX_RESIDUAL] = att.relax_residual;
     o[S_NO_GROWTH_SCALE] = (flags & NO_GROWTH) ? no_growth_scale_ : NaN;
+    o[S_NO_GROWTH_MET] = (flags & NO_GROWTH) ? (no_growth_met_ ? 1.0 : 0.0) : NaN;
     o[S_STANDING] = standing;
     o[S_PROMISED] = promised;
     o[S_MISS] = miss;
@@ -1355,7 +1461,7 @@ class StepKernel {
   Eigen::Matrix<double, Eigen::Dynamic, 6, 0, 6, 6> H_;
   int rows_[6] = {0, 0, 0, 0, 0, 0};
   bool unit_rows_ = false, rotation_rows_ = false, qp_ = false;
-  Vec vlim_, qmin_, qmax_;
+  Vec vlim_, alim_, qmin_, qmax_;
   double lf_ = 0, amin_ = 0, amax_ = 0, aspeed_ = 0;
   Vec3 opening_;
   Mat3 Rref_;
@@ -1367,6 +1473,8 @@ class StepKernel {
   Vec6 sqrt_w_;
   // the step
   Vec q_, lo_, hi_, c0_, error_;
+  Vec prev_, rest_;  // the previous speeds (has_prev_), the bounds' slowest speeds
+  bool has_prev_ = false, moving_ = false, no_growth_met_ = true;
   Vec6 u_;
   double T_ = 0.0, unorm_ = 0.0, tol_ = 0.0, no_growth_scale_ = NaN;
   mutable int reason_ = R_NONE;
@@ -1402,15 +1510,15 @@ PyType_Slot step_kernel_slots[] = {{Py_tp_traverse, (void*)step_kernel_traverse}
                                    {Py_tp_clear, (void*)step_kernel_clear},
                                    {0, nullptr}};
 
-// The solver's solve as a CPython builtin bound to its kernel: solve(q, twist, dt) is
-// StepKernel::call behind the interpreter's own fast call, not nanobind's dispatch (whose
-// code a first step after other work would fetch again: a few µs).
+// The solver's solve as a CPython builtin bound to its kernel: solve(q, twist, dt,
+// previous=None) is StepKernel::call behind the interpreter's own fast call, not nanobind's
+// dispatch (whose code a first step after other work would fetch again: a few µs).
 PyObject* step_kernel_solve(PyObject* self, PyObject* const* args, Py_ssize_t nargs,
                             PyObject* kwnames) {
-  static const char* const names[3] = {"q", "twist", "dt"};
-  PyObject* arg[3] = {nullptr, nullptr, nullptr};
-  if (nargs > 3) {
-    PyErr_SetString(PyExc_TypeError, "solve() takes q, twist and dt");
+  static const char* const names[4] = {"q", "twist", "dt", "previous"};
+  PyObject* arg[4] = {nullptr, nullptr, nullptr, nullptr};
+  if (nargs > 4) {
+    PyErr_SetString(PyExc_TypeError, "solve() takes q, twist, dt and previous");
     return nullptr;
   }
   for (Py_ssize_t i = 0; i < nargs; ++i) arg[i] = args[i];
@@ -1418,7 +1526,7 @@ PyObject* step_kernel_solve(PyObject* self, PyObject* const* args, Py_ssize_t na
   for (Py_ssize_t j = 0; j < nk; ++j) {
     PyObject* key = PyTuple_GET_ITEM(kwnames, j);
     int at = -1;
-    for (int i = 0; i < 3; ++i)
+    for (int i = 0; i < 4; ++i)
       if (PyUnicode_CompareWithASCIIString(key, names[i]) == 0) at = i;
     if (at < 0 || arg[at] != nullptr) {
       PyErr_Format(PyExc_TypeError, "solve() got an unexpected or repeated argument %R", key);
@@ -1431,7 +1539,10 @@ PyObject* step_kernel_solve(PyObject* self, PyObject* const* args, Py_ssize_t na
     return nullptr;
   }
   try {
-    return nb::inst_ptr<StepKernel>(self)->call(arg[0], arg[1], arg[2]).release().ptr();
+    return nb::inst_ptr<StepKernel>(self)
+        ->call(arg[0], arg[1], arg[2], arg[3] ? arg[3] : Py_None)
+        .release()
+        .ptr();
   } catch (nb::python_error& e) {
     e.restore();
   } catch (const std::exception& e) {
@@ -1443,7 +1554,7 @@ PyObject* step_kernel_solve(PyObject* self, PyObject* const* args, Py_ssize_t na
 PyMethodDef step_kernel_solve_def = {
     "solve", reinterpret_cast<PyCFunction>(reinterpret_cast<void (*)(void)>(step_kernel_solve)),
     METH_FASTCALL | METH_KEYWORDS,
-    "solve(q, twist, dt): the whole step, a KernelSolution (cjik.solvers.kernel)"};
+    "solve(q, twist, dt, previous=None): the whole step, a KernelSolution (cjik.solvers.kernel)"};
 
 NB_MODULE(_step, m) {
   if (_import_array() < 0) throw nb::python_error();
@@ -1454,6 +1565,7 @@ NB_MODULE(_step, m) {
       .def(nb::init<const std::string&, int, int,
                     nb::ndarray<const double, nb::shape<4, 4>, nb::c_contig, nb::device::cpu>,
                     nb::ndarray<const double, nb::shape<-1, 6>, nb::c_contig, nb::device::cpu>,
+                    nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu>,
                     nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu>,
                     nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu>,
                     nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu>, int,

@@ -13,6 +13,11 @@ The flipper goes on the wire as ROSI's four angles (``flipper_joints``, default
 ``flipper_front_left,flipper_front_right,flipper_rear_left,flipper_rear_right``, as
 ``cjik sim-robot`` publishes them), or with ``--flipper-height`` as the slide joint.
 
+``--record FILE.mcap`` writes a ROS 2 bag (:mod:`cjik.ros.bag`): every message the bridge
+takes (joint states, twists, the deadman) and publishes (commands, status), the bytes as on
+the wire, and ``/tf`` at each Teleop cycle (the end effector, F_r, the opening); it is
+finished on ``--duration``, SIGINT and SIGTERM.
+
 Exit status 0, or :data:`cjik.cli.wire.WIRE_FAILED` (4) when the bridge never commanded the
 arm (no valid, fresh joint states came) or its final status is ERROR.
 
@@ -31,10 +36,12 @@ from pathlib import Path
 from cjik.cli.wire import (
     add_dds_arguments,
     add_flipper_arguments,
+    add_record_argument,
     add_wire_arguments,
     dds_settings,
     failed,
     flipper_text,
+    open_recorder,
     wire_config,
 )
 
@@ -57,7 +64,33 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_wire_arguments(p)
     add_flipper_arguments(p)
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: never)")
+    add_record_argument(p, "every topic the bridge takes and publishes, and /tf")
     add_dds_arguments(p)
+
+
+class _Transforms:
+    """Wraps a Bridge's spin_once: after each cycle that ran Teleop, /tf at the measured
+    joint positions (the end effector, F_r, the opening) goes to the recorder, made in its
+    thread (the cycle only queues it)."""
+
+    def __init__(self, bridge, recorder) -> None:  # type: ignore[no-untyped-def]
+        import time
+
+        from cjik.ros.bag import TF_TOPIC, TransformSource
+        from cjik.ros.messages import TFMessage
+
+        self.bridge, self.recorder, self._clock = bridge, recorder, time.time_ns
+        self.source = TransformSource(bridge.robot, bridge.constraint)
+        self.channel = recorder.channel(TF_TOPIC, TFMessage)
+        self._spin = bridge.spin_once
+        bridge.spin_once = self.spin_once
+
+    def spin_once(self, now: float):  # type: ignore[no-untyped-def]
+        step = self._spin(now)
+        q = self.bridge.measured_q
+        if step is not None and q is not None:
+            self.recorder.add(self.channel, self._clock(), self.source.later(q, now))
+        return step
 
 
 class _Timed:
@@ -81,6 +114,7 @@ class _Timed:
 
 
 def execute(args: argparse.Namespace) -> int:
+    import contextlib
     import math
 
     from cjik.cli.run import check_duration_flag, check_solver_flag
@@ -98,9 +132,20 @@ def execute(args: argparse.Namespace) -> int:
     rate = config.rate
     domain, dds_config, where = dds_settings(args, config)
     task = load_task_head(args.task)
-    robot, _, constraint = build_controller(task)  # engaged at the first valid joint state
+    # the limit profile: the bridge configuration's, else the task file's, else the one of
+    # the controller the bridge drives (BridgeConfig.limit_profile: "ros2_kortex")
+    limits = config.limits if config.limits is not None else task.limits
+    limits = config.limit_profile if limits is None else limits
+    robot, _, constraint = build_controller(task, limits)  # engaged at the first valid state
+    recorder = open_recorder(
+        args.record, "bridge", task.path, solver=solver, rate=rate, clock="wall",
+        command_type=config.command_type, twist_topic=config.topics["twist"],
+        enable_topic=config.topics["enable"],
+    )  # fmt: skip
     topics = config.topics
     until = "until Ctrl-C" if args.duration is None else f"for {args.duration:g} s"
+    if recorder is not None:
+        until += f"; recording {recorder.path}"
     print(
         f"bridge start: {task.name} ({robot.name}, solver {solver}) at {rate:g} Hz on DDS "
         f"domain {domain} ({where}); in {topics['joint_states']} "
@@ -109,21 +154,33 @@ def execute(args: argparse.Namespace) -> int:
         f"{topics['status']}; {until}",
         flush=True,
     )
-    with Participant(domain, dds_config) as dds:
+    with contextlib.ExitStack() as stack:
+        if recorder is not None:
+            stack.callback(recorder.close)  # after the participant's end: the last halt in
+        dds = stack.enter_context(Participant(domain, dds_config))
+        if recorder is not None:
+            dds.record(recorder)  # every endpoint the bridge makes hands it its bytes
         bridge = Bridge(robot, constraint, dds, config=config, solver=solver)
+        if recorder is not None:
+            _Transforms(bridge, recorder)
         timed = _Timed(bridge)
         cycles = bridge.run(rate, args.duration, report=_Report())
     level = LEVELS.get(bridge.level, str(bridge.level))
     lat = sorted(timed.latencies)
     latency = (
-        f", twist->command latency median {1e3 * lat[len(lat) // 2]:.1f} ms max "
-        f"{1e3 * lat[-1]:.1f} ms ({len(lat)} twists)"
+        f", twist->command latency median {1e3 * lat[len(lat) // 2]:.2f} ms p99 "
+        f"{1e3 * lat[min(len(lat) - 1, int(0.99 * len(lat)))]:.2f} ms max "
+        f"{1e3 * lat[-1]:.2f} ms ({len(lat)} twists)"
         if lat
         else ""
     )
+    late = f"{bridge.overruns} overruns ({100 * bridge.overruns / max(cycles, 1):.2f} %)"
     secure = ", DDS Security on" if config.security is not None else ""
+    if recorder is not None:
+        print(f"bridge record: {recorder.summary()}", flush=True)
     print(
-        f"bridge: {cycles} cycles at {rate:g} Hz{secure}, {bridge.commands_published} commands "
+        f"bridge: {cycles} cycles at {rate:g} Hz{secure} ({late}), "
+        f"{bridge.commands_published} commands "
         f"published, final status {level} ({bridge.message}){latency}",
         flush=True,
     )

@@ -4,6 +4,9 @@ paper's Figs 6-10 and the axis distance) into DIR (default ``runs/<task>/``), pr
 metrics (and, for a supervised task, the supervisor's warnings and stop) and say where the
 figures are.
 
+``--record FILE.mcap``: the run's samples as a ROS 2 bag (joint states, commands, status,
+``/tf``; simulated time; :func:`cjik.ros.bag.record_run`).
+
 Exit status :data:`CHECKS_FAILED` (3) when a check of the metrics failed (the line
 ``cjik: checks failed: ...`` on stderr says which), unless ``--no-check`` is given; a check
 without samples to judge (``n/a``) does not fail.
@@ -111,6 +114,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="PATH",
         help="also write an MP4 of the run (q replayed); PATH default: <out>/run.mp4",
     )
+    from cjik.cli.wire import add_record_argument
+
+    add_record_argument(p, "the run's joint states, commands, status and /tf")
 
 
 @dataclass
@@ -131,12 +137,29 @@ def run_task(
     duration: float | None = None,
     mode: str | None = None,
     progress: bool = True,
+    record: Path | None = None,
 ) -> Result:
-    """Simulate ``task`` with ``solver`` and write metrics.json, trajectory.npz, PNGs to ``out``."""
+    """Simulate ``task`` with ``solver`` and write metrics.json, trajectory.npz, PNGs to ``out``;
+    with ``record`` (``.mcap``) also the run's samples as a ROS 2 bag
+    (:func:`cjik.ros.bag.record_run`)."""
+    import contextlib
+
+    from cjik.cli.wire import open_recorder
     from cjik.experiments.build import build_loop
 
     loop = build_loop(task, solver, duration=duration, mode=mode)
-    log = loop.run(progress=progress)
+    recorder = open_recorder(
+        record, "run", task.path, solver=loop.solver.name, rate=1.0 / loop.period,
+        clock="simulation", duration=loop.duration, mode=loop.options.mode,
+    )  # fmt: skip
+    with recorder if recorder is not None else contextlib.nullcontext():
+        log = loop.run(progress=progress)
+        if recorder is not None:
+            from cjik.ros.bag import record_run
+
+            record_run(recorder, log, loop.robot, loop.constraint)
+    if recorder is not None:
+        print(f"run record: {recorder.summary()}", file=sys.stderr)
     return save_run(log, loop.scene.model, out, title=f"{task.name} [{log.solver}]")
 
 
@@ -166,6 +189,10 @@ def execute(args: argparse.Namespace) -> int:
         check_solver_flag("--solver", args.solver)
     check_duration_flag(args.duration)
     check_video_flag(args.video)
+    if args.record is not None:
+        from cjik.ros.bag import check_bag_path
+
+        check_bag_path(args.record)  # (before the run)
     task = load_task(args.task)
     out = args.out or Path("runs") / task.name
     result = run_task(
@@ -175,6 +202,7 @@ def execute(args: argparse.Namespace) -> int:
         duration=args.duration,
         mode=args.mode,
         progress=not args.no_progress,
+        record=args.record,
     )
     if args.json:
         print(dumps(result.metrics))

@@ -24,7 +24,10 @@ All DDS traffic stays on 127.0.0.1 (the loopback configuration). It prints a sta
 (task, domain, topics, rates), a status line every second of simulated time (``sim-robot
 3.0 s: commands, rejected, moving / holding, axis distance, contact steps``) and a summary;
 with ``--metrics`` the metrics as strict JSON (NaN and infinities written as null).
-SIGINT and SIGTERM end the run early (metrics and summary still written).
+SIGINT and SIGTERM end the run early (metrics and summary still written). ``--record
+FILE.mcap`` writes a ROS 2 bag (:mod:`cjik.ros.bag`): the joint states published, the
+commands taken, and ``/tf`` with each joint state (the simulated end effector, F_r, the
+opening).
 
 Exit status 0, or :data:`cjik.cli.wire.WIRE_FAILED` (4) when no valid command came (the
 arm was never commanded).
@@ -37,11 +40,13 @@ from pathlib import Path
 
 from cjik.cli.wire import (
     add_flipper_arguments,
+    add_record_argument,
     add_wire_arguments,
     dds_settings,
     failed,
     flipper_text,
     mm,
+    open_recorder,
     wire_config,
 )
 
@@ -72,13 +77,45 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--torque-seed", type=int, default=0, help="seed of the torque noise (default 0)"
     )
     p.add_argument(
+        "--state-rate",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="joint states per second [Hz] (default: --config's rate if above 100 Hz, else "
+        "100; at most the physics rate, 1000)",
+    )
+    p.add_argument(
         "--config", type=Path, help="the bridge's configuration (TOML), for the same wire"
     )
+    add_record_argument(p, "the joint states, the commands taken and /tf")
     add_wire_arguments(p)
     add_flipper_arguments(p)
 
 
+class _Transforms:
+    """Wraps a SimRobot's publish_state: with each joint state, /tf at the simulated
+    (true) joint positions goes to the recorder, made in its thread."""
+
+    def __init__(self, sim, recorder) -> None:  # type: ignore[no-untyped-def]
+        import time
+
+        from cjik.ros.bag import TF_TOPIC, TransformSource
+        from cjik.ros.messages import TFMessage
+
+        self.sim, self.recorder, self._clock = sim, recorder, time.time_ns
+        self.source = TransformSource(sim.robot, sim.constraint)
+        self.channel = recorder.channel(TF_TOPIC, TFMessage)
+        self._publish = sim.publish_state
+        sim.publish_state = self.publish_state
+
+    def publish_state(self, wall: float) -> None:
+        self._publish(wall)
+        q = self.sim.data.qpos[self.sim.scene.qpos_index].copy()
+        self.recorder.add(self.channel, self._clock(), self.source.later(q, wall))
+
+
 def execute(args: argparse.Namespace) -> int:
+    import contextlib
     import math
     import signal
     import threading
@@ -98,11 +135,25 @@ def execute(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.torque_noise) and args.torque_noise >= 0):
         raise InvalidInputError(f"--torque-noise must be >= 0 N·m, got {args.torque_noise!r}")
     config = wire_config(args)
+    # the states at least as often as the bridge cycles (it holds states older than three of
+    # its periods as stale): a robot's own rate, e.g. ros2_kortex's 1 kHz, is the real case
+    state_rate = max(100.0, config.rate) if args.state_rate is None else args.state_rate
+    if not (math.isfinite(state_rate) and 0 < state_rate <= 1000):
+        raise InvalidInputError(f"--state-rate must be in (0, 1000] Hz, got {state_rate!r}")
     domain, dds_config, where = dds_settings(args, config)
     qos = {"default": DEFAULT_QOS, "sensor": SENSOR_QOS}
     task = load_task(args.task)
     loop = build_loop(task, mode="physics", duration=args.duration)
-    with Participant(domain, dds_config) as dds:
+    recorder = open_recorder(
+        args.record, "sim-robot", task.path, clock="wall", duration=args.duration,
+        command_type=config.command_type,
+    )  # fmt: skip
+    with contextlib.ExitStack() as stack:
+        if recorder is not None:
+            stack.callback(recorder.close)  # after the participant's end
+        dds = stack.enter_context(Participant(domain, dds_config))
+        if recorder is not None:
+            dds.record(recorder)  # the joint states written and the commands taken
         sim = SimRobot(
             loop.robot,
             loop.scene,
@@ -119,15 +170,19 @@ def execute(args: argparse.Namespace) -> int:
             command_qos=qos[config.qos["command"]],
             torque_noise=args.torque_noise,
             torque_seed=args.torque_seed,
+            state_rate=state_rate,
         )
+        if recorder is not None:
+            _Transforms(sim, recorder)
         print(
             f"sim-robot start: {task.name} (MuJoCo physics at {1 / sim.timestep:g} Hz, real "
             f"time) on DDS domain {domain} ({where}); out {config.topics['joint_states']} at "
-            f"100 Hz ({flipper_text(sim.flipper_joints)}; effort: the torques of "
+            f"{state_rate:g} Hz ({flipper_text(sim.flipper_joints)}; effort: the torques of "
             f"{len(sim.sensors.joints)} arm joints [N·m], noise σ {args.torque_noise:g} N·m, "
             f"NaN elsewhere); in {config.topics['command']} "
             f"({config.command_type}), held after {args.hold_after:g} s without a command; "
-            f"for {args.duration:g} s",
+            f"for {args.duration:g} s"
+            + ("" if recorder is None else f"; recording {recorder.path}"),
             flush=True,
         )
         stop = threading.Event()
@@ -143,6 +198,8 @@ def execute(args: argparse.Namespace) -> int:
     if args.metrics is not None:
         args.metrics.parent.mkdir(parents=True, exist_ok=True)
         args.metrics.write_text(dumps(metrics) + "\n")  # strict JSON: NaN -> null
+    if recorder is not None:
+        print(f"sim-robot record: {recorder.summary()}", flush=True)
     if metrics["rejections"]:
         import sys
 

@@ -7,7 +7,10 @@ with the controller's state, the solver's status, the opening's distance from th
 as it can (a FILE device; for tests and batch use). Every run writes ``metrics.json`` (the
 keys of ``cjik run``'s, its ``checks`` the operator's, plus ``teleop``: what slowed or
 stopped the arm), ``trajectory.npz`` and the figures to ``--out``; ``--record PATH`` writes
-what :mod:`cjik.cli.replay` needs to run it again.
+what :mod:`cjik.cli.replay` needs to run it again: a ``.json`` recording (the device stream
+and the controller's options, replayed exactly), or with a ``.mcap`` path a ROS 2 bag of the
+run's samples on the wire's topics and ``/tf`` (:func:`cjik.ros.bag.record_run`), whose
+operator stream ``cjik replay`` plays again.
 
 While it runs, a status on stderr says what the controller does and why (:class:`LiveStatus`):
 on a terminal one line, redrawn, with the simulated time, the state, the speed scale and
@@ -20,6 +23,7 @@ long). Exit status :data:`cjik.cli.run.CHECKS_FAILED` (3) when an operator's che
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import shutil
 import sys
@@ -79,7 +83,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--solver", help="solver name (default: the task's)")
     p.add_argument("--frame", choices=FRAMES, default="world", help="the device's frame")
-    p.add_argument("--record", type=Path, help="write a recording for `cjik replay`")
+    p.add_argument(
+        "--record",
+        type=Path,
+        help="write a recording for `cjik replay`: FILE.json the device stream (replayed "
+        "exactly), FILE.mcap a ROS 2 bag (the topics of the wire and /tf)",
+    )
     p.add_argument("--out", type=Path, help="output folder (default: runs/<task>/teleop/)")
     p.add_argument("--headless", action="store_true", help="no window, as fast as possible")
     p.add_argument("--duration", type=float, help="run length [s] (default: the task's)")
@@ -117,19 +126,37 @@ def execute(args: argparse.Namespace) -> int:
         check_solver_flag("--solver", args.solver)
     check_duration_flag(args.duration)
     check_video_flag(args.video)
+    bag = args.record is not None and args.record.suffix.lower() == ".mcap"
     device = _device(args.device, args.headless)
     task = load_task(args.task)
     loop = teleop_loop(
         task, device, solver=args.solver, frame=args.frame, duration=args.duration, mode=args.mode
     )
-    with LiveStatus.of(args, loop):
-        if args.headless:
-            log = loop.run()
-        else:
-            from cjik.sim.viewer import run_in_viewer
+    recorder = None
+    if bag:
+        from cjik.cli.wire import open_recorder
 
-            log = run_in_viewer(loop, device)
-    if args.record is not None:
+        recorder = open_recorder(
+            args.record, "teleop", task.path, solver=loop.solver.name, rate=1.0 / loop.period,
+            clock="simulation", frame=loop.frame, duration=loop.duration,
+            mode=loop.options.mode,
+        )  # fmt: skip
+    with recorder if recorder is not None else contextlib.nullcontext():
+        with LiveStatus.of(args, loop):
+            if args.headless:
+                log = loop.run()
+            else:
+                from cjik.sim.viewer import run_in_viewer
+
+                log = run_in_viewer(loop, device)
+        if recorder is not None:
+            from cjik.ros.bag import record_run
+
+            record_run(recorder, log, loop.robot, loop.constraint, readings=loop.readings,
+                       frame=loop.frame)  # fmt: skip
+    if recorder is not None:
+        print(f"teleop record: {recorder.summary()}", file=sys.stderr)
+    elif args.record is not None:
         Recording.of(loop, task).save(args.record)
     out = args.out or Path("runs") / task.name / "teleop"
     return report(args, task.name, loop, log, out, video_name="teleop.mp4")

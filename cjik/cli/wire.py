@@ -85,6 +85,28 @@ def add_dds_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_record_argument(p: argparse.ArgumentParser, what: str) -> None:
+    """``--record FILE.mcap``: a ROS 2 bag of the run (:mod:`cjik.ros.bag`)."""
+    p.add_argument(
+        "--record",
+        type=Path,
+        metavar="FILE.mcap",
+        help=f"record {what} as a ROS 2 bag (MCAP; ros2 bag, rosbags, Foxglove open it)",
+    )
+
+
+def open_recorder(path: Path | None, command: str, task_path: Path, **metadata: object) -> Any:
+    """A :class:`cjik.ros.bag.Recorder` writing ``path`` (None: no recording, None back),
+    with the ``cjik`` metadata of ``command`` and its task; a path that is not ``.mcap`` or
+    cannot be written is a one-line error, before anything runs."""
+    if path is None:
+        return None
+    from cjik.ros.bag import Recorder, bag_metadata, check_bag_path
+
+    check_bag_path(path)
+    return Recorder(path, metadata=bag_metadata(command, path, task_path, **metadata))
+
+
 def wire_config(args: argparse.Namespace, **overrides: Any) -> Any:
     """The :class:`cjik.ros.bridge.BridgeConfig` of ``--config`` (or the defaults) with the
     flags that override it: ``--command-type``, ``--enclave``, ``--flipper-joints`` /

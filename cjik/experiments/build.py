@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from cjik.analysis.jacobians import constrained_jacobian
+from cjik.constraints.clearance import Clearance, default_bodies
 from cjik.constraints.insertion import InsertionConstraint, parse_axes
 from cjik.constraints.opening import OpeningConstraint
 from cjik.control.objectives import JointLimitAvoidance, Manipulability, Objective, PreferredPosture
@@ -28,7 +29,7 @@ from cjik.safety.supervisor import Supervisor, SupervisorOptions
 from cjik.sim.faults import Faults, describe_sim
 from cjik.sim.loop import ClosedLoop
 from cjik.sim.options import SimOptions
-from cjik.sim.scene import build_scene
+from cjik.sim.scene import Scene, build_scene
 from cjik.solvers import make_solver
 
 
@@ -56,6 +57,13 @@ def build_loop(
     With model error the scene keeps the true robot and the controller (constraint,
     solver, loop) gets the perturbed one (:meth:`Faults.controller_robot`).
 
+    The controller's true-clearance model (:class:`cjik.constraints.clearance.Clearance`)
+    is built from the ``[scene]`` table's hole and plate (the scene's own figures), the
+    controller's robot and constraint and the ``[clearance]`` bodies; the loop logs it and
+    the supervisor's ``min_clearance`` rule watches it. Where it cannot be built (a robot
+    whose geoms near the inserted link are not capsules) the run goes on without it,
+    unless ``[clearance]`` or ``min_clearance`` asks for it.
+
     Raises:
         TaskFileError: an entry the loader could not check alone is rejected by the
             robot, the constraint, the scene, the solver or the loop (unknown body,
@@ -67,7 +75,7 @@ def build_loop(
     name = task.solver if solver is None else solver
     faults = task.faults if faults is None else faults
     try:
-        robot = load_robot(task.robot)
+        robot = load_robot(task.robot, limits=task.limit_profile)
     except CjikError as exc:
         raise TaskFileError(f"{task.path}: robot.name: {_one_line(exc)}") from exc
     q0 = start_posture(task, robot)
@@ -101,6 +109,8 @@ def build_loop(
     sim = task.sim if sim is None else sim
     options_sim = sim if mode is None else dataclasses.replace(sim, mode=mode)
     chosen = _supervisor_options(task, supervisor)
+    clearance = _clearance_model(task, robot, controller, constraint, scene, q0, chosen)
+    watched = clearance if chosen is not None and chosen.min_clearance is not None else None
     try:
         disturbances = faults.disturbances(controller, scene.plate_axes)
     except CjikError as exc:
@@ -122,11 +132,46 @@ def build_loop(
             disturbances=disturbances,
             q0=q0,
             task=task.name,
-            supervisor=None if chosen is None else Supervisor(chosen),
+            supervisor=None if chosen is None else Supervisor(chosen, clearance=watched),
             faults=described,
+            clearance=clearance,
         )
     except CjikError as exc:
         raise TaskFileError(f"{task.path}: {_one_line(exc)}") from exc
+
+
+def _clearance_model(
+    task: Task,
+    robot: Robot,
+    controller: Robot,
+    constraint: InsertionConstraint,
+    scene: Scene,
+    q0: np.ndarray,
+    supervisor: SupervisorOptions | None,
+) -> Clearance | None:
+    """The controller's clearance model, after checking on the true robot and the scene's
+    plate that the arm starts clear of the rim (TaskFileError otherwise)."""
+    needed = task.clearance_bodies is not None or (
+        supervisor is not None and supervisor.min_clearance is not None
+    )
+    geometry = task.conveyor.opening
+    try:
+        bodies = task.clearance_bodies or default_bodies(robot, task.body)
+        plate = (scene.opening_centre, scene.plate_axes)
+        true = Clearance(robot, geometry, bodies=bodies, plate=plate)
+        model = Clearance(controller, geometry, constraint, bodies=bodies)
+    except CjikError as exc:
+        if not needed:
+            return None  # no model: the log's model_clearance stays NaN
+        raise TaskFileError(f"{task.path}: clearance: {_one_line(exc)}") from exc
+    start = true.closest(q0)
+    if start.distance < 0.0:
+        raise TaskFileError(
+            f"{task.path}: scene.opening_radius: the arm starts in the plate: {geometry.inradius:g} m "
+            f"leaves {start.describe()} at the start posture (the link's radius is "
+            f"{dict((c.name, c.radius) for c in true.capsules)[start.geom]:g} m)"
+        )
+    return model
 
 
 def _objectives(

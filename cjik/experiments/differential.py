@@ -8,7 +8,10 @@ differ (θ̇ beyond ``tol``, status, conditions, active bounds), values beyond a
 either path, and answers that change when the same step is solved again.
 
 ``python -m cjik.experiments.differential --steps 20000`` runs it on the redundant 10-DOF
-platform (r = 2) and prints the counts.
+platform (r = 2) and prints the counts. ``--limits ros2_kortex`` loads the robot with that
+limit profile and gives every step a random previous speed that holds the constraint
+(``previous=``: the acceleration bounds, zero outside them on most steps) — ``accelerating``
+counts those.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cjik.constraints.insertion import InsertionConstraint
+from cjik.limits import step_bounds
 from cjik.model.robot import load_robot
 from cjik.solvers import kernel, make_solver
 from cjik.solvers.base import Solution
@@ -49,6 +53,7 @@ class Report:
     beyond_bound_readable: int = 0
     not_repeatable: int = 0
     statuses: Counter[str] = field(default_factory=Counter)
+    accelerating: int = 0  #: steps whose bounds exclude zero (the acceleration bounds)
 
 
 def _beyond(solution: Solution) -> bool:
@@ -63,12 +68,16 @@ def check(
     tol: float = 1e-9,
     settings: tuple[str, ...] = ("xy", "x+rz"),
     discrete: tuple[bool, ...] = (True, False),
+    limits: str = "urdf",
 ) -> Report:
-    """Run the check (module docstring); needs the compiled kernel."""
+    """Run the check (module docstring); needs the compiled kernel. With a ``limits``
+    profile that has acceleration limits, each step gets a previous speed: a random one up
+    to the speed limits that holds A θ̇ = 0 at q (a loop's last command does)."""
     if not kernel.available():
         raise RuntimeError(kernel.status())
     rng = np.random.default_rng(seed)
-    robot = load_robot(robot_name)
+    robot = load_robot(robot_name, limits=limits)
+    accelerating = robot.limits.bounds_acceleration
     lo, hi = robot.position_limits
     report = Report()
     per_case = 50  # steps per (posture neighbourhood, solver pair)
@@ -99,9 +108,20 @@ def check(
             direction = rng.normal(size=6)
             twist = direction / np.linalg.norm(direction) * 10 ** rng.uniform(-6.0, 0.3)
             dt = float(10 ** rng.uniform(-2.0, -1.0))
+            previous = None
+            if accelerating:
+                # a previous command that kept the link in the opening (as a loop's does):
+                # a random speed, up to the speed limits, made to hold A θ̇ = 0 at q
+                v = robot.velocity_limits
+                previous = rng.uniform(-1.0, 1.0, robot.nv) * v * rng.choice([0.05, 0.3, 1.0])
+                A = slow.constraint.jacobian(q)
+                previous = previous - np.linalg.lstsq(A, A @ previous, rcond=None)[0]
+                previous = np.clip(previous, -v, v)
+                lower, upper = step_bounds(robot, q, dt, previous)
+                report.accelerating += bool(np.any(lower > 0.0) or np.any(upper < 0.0))
             before = Counter(fast._fast.handbacks)
-            a1, a2 = fast.solve(q, twist, dt), fast.solve(q, twist, dt)
-            b1, b2 = slow.solve(q, twist, dt), slow.solve(q, twist, dt)
+            a1, a2 = fast.solve(q, twist, dt, previous), fast.solve(q, twist, dt, previous)
+            b1, b2 = slow.solve(q, twist, dt, previous), slow.solve(q, twist, dt, previous)
             report.steps += 1
             handed = Counter(fast._fast.handbacks) - before
             report.handbacks.update(handed)
@@ -126,8 +146,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--solver", default="qp")
     parser.add_argument("--steps", type=int, default=20_000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--limits", default="urdf", help="limit profile (urdf, ros2_kortex)")
     args = parser.parse_args(argv)
-    report = check(args.robot, args.solver, args.steps, args.seed)
+    report = check(args.robot, args.solver, args.steps, args.seed, limits=args.limits)
     counts = {name: dict(v) if isinstance(v, Counter) else v for name, v in vars(report).items()}
     print(json.dumps(counts, indent=1))
     return 0

@@ -31,7 +31,19 @@ Per sample (the control instants):
 - the smallest distance of every ranged joint from its range ends, as a fraction of
   the range;
 - robot–structure contacts (``mj_collision``) and clearance (``mj_geomDistance``) [mm];
+- the true clearance [mm]: MuJoCo's smallest distance of the robot's geoms from the
+  opening's plate (``mj_geomDistance`` to the plate's boxes: the rim), beside the
+  controller's model of it (the log's ``model_clearance``: its robot, its measured q, its
+  believed opening, :class:`cjik.constraints.clearance.Clearance`); their difference is
+  the model error (faults the encoders cannot see: flipper slip, a wrong link length, an
+  opening registered off);
 - solve time [ms].
+
+Contact forces come from the run, not from the samples: per control period the loop logs
+the largest sum of the robot–structure contacts' normal forces over its physics steps
+(``mj_contactForce``) and the longest run of consecutive physics steps in contact; the
+summaries' ``contacts.max_force_n`` and ``contacts.longest_contact_s`` are their maxima
+(NaN force in kinematic mode, which has no dynamics).
 
 Summaries: ``after_2s`` (t ≥ 2 s, once the loop has converged, as the paper reports)
 and ``whole_run``; ``checks`` compares them with the paper's figures and our own bar;
@@ -57,7 +69,7 @@ from cjik.control.pose import rotation_angle  # noqa: E402
 from cjik.limits import mean_flipper_speed  # noqa: E402
 from cjik.model.flippers import Flipper  # noqa: E402
 from cjik.sim.log import RunLog  # noqa: E402
-from cjik.sim.scene import ContactMonitor  # noqa: E402
+from cjik.sim.scene import DISTMAX, ContactMonitor  # noqa: E402
 
 CONVERGED_AFTER = 2.0  # [s] the paper's numbers are "after convergence"
 
@@ -111,6 +123,9 @@ class Series:
     contacts: np.ndarray  # (N,) robot–structure contacts at the sample
     clearance_mm: np.ndarray  # (N,)
     solve_time_ms: np.ndarray  # (N,)
+    true_clearance_mm: np.ndarray  # (N,) MuJoCo: robot geoms to the plate (≤ DISTMAX)
+    true_clearance_pair: list[tuple[str, str]]  # (N,) the robot geom and plate geom of each
+    model_clearance_mm: np.ndarray  # (N,) the controller's model (NaN where not logged)
 
 
 def series(log: RunLog, model: mujoco.MjModel | None = None) -> Series:
@@ -131,6 +146,8 @@ def series(log: RunLog, model: mujoco.MjModel | None = None) -> Series:
     axis = np.zeros(n)
     contacts = np.zeros(n, dtype=int)
     clearance = np.zeros(n)
+    rim = np.zeros(n)
+    rim_pair: list[tuple[str, str]] = []
     jacp = np.zeros((3, model.nv))
     for k in range(n):
         data.qpos[idx] = log.q[k]
@@ -158,6 +175,8 @@ def series(log: RunLog, model: mujoco.MjModel | None = None) -> Series:
         v_o[k] = (R_r.T @ (jacp @ data.qvel))[:2]
         contacts[k] = monitor.count(data)
         clearance[k] = monitor.clearance(data)[0]
+        rim[k], pair = monitor.rim_clearance(data)
+        rim_pair.append(pair)
 
     use, flipper_cmd = _speed_use(log)
     deg_s = np.degrees(log.qdot_cmd)
@@ -182,7 +201,16 @@ def series(log: RunLog, model: mujoco.MjModel | None = None) -> Series:
         contacts=contacts,
         clearance_mm=1e3 * clearance,
         solve_time_ms=1e3 * np.asarray(log.solve_time),
+        true_clearance_mm=1e3 * rim,
+        true_clearance_pair=rim_pair,
+        model_clearance_mm=1e3 * _per_sample(log.model_clearance, n),
     )
+
+
+def _per_sample(values: np.ndarray, n: int, fill: float = float("nan")) -> np.ndarray:
+    """A logged per-sample array, or ``fill`` for a log written before it existed."""
+    values = np.asarray(values, dtype=float)
+    return values if values.shape == (n,) else np.full(n, fill)
 
 
 def _log_flipper(log: RunLog) -> Flipper:
@@ -304,7 +332,9 @@ def summarise(s: Series, log: RunLog, start: float = 0.0) -> dict[str, object]:
             "samples_with_contact": int(np.count_nonzero(s.contacts[m])),
             "physics_steps_with_contact": int(np.sum(np.asarray(log.contact_steps)[m])),
             "min_clearance_mm": float(np.min(s.clearance_mm[m])),
+            **_contact_summary(s, log, m),
         },
+        "true_clearance_mm": _clearance_summary(s, m),
         "solver": {
             "statuses": {str(k): int(v) for k, v in zip(statuses, counts, strict=True)},
             "max_constraint_residual": _max(np.asarray(log.constraint_residual)[m]),
@@ -317,6 +347,51 @@ def summarise(s: Series, log: RunLog, start: float = 0.0) -> dict[str, object]:
             "p99": float(np.percentile(s.solve_time_ms[m], 99)),
             "max": _max(s.solve_time_ms[m]),
         },
+    }
+
+
+def _contact_summary(s: Series, log: RunLog, m: np.ndarray) -> dict[str, float]:
+    """The window's largest contact normal force [N] and longest contact [s], with the
+    sample times of the periods where they came (NaN: no contact)."""
+    n = len(s.t)
+    force = _per_sample(log.contact_force, n, 0.0)[m]
+    steps = _per_sample(log.contact_run, n, 0.0)[m]
+    t = s.t[m]
+    touched = np.nan_to_num(force) > 0.0
+    longest = float(np.max(steps))
+    return {
+        "max_force_n": _max(force),
+        "max_force_s": float(t[int(np.nanargmax(force))]) if np.any(touched) else float("nan"),
+        "longest_contact_s": longest * float(log.timestep),
+        "longest_contact_at_s": float(t[int(np.argmax(steps))]) if longest > 0 else float("nan"),
+    }
+
+
+def _clearance_summary(s: Series, m: np.ndarray) -> dict[str, object]:
+    """MuJoCo's true clearance over the window (smallest, when, which geoms) beside the
+    controller's model (its smallest, its value at MuJoCo's smallest) and their difference
+    model − MuJoCo, where MuJoCo's is below its distmax and the model's is finite [mm]."""
+    true, model, t = s.true_clearance_mm[m], s.model_clearance_mm[m], s.t[m]
+    pairs = [p for p, keep in zip(s.true_clearance_pair, m, strict=True) if keep]
+    if true.size == 0:
+        return {
+            "min": float("nan"), "min_s": float("nan"), "min_pair": ["", ""],
+            "model_min": float("nan"), "model_min_s": float("nan"), "model_at_min": float("nan"),
+            "model_error_at_min": float("nan"), "model_error_max_abs": float("nan"),
+        }  # fmt: skip
+    k = int(np.argmin(true))
+    both = np.isfinite(model) & (true < 1e3 * DISTMAX)  # MuJoCo's reported as DISTMAX beyond
+    error = model - true
+    finite = np.isfinite(model)
+    return {
+        "min": float(true[k]),
+        "min_s": float(t[k]),
+        "min_pair": list(pairs[k]),
+        "model_min": _min(model),
+        "model_min_s": float(t[int(np.nanargmin(model))]) if np.any(finite) else float("nan"),
+        "model_at_min": float(model[k]),
+        "model_error_at_min": float(error[k]) if both[k] else float("nan"),
+        "model_error_max_abs": _max(np.abs(error[both])) if np.any(both) else float("nan"),
     }
 
 

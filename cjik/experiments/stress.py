@@ -339,7 +339,7 @@ def check_cases(task_path: str, cases: Sequence[Case]) -> None:
     """Fail early (in this process) on a case the loop would reject (a stalled joint that
     does not exist, a robot without flippers...)."""
     task = load_task(task_path)
-    robot = load_robot(task.robot)
+    robot = load_robot(task.robot, limits=task.limit_profile)
     for case in cases:
         try:
             case.faults.disturbances(robot, np.eye(3))

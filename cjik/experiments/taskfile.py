@@ -64,6 +64,11 @@ class Task(TaskHead):
         faults: :class:`cjik.sim.faults.Faults` (``[faults]``: none by default).
         supervisor: :class:`cjik.safety.supervisor.SupervisorOptions` (``[supervisor]``), or
             None: no supervisor.
+        clearance_bodies: the bodies of the controller's true-clearance model
+            (``[clearance] bodies``; None: the inserted body, its parent and the bodies
+            below it, :func:`cjik.constraints.clearance.default_bodies`). The hole and the
+            plate come from ``[scene]`` (:attr:`cjik.ConveyorSpec.opening`), shared by the
+            scene and the controller; the capsules' radii from the robot's MJCF geoms.
     """
 
     trajectory: Trajectory
@@ -78,6 +83,7 @@ class Task(TaskHead):
     conveyor: ConveyorSpec = field(default_factory=ConveyorSpec)
     faults: Faults = field(default_factory=Faults)
     supervisor: SupervisorOptions | None = None
+    clearance_bodies: tuple[str, ...] | None = None
 
     secondary: tuple[tuple[str, float], ...] = ()  # [solver.secondary]: (objective, gain)
 
@@ -154,6 +160,7 @@ def load_task(name_or_path: str | Path) -> Task:
             sc.seen.add(f.name)
     sc.done()
     conveyor = _construct(path, "scene", ConveyorSpec, conveyor_kwargs)
+    clearance_bodies = _clearance(top)
     top.done()
 
     return Task(
@@ -171,6 +178,7 @@ def load_task(name_or_path: str | Path) -> Task:
         conveyor=conveyor,
         faults=faults,
         supervisor=supervisor,
+        clearance_bodies=clearance_bodies,
     )
 
 
@@ -331,7 +339,8 @@ def read_faults(reader: _Reader, seed: int = 0, done: bool = True) -> Faults:
 
 def _supervisor(top: _Reader) -> SupervisorOptions | None:
     """``[supervisor]``: enabled (default true), stop_distance, warn_distance [m],
-    stop_time [s], stop_on (statuses); None when enabled = false."""
+    stop_time [s], stop_on (statuses), min_clearance [m] (absent: the clearance rule is
+    off); None when enabled = false."""
     r = top.sub("supervisor")
     enabled = r.get("enabled", "bool", True)
     defaults = SupervisorOptions()
@@ -340,7 +349,27 @@ def _supervisor(top: _Reader) -> SupervisorOptions | None:
         warn_distance=r.positive("warn_distance", defaults.warn_distance),
         stop_time=r.positive("stop_time", defaults.stop_time, allow_zero=True),
         stop_on=tuple(r.get("stop_on", "string_list", list(defaults.stop_on))),
+        min_clearance=r.get("min_clearance", "number", defaults.min_clearance),
     )
     r.done()
     options = _construct(r.path, "supervisor", SupervisorOptions, kwargs)
     return options if enabled else None
+
+
+def _clearance(top: _Reader) -> tuple[str, ...] | None:
+    """``[clearance]``: ``bodies``, a non-empty list of distinct body names whose colliding
+    MJCF geoms make the controller's true-clearance model (checked against the robot by the
+    loop builder); None when absent (the default bodies)."""
+    r = top.sub("clearance")
+    if "bodies" not in r.table:
+        r.seen.add("bodies")
+        r.done()
+        return None
+    bodies = r.get("bodies", "string_list")
+    if not bodies:
+        raise r.fail("bodies", "must name at least one body")
+    repeated = sorted({b for b in bodies if bodies.count(b) > 1})
+    if repeated:
+        raise r.fail("bodies", f"repeated body {repeated[0]!r}")
+    r.done()
+    return tuple(bodies)

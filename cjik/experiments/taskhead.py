@@ -33,7 +33,8 @@ import numpy as np
 
 from cjik.constraints.insertion import InsertionConstraint, parse_axes
 from cjik.constraints.opening import OpeningConstraint
-from cjik.exceptions import CjikError, TaskFileError, did_you_mean
+from cjik.exceptions import CjikError, TaskFileError, UnknownNameError, did_you_mean
+from cjik.model.limits import DEFAULT_PROFILE, check_profile
 from cjik.model.robot import Robot, data_dir, load_robot
 
 __all__ = [
@@ -57,7 +58,7 @@ _VECTOR = "list of numbers"
 #: the tables and keys of a task file's top level
 TOP_KEYS = (
     "name", "description", "robot", "insertion", "trajectory", "solver", "gains", "control",
-    "sim", "limits", "faults", "supervisor", "scene",
+    "sim", "limits", "faults", "supervisor", "scene", "clearance",
 )  # fmt: skip
 
 
@@ -258,7 +259,13 @@ def _construct(path: Path, key: str, cls: type, kwargs: dict[str, Any]) -> Any:
 @dataclass(frozen=True)
 class TaskHead:
     """The robot side of a task file (the fields of :class:`cjik.experiments.taskfile.Task`
-    of the same names: path, name, description, robot, start, kind, body, point, axes)."""
+    of the same names: path, name, description, robot, start, kind, body, point, axes,
+    limits).
+
+    ``limits`` is ``[robot] limits``, the robot's limit profile
+    (:func:`cjik.model.limits.limit_profiles`), or None where the file gives none (then
+    :attr:`limit_profile` is the default, ``"urdf"``; ``cjik bridge`` takes its controller's).
+    """
 
     path: Path
     name: str
@@ -269,6 +276,12 @@ class TaskHead:
     body: str
     point: tuple[float, float, float]
     axes: str | tuple[str, ...]
+    limits: str | None
+
+    @property
+    def limit_profile(self) -> str:
+        """The limit profile the task's robot is loaded with (``limits``, else "urdf")."""
+        return DEFAULT_PROFILE if self.limits is None else self.limits
 
 
 def read_head(top: _Reader) -> dict[str, Any]:
@@ -284,6 +297,12 @@ def read_head(top: _Reader) -> dict[str, Any]:
     if robot.endswith(".xml"):
         robot = str((path.parent / robot).resolve())
     start = r.get("start", "string_or_vector", "home")
+    limits = r.get("limits", "string", None)
+    if limits is not None:
+        try:
+            check_profile(limits)
+        except UnknownNameError as exc:
+            raise r.fail("limits", f"{exc}{did_you_mean(limits, exc.valid)}") from None
     r.done()
 
     ins = top.sub("insertion")
@@ -308,6 +327,7 @@ def read_head(top: _Reader) -> dict[str, Any]:
         body=body,
         point=point,
         axes=axes_value if isinstance(axes_value, str) else tuple(axes_value),
+        limits=limits,
     )
 
 
@@ -343,15 +363,18 @@ def start_posture(task: TaskHead | Any, robot: Robot) -> np.ndarray:
     return robot.check_q(task.start)
 
 
-def build_controller(task: TaskHead | Any) -> tuple[Robot, np.ndarray, InsertionConstraint]:
+def build_controller(
+    task: TaskHead | Any, limits: str | None = None
+) -> tuple[Robot, np.ndarray, InsertionConstraint]:
     """The robot, the start posture q0 and the insertion constraint of a task (a
     :class:`TaskHead` or a ``Task``), as :func:`cjik.experiments.build.build_loop` makes
     them without faults: ``"point"``: the material point F_r (:class:`cjik.InsertionConstraint`);
     ``"opening"``: :class:`cjik.OpeningConstraint` centred where F_r is at q0 (where the
-    scene puts the opening). The constraint is not engaged. Raises a one-line
+    scene puts the opening). The constraint is not engaged. ``limits``: the robot's limit
+    profile instead of the task's (:attr:`TaskHead.limit_profile`). Raises a one-line
     :class:`cjik.TaskFileError`."""
     try:
-        robot = load_robot(task.robot)
+        robot = load_robot(task.robot, limits=task.limit_profile if limits is None else limits)
     except CjikError as exc:
         raise TaskFileError(f"{task.path}: robot.name: {_one_line(exc)}") from exc
     q0 = start_posture(task, robot)

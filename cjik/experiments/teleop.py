@@ -200,6 +200,107 @@ def replay(recording: Recording, solver: str | None = None) -> TeleopLoop:
     return loop
 
 
+class StreamDevice:
+    """Rows (control time, stamp, vx, vy, vz, wx, wy, wz, deadman), each due when the clock
+    passes its time; a read gives the latest row due and not delivered yet (the earlier
+    ones are superseded, as a bridge's cycle takes the latest twist)."""
+
+    def __init__(self, rows: list[list[float]]) -> None:
+        self.rows = [np.asarray(r, dtype=float) for r in rows]
+        self._next = 0
+
+    def reset(self) -> None:
+        self._next = 0
+
+    def read(self, now: float) -> DeviceReading | None:
+        k = self._next
+        while k < len(self.rows) and self.rows[k][0] <= now + 1e-6:  # (ns-rounded times)
+            k += 1
+        if k == self._next:
+            return None
+        self._next = k
+        return row_reading(self.rows[k - 1])
+
+
+def _twist_frame(frame_id: str, ee_site: str) -> str | None:
+    """The Teleop frame of a TwistStamped's ``frame_id``, as the bridge reads it (None:
+    unknown)."""
+    if frame_id in ("", "world", "universe", "base_link"):
+        return "world"
+    if frame_id in ("tool", ee_site):
+        return "tool"
+    return "insertion" if frame_id == "insertion" else None
+
+
+def replay_bag(path: str | Path, solver: str | None = None, task: str | None = None) -> TeleopLoop:
+    """The loop that replays a ROS 2 bag's operator stream (``/cjik/twist``,
+    ``/cjik/enable``; :func:`cjik.ros.bag.read_operator_stream`) on its task's scene,
+    headless: each twist is delivered at its log time (the simulated time of a ``cjik
+    teleop`` bag; for a bag on the wall clock, e.g. ``cjik bridge``'s, the time since the
+    stream's first message), with the deadman the last enable before it; a release
+    without a twist is a zero twist. The task, solver, mode and duration are the bag's
+    (its ``cjik`` metadata; ``task``/``solver`` override them; a bag cjik did not write
+    needs ``task``), the rate and the controller's options the task's; the duration of a
+    wall-clock bag is its stream's span and 1 s more.
+    The twists' ``frame_id`` must name one frame (world, tool or the end-effector frame,
+    insertion)."""
+    from cjik.ros.bag import read_operator_stream
+
+    path = Path(path)
+    stream = read_operator_stream(path)
+    meta = stream.metadata
+    topics = (meta.get("twist_topic", "/cjik/twist"), meta.get("enable_topic", "/cjik/enable"))
+    if topics != ("/cjik/twist", "/cjik/enable"):  # a bridge configured with other topics
+        stream = read_operator_stream(path, *topics)
+    name = task or meta.get("task")
+    if not name:
+        raise InvalidInputError(
+            f"{path}: the bag does not name its task (cjik did not write it): give --task"
+        )
+    loaded = load_task(name if task is not None else _recorded_task(name, path, 2))
+    simulated = meta.get("clock") == "simulation"
+    times = [t for t, *_ in stream.twists] + [t for t, _ in stream.enables]
+    origin = 0 if simulated else min(times)
+    events = sorted(
+        [(t, 1, k) for k, (t, *_) in enumerate(stream.twists)]
+        + [(t, 0, k) for k, (t, _) in enumerate(stream.enables)]
+    )  # at one log time the enable first (the operator writes it before its twist)
+    rows: list[list[float]] = []
+    deadman = False
+    frame_ids: set[str] = set()
+    for t_ns, kind, k in events:
+        t = (t_ns - origin) * 1e-9
+        if kind == 0:
+            released = deadman and not stream.enables[k][1]
+            deadman = stream.enables[k][1]
+            if released:
+                rows.append([t, t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+            continue
+        _, frame_id, twist, stamp = stream.twists[k]
+        frame_ids.add(frame_id)
+        stamp = t if stamp == 0.0 else stamp - origin * 1e-9
+        rows.append([t, min(stamp, t), *map(float, twist), float(deadman)])
+    if simulated and "duration" in meta:
+        duration = float(meta["duration"])
+    else:
+        duration = max(t for t, *_ in rows) + 1.0 if rows else 1.0
+    loop = teleop_loop(
+        loaded,
+        StreamDevice(rows),
+        solver=solver or meta.get("solver") or None,
+        duration=duration,
+        mode=meta.get("mode") or None,
+    )
+    frames = {_twist_frame(f, loop.robot.ee_site) for f in frame_ids}
+    if None in frames or len(frames) > 1:
+        raise InvalidInputError(
+            f"{path}: the twists' frame_id must name one frame (world, tool, "
+            f"{loop.robot.ee_site}, insertion), got {sorted(frame_ids)}"
+        )
+    loop.frame = frames.pop() if frames else "world"
+    return loop
+
+
 def _options_dict(options: TeleopOptions) -> dict[str, Any]:
     out = dataclasses.asdict(options)
     sup = options.supervisor

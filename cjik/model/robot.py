@@ -23,7 +23,8 @@ import pinocchio as pin
 
 from cjik.exceptions import ModelError, UnknownNameError
 from cjik.model.flippers import Flipper
-from cjik.model.mjcf import MjcfExtras, read_extras
+from cjik.model.limits import DEFAULT_PROFILE, JointLimits, check_profile, profile_limits
+from cjik.model.mjcf import MjcfExtras, MjcfGeom, read_extras
 from cjik.validation import as_vector, read_only
 
 FLIPPER_JOINT = "flipper_height"
@@ -65,15 +66,40 @@ class Robot:
         nq, nv: sizes of q and of the joint speeds (equal: 1-DOF joints only).
         q_home: the documented start posture (MJCF keyframe ``home``), (nv,).
         ee_site: MuJoCo site name of the end effector (a Pinocchio frame of the same name).
-        velocity_limits: nominal joint speed limits [rad/s or m/s], (nv,); the flipper
-            height entry is its largest value l_f * alpha_dot_max (at alpha = 90 deg);
-            :func:`cjik.limits.step_bounds` gives the bounds of a step from a configuration.
+        limits: the robot's limits (:class:`cjik.model.limits.JointLimits`: speeds,
+            accelerations, ranges, efforts) of the limit profile it was loaded with.
+        velocity_limits: nominal joint speed limits [rad/s or m/s], (nv,) (``limits.velocity``);
+            the flipper height entry is its largest value l_f * alpha_dot_max (at alpha =
+            90 deg); :func:`cjik.limits.step_bounds` gives the bounds of a step from a
+            configuration.
+        acceleration_limits: joint acceleration limits [rad/s², m/s²], (nv,), ∞ where none
+            (``limits.acceleration``; the ``"urdf"`` profile has none).
         position_limits: (lower, upper) joint ranges, ±inf for continuous joints.
         flipper: flipper parameters, or None for a robot without the flipper joint.
         flipper_index: velocity index of ``flipper_height`` (None without flippers).
+
+    Args:
+        mjcf_path: the MJCF file.
+        ee_site: the end effector's site.
+        name: the robot's name (default: the file's stem).
+        limits: a limit profile's name (:func:`cjik.model.limits.limit_profiles`: ``"urdf"``,
+            the default, or ``"ros2_kortex"``) or a :class:`cjik.model.limits.JointLimits` of
+            this robot's joints.
+
+    Raises:
+        UnknownNameError: an unknown limit profile (the message lists the valid ones).
+        ModelError: a file cjik cannot use, a profile the robot's joints do not fit.
     """
 
-    def __init__(self, mjcf_path: str | Path, ee_site: str, name: str | None = None) -> None:
+    def __init__(
+        self,
+        mjcf_path: str | Path,
+        ee_site: str,
+        name: str | None = None,
+        limits: str | JointLimits = DEFAULT_PROFILE,
+    ) -> None:
+        if not isinstance(limits, JointLimits):
+            check_profile(limits)
         path = Path(mjcf_path).resolve()
         if not path.is_file():
             raise ModelError(f"MJCF file not found: {path}")
@@ -96,12 +122,14 @@ class Robot:
         self.ee_frame_id = self.model.getFrameId(ee_site)
 
         self.flipper, self.flipper_index = self._read_flipper()
-        self.velocity_limits = read_only(self._read_velocity_limits())
-        self.model.velocityLimit = np.array(self.velocity_limits)
         self.position_limits = (
             read_only(self.model.lowerPositionLimit),
             read_only(self.model.upperPositionLimit),
         )
+        self.limits = self._limits(limits)
+        self.velocity_limits = self.limits.velocity
+        self.acceleration_limits = self.limits.acceleration
+        self.model.velocityLimit = np.array(self.velocity_limits)
         self.keyframes: dict[str, np.ndarray] = {
             name: read_only(self._keyframe_q(name, qpos)) for name, qpos in self._extras.keyframes
         }
@@ -180,6 +208,30 @@ class Robot:
             raise ModelError("joint speed limits must be > 0")
         return limits
 
+    def _limits(self, limits: str | JointLimits) -> JointLimits:
+        """The record of a profile (by name), or a given record checked against the model."""
+        lower, upper = self.position_limits
+        if isinstance(limits, JointLimits):
+            if limits.joint_names != self.joint_names:
+                raise ModelError(
+                    f"{self.mjcf_path.name}: the limits are for the joints {limits.joint_names}, "
+                    f"the robot has {self.joint_names}"
+                )
+            if not (np.array_equal(limits.lower, lower) and np.array_equal(limits.upper, upper)):
+                raise ModelError(
+                    f"{self.mjcf_path.name}: the limits' joint ranges differ from the model's"
+                )
+            return limits
+        flipper = (
+            None
+            if self.flipper is None or self.flipper_index is None
+            else (self.flipper_index, self.flipper.length)
+        )
+        return profile_limits(
+            limits, self.joint_names, self._read_velocity_limits(), lower, upper, flipper,
+            robot=self.mjcf_path.name,
+        )  # fmt: skip
+
     # -- names -----------------------------------------------------------------
     def joint_index(self, name: str) -> int:
         """Velocity index of joint ``name``."""
@@ -190,6 +242,17 @@ class Robot:
     @cached_property
     def body_names(self) -> tuple[str, ...]:
         return tuple(f.name for f in self.model.frames if f.type == pin.FrameType.BODY)
+
+    @property
+    def geoms(self) -> tuple[MjcfGeom, ...]:
+        """The MJCF's geoms of every body, in body frames (:class:`cjik.model.mjcf.MjcfGeom`;
+        read at load time, so a robot built from a temporary file keeps them)."""
+        return self._extras.geoms
+
+    @property
+    def body_parents(self) -> dict[str, str]:
+        """MJCF body name -> its parent body's name ("world" at the top)."""
+        return dict(self._extras.body_parents)
 
     def body_frame_id(self, name: str) -> int:
         """Pinocchio frame id of the body ``name`` (its MJCF body frame)."""
@@ -248,21 +311,29 @@ class Robot:
         return f"Robot({self.name!r}, nv={self.nv}, ee_site={self.ee_site!r})"
 
 
-def load_robot(name: str = "rosi_gen3") -> Robot:
-    """Load a shipped robot by name (``rosi_gen3``, ``rosi_gen3_10dof``) or an MJCF path.
+def load_robot(name: str = "rosi_gen3", limits: str | JointLimits = DEFAULT_PROFILE) -> Robot:
+    """Load a shipped robot by name (``rosi_gen3``, ``rosi_gen3_10dof``) or an MJCF path,
+    with the limit profile ``limits`` (``"urdf"``, the default, or ``"ros2_kortex"``:
+    :mod:`cjik.model.limits`; or a :class:`~cjik.model.limits.JointLimits`).
 
     A path must name an MJCF file whose end-effector site is called ``end_effector``;
     build :class:`Robot` directly for another site name.
+
+    Raises:
+        UnknownNameError: an unknown robot or limit profile (the valid names listed).
+        ModelError: a file cjik cannot use.
     """
+    if not isinstance(limits, JointLimits):
+        check_profile(limits)
     if name in ROBOTS:
         spec = ROBOTS[name]
         path = data_dir("robots") / spec.file
         if not path.is_file():
             raise ModelError(f"robot '{name}' is registered but {path} is missing")
-        return Robot(path, spec.ee_site, name=name)
+        return Robot(path, spec.ee_site, name=name, limits=limits)
     if str(name).endswith(".xml"):
         if not Path(name).is_file():
             raise ModelError(f"MJCF file not found: {name}")
-        return Robot(name, "end_effector")
+        return Robot(name, "end_effector", limits=limits)
     available = [n for n, s in ROBOTS.items() if (data_dir("robots") / s.file).is_file()]
     raise UnknownNameError("robot", name, available, hint="or give the path of an MJCF file")

@@ -61,12 +61,22 @@ speeds are published instead. On an exit of :meth:`Bridge.run` (its ``duration``
 ``stop`` event, SIGINT or SIGTERM) a halt — zero speeds at the current positions — is
 published.
 
+**The cycle.** The hot messages are decoded and encoded directly in CDR
+(:mod:`cjik.ros.cdr`: the joint state's names once while they repeat, the command built once
+and its numbers overwritten), the status goes out at ``status_rate`` (10 Hz) unless its level
+or state changes, and :attr:`Bridge.cycle_times` keeps each part's time. The status carries
+``latency_p50_ms``, ``latency_p99_ms`` and ``latency_max_ms``: from a twist's header stamp
+to the write of the command computed from it, over the last second (the stamp in the clock
+of ``now``: the wall clock in :meth:`Bridge.run`, so across processes on one machine).
+
 :meth:`Bridge.spin_once` is deterministic for tests (the caller passes the time);
-:meth:`Bridge.run` is the process loop (wall clock, ROS time).
+:meth:`Bridge.run` is the process loop (wall clock, ROS time; :attr:`Bridge.overruns`
+counts cycles that started more than a period late).
 """
 
 from __future__ import annotations
 
+import gc
 import math
 import signal
 import sys
@@ -85,12 +95,15 @@ from cjik.exceptions import (
     FlipperRangeError,
     InvalidInputError,
     ModelError,
+    UnknownNameError,
     did_you_mean,
 )
 from cjik.model.flippers import Flipper
+from cjik.model.limits import check_profile
 from cjik.model.robot import FLIPPER_JOINT, Robot
+from cjik.ros import cdr
 from cjik.ros import messages as m
-from cjik.ros.messages import DEFAULT_QOS, SENSOR_QOS, from_time, to_duration, to_time, topic_name
+from cjik.ros.messages import DEFAULT_QOS, SENSOR_QOS, from_time, topic_name
 from cjik.ros.transport import Participant, Security, _domain
 from cjik.sensing.joints import arm_joints
 from cjik.solvers import Status
@@ -103,6 +116,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 __all__ = [
+    "COMMAND_LIMITS",
     "COMMAND_TOPICS",
     "COMMAND_TYPES",
     "DEFAULT_TOPICS",
@@ -132,6 +146,9 @@ COMMAND_TOPICS: dict[str, str] = {
     "position": "/forward_position_controller/commands",
     "velocity": "/forward_velocity_controller/commands",
 }
+#: the limit profile of each ``command_type``'s controller (:mod:`cjik.model.limits`): on a
+#: Gen3 they all run under Kinova's ros2_kortex driver, whose joint_limits.yaml holds them
+COMMAND_LIMITS: dict[str, str] = {ct: "ros2_kortex" for ct in COMMAND_TOPICS}
 _ROLES = (*DEFAULT_TOPICS, "command")
 _DEFAULT_QOS_NAMES = {"joint_states": "sensor"}  # every other role: "default"
 _QOS = {"default": DEFAULT_QOS, "sensor": SENSOR_QOS}
@@ -177,11 +194,17 @@ class BridgeConfig:
         domain: the DDS domain (ROS_DOMAIN_ID), None: the environment's (or 0).
         base_frame: one more ``frame_id`` that means the world frame ("" for none).
         stale_periods: joint states older than this many periods are stale.
+        status_rate: /cjik/status at most this often [Hz] while nothing changes (a change
+            of level or state, or a note, is published at once); capped at ``rate``.
         security: DDS Security for the participant (:class:`cjik.ros.Security`), or None.
             In TOML a ``[security]`` table: ``enclave = "DIR"`` (an SROS2 enclave) or the
             six files (``identity_certificate``, ``private_key``, ``identity_ca``,
             ``permissions_ca``, ``governance``, ``permissions``), and optionally
             ``plugins = "DIR"``; relative paths are relative to the TOML file.
+        limits: the robot's limit profile (:func:`cjik.model.limits.limit_profiles`), or
+            None: the profile of the controller ``command_type`` drives
+            (:data:`COMMAND_LIMITS`: ``"ros2_kortex"``); :attr:`limit_profile` is the one used
+            (``cjik bridge`` loads the robot with it).
     """
 
     topics: Mapping[str, str] = field(default_factory=dict)
@@ -193,7 +216,9 @@ class BridgeConfig:
     domain: int | None = None
     base_frame: str = ""
     stale_periods: float = 3.0
+    status_rate: float = 10.0
     security: Security | None = None
+    limits: str | None = None
 
     def __post_init__(self) -> None:
         if self.command_type not in COMMAND_TYPES:
@@ -246,8 +271,23 @@ class BridgeConfig:
         sp = self.stale_periods
         if isinstance(sp, bool) or not isinstance(sp, (int, float)) or not sp >= 1:
             raise BridgeConfigError(f"stale_periods must be a number >= 1, got {sp!r}")
+        sr = self.status_rate
+        if isinstance(sr, bool) or not isinstance(sr, (int, float)) or not (0 < sr < math.inf):
+            raise BridgeConfigError(f"status_rate must be a number > 0 Hz, got {sr!r}")
+        object.__setattr__(self, "status_rate", float(min(sr, self.rate)))
         if self.security is not None and not isinstance(self.security, Security):
             raise BridgeConfigError(f"security must be a Security, got {self.security!r}")
+        if self.limits is not None:
+            try:
+                check_profile(self.limits)
+            except UnknownNameError as exc:
+                raise BridgeConfigError(f"limits: {exc}") from None
+
+    @property
+    def limit_profile(self) -> str:
+        """The limit profile the bridge drives the robot with: ``limits``, else the one of
+        ``command_type``'s controller (:data:`COMMAND_LIMITS`)."""
+        return COMMAND_LIMITS[self.command_type] if self.limits is None else self.limits
 
     @property
     def period(self) -> float:
@@ -441,6 +481,11 @@ class Bridge:
         self._command = dds.publisher(topics["command"], command_type, qos["command"])
         self._status = dds.publisher(topics["status"], m.DiagnosticArray, qos["status"])
 
+        self._command_buffer = cdr.CommandBuffer(
+            config.command_type, self.ros_joint_names, self.period
+        )
+        self._name_cache = cdr.NameCache()
+        self._map = _NameMap((), (), (), (), ())
         self._measured: _Measured | None = None
         self._state_stamp = -math.inf
         self._state_fault: str | None = None
@@ -452,14 +497,28 @@ class Bridge:
         self.operator_command: tuple[np.ndarray, float, str, bool] | None = None
         self.level = m.DiagnosticStatus.STALE
         self.message = "no joint states yet"
-        self.status_values: dict[str, str] = {"state": "stale"}
+        self._status_step: TeleopStep | None = None
+        self._status_key: tuple[int, str] | None = None
+        self._status_time = -math.inf
+        self._status_every = 1.0 / config.status_rate
+        self.statuses_published = 0
         self.commands_published = 0
+        self.overruns = 0
+        self.latency: dict[str, float] = {}
+        self._latencies: list[float] = []
+        self._latency_since = -math.inf
+        self._new_twist = math.nan
+        self._cycle_start = time.perf_counter()
+        #: the last spin_once's parts [s]: joint states, operator, Teleop.update, command, status
+        self.cycle_times: tuple[float, ...] = (0.0,) * 5
         try:
             arm = arm_joints(robot)
         except ModelError:  # a robot without joint_<k>: no torque is read
             arm = ()
         self.torque_joints: tuple[int, ...] = tuple(robot.joint_names.index(n) for n in arm)
-        self.torques = np.full(robot.nv, math.nan)
+        self._no_torques = np.full(robot.nv, math.nan)
+        self._no_torques.flags.writeable = False
+        self.torques = self._no_torques
         self.torque_stamp = math.nan
         self.effort_status = ""
         self.efforts_ignored = 0
@@ -468,10 +527,15 @@ class Bridge:
     # -- one cycle -------------------------------------------------------------------------
     def spin_once(self, now: float) -> TeleopStep | None:
         """Take every pending message, run one Teleop update when the joint states are fresh
-        and valid, publish the command and the status. Returns the step (None: no update)."""
+        and valid, publish the command and the status (at its own rate). Returns the step
+        (None: no update). :attr:`cycle_times` keeps the time of each part [s]."""
+        clock = time.perf_counter
+        self._cycle_start = t0 = clock()
         now = float(now)
         fault = self._read_states(now)
+        t1 = clock()
         warning = self._read_operator(now)
+        t2 = t3 = t4 = clock()
         step = None
         measured = self._measured
         if fault is not None:
@@ -486,18 +550,27 @@ class Bridge:
                 self.teleop.reset(measured.q)
                 self._engaged = True
             step = self.teleop.update(measured.q, now)
+            t3 = clock()
             self.last_step = step
             self._publish_command(measured.q, step.q_target, step.qdot)
+            self._note_latency(now)
+            t4 = clock()
             level, message = _level(step)
             if warning and level == m.DiagnosticStatus.OK:
                 level, message = m.DiagnosticStatus.WARN, warning
             self._publish_status(level, message, now, step)
+        self.cycle_times = (t1 - t0, t2 - t1, t3 - t2, t4 - t3, clock() - t4)
         return step
 
     @property
     def commanded(self) -> bool:
         """At least one command computed by Teleop was published (not only halts)."""
         return self.last_step is not None
+
+    @property
+    def measured_q(self) -> np.ndarray | None:
+        """The latest valid measured joint positions (robot order), None before one."""
+        return None if self._measured is None else self._measured.q
 
     def reset(self) -> None:
         """Re-engage the constraint (and re-anchor) at the next valid joint state."""
@@ -525,7 +598,8 @@ class Bridge:
         [s] passed, ``stop`` is set, or SIGINT/SIGTERM (handled when called from the main
         thread); then publish a halt. ``report(bridge, cycles, elapsed)`` is called every
         ``report_every`` [s] of wall clock (a status line; its time is not the cycles').
-        Returns the number of cycles."""
+        Returns the number of cycles; :attr:`overruns` counts the cycles that started more
+        than one period late (the schedule then restarts from there: no catching up)."""
         rate = self.config.rate if rate is None else float(rate)
         if not (math.isfinite(rate) and rate > 0):
             raise InvalidInputError(f"rate must be > 0 Hz, got {rate!r}")
@@ -536,12 +610,20 @@ class Bridge:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 previous[sig] = signal.signal(sig, lambda *_: stop.set())
         cycles = 0
+        self.overruns = 0
+        # what exists now is kept out of the collector's passes (a full one would otherwise
+        # walk every object of the process inside one cycle); what the cycle allocates is
+        # freed by reference counting or young collections
+        gc.freeze()
         try:
             start = time.monotonic()
             deadline = math.inf if duration is None else start + float(duration)
             wake = start
             next_report = start + report_every
             while not stop.is_set() and time.monotonic() < deadline:
+                if time.monotonic() - wake > period:  # started more than a period late
+                    self.overruns += 1
+                    wake = time.monotonic()  # (no catching up)
                 self.spin_once(time.time())
                 cycles += 1
                 if report is not None and time.monotonic() >= next_report:
@@ -549,11 +631,10 @@ class Bridge:
                     next_report = max(next_report + report_every, time.monotonic())
                 wake += period
                 pause = wake - time.monotonic()
-                if pause < -period:  # fell behind: do not try to catch up
-                    wake = time.monotonic()
-                elif pause > 0:
+                if pause > 0:
                     stop.wait(min(pause, max(0.0, deadline - time.monotonic())))
         finally:
+            gc.unfreeze()
             self.halt()
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
@@ -564,8 +645,12 @@ class Bridge:
         """Take the joint states; the latest valid one becomes the measurement. A fault
         (missing joint, not finite, older stamp) holds until a valid, newer state comes.
         Returns the fault's message (None: none)."""
-        for msg in _take_all(self._states):
-            stamp = from_time(msg.header.stamp)
+        for data in _take_all(self._states):
+            msg = _joint_state(data, self._name_cache)
+            if msg is None:
+                self._state_fault = "joint state: not a sensor_msgs/JointState in CDR"
+                continue
+            stamp = msg.stamp
             if stamp < self._state_stamp:
                 self._state_fault = (
                     f"joint states out of order (stamp {stamp:.6f} s < {self._state_stamp:.6f} s)"
@@ -582,40 +667,59 @@ class Bridge:
             self._read_effort(msg, stamp)
         return self._state_fault
 
-    def _read_effort(self, msg: m.JointState, stamp: float) -> None:
+    def _read_effort(self, msg: cdr.JointStateData, stamp: float) -> None:
         """The effort of a valid joint state → :attr:`torques` (module docstring)."""
-        torques = np.full(self.robot.nv, math.nan)
         effort = msg.effort
+        torques = self._no_torques  # (read-only: shared until a torque is read)
         if len(effort) == 0:
-            situation = "absent: contact sensing off"
+            situation = _ABSENT
         elif len(effort) != len(msg.name):
             situation = (
                 f"ignored: {len(effort)} values for {len(msg.name)} joint names (effort must be "
                 "empty or one per name)"
             )
         else:
-            index = {name: k for k, name in enumerate(msg.name)}
-            found = [i for i in self.torque_joints if self._names[i] in index]
-            values = np.array([effort[index[self._names[i]]] for i in found], dtype=float)
-            if np.any(np.isinf(values)):
-                bad = [self._names[i] for i, v in zip(found, values, strict=True) if np.isinf(v)]
+            found, at = self._map.torque_joints, self._map.torque_at
+            values = [effort[k] for k in at]
+            if any(math.isinf(v) for v in values):
+                bad = [self._names[i] for i, v in zip(found, values, strict=True) if math.isinf(v)]
                 situation = f"ignored: effort infinite for {', '.join(bad)}"
             else:
+                torques = self._no_torques.copy()
                 torques[list(found)] = values
-                situation = f"present: {int(np.sum(np.isfinite(values)))} arm joints"
-        if situation.startswith("ignored"):
+                situation = f"present: {sum(1 for v in values if v == v)} arm joints"
+        if situation is not self.effort_status and situation.startswith("ignored"):
             self.efforts_ignored += 1
         self.torques, self.torque_stamp = torques, stamp
         if situation != self.effort_status:
             self.effort_status = situation
             self._effort_note = situation
 
-    def _q_of(self, msg: m.JointState) -> np.ndarray:
+    def _q_of(self, msg: cdr.JointStateData) -> np.ndarray:
         if len(msg.position) < len(msg.name):
             raise InvalidInputError(
                 f"joint state has {len(msg.name)} names but {len(msg.position)} positions"
             )
-        index = {name: i for i, name in enumerate(msg.name)}
+        mapping = self._map
+        if mapping.names is not msg.name:
+            mapping = self._map = self._mapping(msg.name)
+        position = msg.position
+        values = [position[k] for k in mapping.position_at]
+        if mapping.flipper_at:
+            assert self._flipper is not None and self.robot.flipper_index is not None
+            values[self.robot.flipper_index] = flipper_height(
+                self._flipper, [position[k] for k in mapping.flipper_at]
+            )
+        q = np.array(values, dtype=float)
+        if not math.isfinite(sum(values)) and not np.all(np.isfinite(q)):  # (a sum may overflow)
+            bad = [self._names[i] for i in np.flatnonzero(~np.isfinite(q))]
+            raise InvalidInputError(f"joint state not finite for {', '.join(bad)}")
+        return q
+
+    def _mapping(self, names: tuple[str, ...]) -> _NameMap:
+        """Where each robot joint (and each flipper angle, each torque) is in a joint state
+        with these names (computed once per distinct list of names)."""
+        index = {name: i for i, name in enumerate(names)}
         wanted = [n for i, n in enumerate(self._names) if not self._is_flipper(i)]
         wanted += list(self.config.flipper_joints)
         missing = [n for n in wanted if n not in index]
@@ -623,18 +727,16 @@ class Bridge:
             raise InvalidInputError(
                 f"joint state lacks joint(s) {', '.join(missing)}{self._flipper_hint(missing)}"
             )
-        q = np.empty(self.robot.nv)
-        for i, name in enumerate(self._names):
-            if self._is_flipper(i):
-                assert self._flipper is not None
-                angles = [msg.position[index[n]] for n in self.config.flipper_joints]
-                q[i] = flipper_height(self._flipper, angles)
-            else:
-                q[i] = msg.position[index[name]]
-        if not np.all(np.isfinite(q)):
-            bad = [self._names[i] for i in np.flatnonzero(~np.isfinite(q))]
-            raise InvalidInputError(f"joint state not finite for {', '.join(bad)}")
-        return q
+        position_at = [0 if self._is_flipper(i) else index[n] for i, n in enumerate(self._names)]
+        flipper_at = tuple(index[n] for n in self.config.flipper_joints) if self._flipper else ()
+        found = tuple(i for i in self.torque_joints if self._names[i] in index)
+        return _NameMap(
+            names,
+            tuple(position_at),
+            flipper_at,
+            found,
+            tuple(index[self._names[i]] for i in found),
+        )
 
     def _flipper_hint(self, missing: list[str]) -> str:
         """When the missing joints are the flipper's, how the two ends must agree (the
@@ -662,32 +764,43 @@ class Bridge:
         """Take the enable and twist streams; give Teleop the latest twist (one command per
         cycle). Returns a warning ("" for none)."""
         warning = ""
-        enables = _take_all(self._enable)
-        enabled = bool(enables[-1].data) if enables else self._enabled
+        enabled = self._enabled
+        for data in _take_all(self._enable):
+            try:
+                enabled = cdr.decode_bool(data)
+            except cdr.CdrError:
+                enabled = bool(m.Bool.deserialize(data).data)
         latest: tuple[float, np.ndarray, str] | None = None
-        for msg in _take_all(self._twists):
-            frame = self._frame_of(msg.header.frame_id)
-            if frame is None:
-                warning = f"twist dropped: unknown frame_id {msg.header.frame_id!r}"
+        for data in _take_all(self._twists):
+            msg = _twist(data, stamped=True)
+            frame = None if msg is None else self._frame_of(msg.frame_id)
+            if msg is None or frame is None:
+                what = "not a TwistStamped" if msg is None else f"unknown frame_id {msg.frame_id!r}"
+                warning = f"twist dropped: {what}"
                 continue
-            stamp = from_time(msg.header.stamp)
-            stamp = now if stamp == 0.0 else stamp
+            stamp = now if msg.stamp == 0.0 else msg.stamp
             if latest is None or stamp >= latest[0]:
-                latest = (stamp, _vector(msg.twist), frame)
-        for msg in _take_all(self._spacenav):
-            if latest is None or now >= latest[0]:
-                latest = (now, _vector(msg), "world")
+                latest = (stamp, msg.twist, frame)
+        for data in _take_all(self._spacenav):
+            msg = _twist(data, stamped=False)
+            if msg is None:
+                warning = "twist dropped: not a Twist"
+            elif latest is None or now >= latest[0]:
+                latest = (now, msg.twist, "world")
+        self._new_twist = math.nan
         if not self._engaged:  # Teleop not reset yet: keep the enable state only
             self._enabled = enabled
             return warning
-        if latest is not None and not np.all(np.isfinite(latest[1])):
+        if latest is not None and not all(math.isfinite(x) for x in latest[1]):
             warning, latest = "twist dropped: not finite", None
         if latest is not None:
-            stamp, twist, frame = latest
+            stamp, values, frame = latest
             if stamp >= self._operator_stamp:
+                twist = np.array(values, dtype=float)
                 self.teleop.command(twist, stamp, frame, deadman=enabled)
                 self._operator_stamp, self._frame = stamp, frame
                 self.operator_command = (twist, stamp, frame, enabled)
+                self._new_twist = stamp
             else:
                 warning = warning or "twist dropped: older than the last one"
         elif self._enabled and not enabled and math.isfinite(self._operator_stamp):
@@ -714,69 +827,88 @@ class Bridge:
     def _publish_command(
         self, q: np.ndarray | None, q_target: np.ndarray | None, qdot: np.ndarray
     ) -> None:
-        kind = self.config.command_type
         positions: list[float] = []
         velocities: list[float] = []
+        targets = [math.nan] * self.robot.nv if q_target is None else q_target.tolist()
+        speeds = qdot.tolist()
         for i in range(self.robot.nv):
             if self._is_flipper(i):
                 assert self._flipper is not None
-                h_target = q_target[i] if q_target is not None else math.nan
-                h_now = q[i] if q is not None else h_target
+                h_target = targets[i]
+                h_now = float(q[i]) if q is not None else h_target
                 if math.isfinite(h_target):
-                    alpha, rate = flipper_command(self._flipper, h_target, qdot[i], at=h_now)
+                    alpha, rate = flipper_command(self._flipper, h_target, speeds[i], at=h_now)
                 else:
                     alpha, rate = math.nan, 0.0
                 positions += [alpha] * 4
                 velocities += [rate] * 4
             else:
-                positions.append(math.nan if q_target is None else float(q_target[i]))
-                velocities.append(float(qdot[i]))
-        if kind == "trajectory":
-            point = m.JointTrajectoryPoint(
-                positions=positions,
-                velocities=velocities,
-                time_from_start=to_duration(self.period),
-            )
-            msg: Any = m.JointTrajectory(
-                joint_names=list(self.ros_joint_names), points=[point]
-            )  # header stamp 0: start now
-        else:
-            data = positions if kind == "position" else velocities
-            dim = m.MultiArrayDimension("joints", len(data), len(data))
-            msg = m.Float64MultiArray(layout=m.MultiArrayLayout(dim=[dim]), data=data)
-        self._command.write(msg)
+                positions.append(targets[i])
+                velocities.append(speeds[i])
+        self._command.write_cdr(self._command_buffer.fill(positions, velocities))
         self.commands_published += 1
 
     def _publish_status(
         self, level: int, message: str, now: float, step: TeleopStep | None
     ) -> None:
-        self.level, self.message = level, message
-        if step is None:
-            values = [
-                m.KeyValue("state", "fault" if level == m.DiagnosticStatus.ERROR else "stale")
-            ]
-        else:
-            sigma = step.solution.sigma_min if step.solution is not None else math.nan
-            values = [
-                m.KeyValue("state", step.state.value),
-                m.KeyValue("solver status", "" if step.status is None else step.status.value),
-                m.KeyValue("axis_distance_mm", f"{1e3 * step.axis_distance:.6f}"),
-                m.KeyValue("sigma_min", f"{sigma:.6g}"),
-                m.KeyValue("scale", f"{step.scale:.6g}"),
-                m.KeyValue("reason", why(step.limits, step.message)),
-            ]
+        """Keep the status; publish it when its level or state changed, when there is a note
+        to say (effort), or ``1 / status_rate`` after the last one (the rest of the time the
+        cycle only keeps the numbers: formatting them is most of a status's cost)."""
+        self.level, self.message, self._status_step = level, message, step
+        state = _state_of(level, step)
+        if (
+            (level, state) == self._status_key
+            and now - self._status_time < self._status_every
+            and self._effort_note is None
+            and now >= self._status_time
+        ):
+            return
+        self._status_key, self._status_time = (level, state), now
+        values = list(self._values(level, step).items())
         if self._effort_note is not None:
-            values.append(m.KeyValue("effort", self._effort_note))
+            values.append(("effort", self._effort_note))
             self._effort_note = None
-        self.status_values = {v.key: v.value for v in values}
-        status = m.DiagnosticStatus(
-            level=level, name="cjik", message=message, hardware_id=self.robot.name, values=values
+        self._status.write_cdr(
+            cdr.encode_diagnostic_array(now, level, "cjik", message, self.robot.name, values)
         )
-        try:
-            stamp = to_time(now)
-        except InvalidInputError:
-            stamp = m.Time()
-        self._status.write(m.DiagnosticArray(header=m.Header(stamp=stamp), status=[status]))
+        self.statuses_published += 1
+
+    @property
+    def status_values(self) -> dict[str, str]:
+        """The values of the status as of the last cycle (what the next /cjik/status says)."""
+        return self._values(self.level, self._status_step)
+
+    def _values(self, level: int, step: TeleopStep | None) -> dict[str, str]:
+        values = {"state": _state_of(level, step)}
+        if step is not None:
+            sigma = step.solution.sigma_min if step.solution is not None else math.nan
+            values.update({
+                "solver status": "" if step.status is None else step.status.value,
+                "axis_distance_mm": f"{1e3 * step.axis_distance:.6f}",
+                "sigma_min": f"{sigma:.6g}",
+                "scale": f"{step.scale:.6g}",
+                "reason": why(step.limits, step.message),
+            })  # fmt: skip
+        if self.latency:
+            values.update({f"latency_{k}_ms": f"{1e3 * v:.3f}" for k, v in self.latency.items()})
+        return values
+
+    def _note_latency(self, now: float) -> None:
+        """Twist stamp → this command written [s], for a command from a new twist; every
+        second of ``now`` the window's median, p99 and max become :attr:`latency`."""
+        if self._new_twist == self._new_twist:  # (not NaN: a new twist this cycle)
+            self._latencies.append(
+                now + (time.perf_counter() - self._cycle_start) - self._new_twist
+            )
+        if now - self._latency_since >= 1.0 or now < self._latency_since:
+            if self._latencies:
+                a = np.sort(np.asarray(self._latencies))
+                self.latency = {
+                    "p50": float(a[len(a) // 2]),
+                    "p99": float(a[min(len(a) - 1, int(0.99 * len(a)))]),
+                    "max": float(a[-1]),
+                }
+            self._latencies, self._latency_since = [], now
 
 
 def describe_status(level: int, message: str, values: Mapping[str, str]) -> str:
@@ -808,16 +940,67 @@ def _level(step: TeleopStep) -> tuple[int, str]:
     return m.DiagnosticStatus.OK, step.message or step.state.value
 
 
-def _vector(twist: m.Twist) -> np.ndarray:
+_ABSENT = "absent: contact sensing off"
+
+
+def _state_of(level: int, step: TeleopStep | None) -> str:
+    if step is None:
+        return "fault" if level == m.DiagnosticStatus.ERROR else "stale"
+    return step.state.value
+
+
+@dataclass(frozen=True)
+class _NameMap:
+    """Where the robot's joints are in a joint state's names (:meth:`Bridge._mapping`)."""
+
+    names: tuple[str, ...]
+    position_at: tuple[int, ...]  # per robot joint, its index in the names (flipper: unused)
+    flipper_at: tuple[int, ...]  # the four flipper angles' indices, () without them
+    torque_joints: tuple[int, ...]  # the torque-sensed robot joints present
+    torque_at: tuple[int, ...]  # and their indices in the names
+
+
+def _joint_state(data: bytes, cache: cdr.NameCache) -> cdr.JointStateData | None:
+    """A JointState's CDR bytes decoded (cyclonedds' decoder for what :mod:`cjik.ros.cdr`
+    does not take: another encoding); None if it is not a JointState."""
+    try:
+        return cdr.decode_joint_state(data, cache)
+    except cdr.CdrError:
+        pass
+    try:
+        msg = m.JointState.deserialize(data)
+    except Exception:  # noqa: BLE001 - whatever cyclonedds raises on bytes it cannot read
+        return None
+    return cdr.JointStateData(
+        from_time(msg.header.stamp), msg.header.frame_id, tuple(msg.name),
+        tuple(msg.position), tuple(msg.velocity), tuple(msg.effort),
+    )  # fmt: skip
+
+
+def _twist(data: bytes, stamped: bool) -> cdr.TwistData | None:
+    """A TwistStamped's (or a Twist's) CDR bytes decoded, as :func:`_joint_state`."""
+    try:
+        return cdr.decode_twist_stamped(data) if stamped else cdr.decode_twist(data)
+    except cdr.CdrError:
+        pass
+    try:
+        if stamped:
+            msg = m.TwistStamped.deserialize(data)
+            header, twist = msg.header, msg.twist
+            stamp, frame = from_time(header.stamp), header.frame_id
+        else:
+            twist, stamp, frame = m.Twist.deserialize(data), 0.0, ""
+    except Exception:  # noqa: BLE001 - as in _joint_state
+        return None
     a, b = twist.linear, twist.angular
-    return np.array([a.x, a.y, a.z, b.x, b.y, b.z], dtype=float)
+    return cdr.TwistData(stamp, frame, (a.x, a.y, a.z, b.x, b.y, b.z))
 
 
-def _take_all(subscriber: Any) -> list:
-    """Every pending message of a subscriber, oldest first (bounded rounds)."""
-    out: list = []
+def _take_all(subscriber: Any) -> list[bytes]:
+    """Every pending message of a subscriber, oldest first, as CDR bytes (bounded rounds)."""
+    out: list[bytes] = []
     for _ in range(_TAKE_ROUNDS):
-        got = subscriber.take()
+        got = subscriber.take_cdr()
         out.extend(got)
         if len(got) < 256:
             break

@@ -53,7 +53,11 @@ __all__ = [
     "KeyValue",
     "MultiArrayDimension",
     "MultiArrayLayout",
+    "Quaternion",
+    "TFMessage",
     "Time",
+    "Transform",
+    "TransformStamped",
     "Twist",
     "TwistStamped",
     "Vector3",
@@ -180,6 +184,47 @@ class TwistStamped(IdlStruct, typename="geometry_msgs.msg.dds_.TwistStamped_"):
     twist: Twist = field(default_factory=Twist)
 
 
+@final
+@dataclass
+class Quaternion(IdlStruct, typename="geometry_msgs.msg.dds_.Quaternion_"):
+    """geometry_msgs/Quaternion: x, y, z, w (ROS's default is the identity, w = 1)."""
+
+    x: float64 = 0.0
+    y: float64 = 0.0
+    z: float64 = 0.0
+    w: float64 = 1.0
+
+
+@final
+@dataclass
+class Transform(IdlStruct, typename="geometry_msgs.msg.dds_.Transform_"):
+    """geometry_msgs/Transform: a translation [m] and a rotation."""
+
+    translation: Vector3 = field(default_factory=Vector3)
+    rotation: Quaternion = field(default_factory=Quaternion)
+
+
+@final
+@dataclass
+class TransformStamped(IdlStruct, typename="geometry_msgs.msg.dds_.TransformStamped_"):
+    """geometry_msgs/TransformStamped: the pose of ``child_frame_id`` in ``header.frame_id``."""
+
+    header: Header = field(default_factory=Header)
+    child_frame_id: str = ""
+    transform: Transform = field(default_factory=Transform)
+
+
+# --- tf2_msgs -------------------------------------------------------------------------
+
+
+@final
+@dataclass
+class TFMessage(IdlStruct, typename="tf2_msgs.msg.dds_.TFMessage_"):
+    """tf2_msgs/TFMessage: the transforms of ``/tf``."""
+
+    transforms: sequence[TransformStamped] = field(default_factory=list)
+
+
 # --- trajectory_msgs ------------------------------------------------------------------
 
 
@@ -259,6 +304,10 @@ MESSAGE_TYPES: tuple[type[IdlStruct], ...] = (
     Vector3,
     Twist,
     TwistStamped,
+    Quaternion,
+    Transform,
+    TransformStamped,
+    TFMessage,
     JointTrajectoryPoint,
     JointTrajectory,
     KeyValue,

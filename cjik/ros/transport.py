@@ -27,7 +27,8 @@ Debian's Cyclone DDS 0.10 with cyclonedds-python 0.10.5 built against it does
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator, Mapping
+import time
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,7 +40,8 @@ from cjik.optional import require
 
 require("cyclonedds", "ros", "cjik.ros")
 
-from cyclonedds.core import DDSException, Qos  # noqa: E402
+from cyclonedds import _clayer  # noqa: E402
+from cyclonedds.core import DDSException, InstanceState, Qos, SampleState, ViewState  # noqa: E402
 from cyclonedds.domain import Domain, DomainParticipant  # noqa: E402
 from cyclonedds.idl import IdlStruct  # noqa: E402
 from cyclonedds.pub import DataWriter  # noqa: E402
@@ -375,12 +377,44 @@ class Publisher(Generic[M]):
             )
         self._writer.write(message)
 
+    def write_cdr(self, data: bytes) -> None:
+        """Publish a message already encoded as CDR (its encapsulation header first, its
+        length a multiple of 4: :mod:`cjik.ros.cdr`), skipping cyclonedds' serialiser."""
+        ret = _clayer.ddspy_write(self._writer._ref, data)
+        if ret < 0:
+            raise DDSException(ret, f"Occurred while writing a sample on {self.topic}")
+
     def matched(self) -> int:
         """How many subscribers (here or remote) currently match this publisher."""
         return _matched(self._writer)
 
     def __repr__(self) -> str:
         return f"Publisher({self.topic!r}, {self.message_type.__name__})"
+
+
+_ANY = SampleState.Any | ViewState.Any | InstanceState.Any
+
+
+class _CTake:
+    """cyclonedds' C-layer take: ``ddspy_take(reader, mask, N)`` in cyclonedds 11,
+    ``ddspy_take(reader, N)`` in 0.10 (which one is found at the first call)."""
+
+    masked: bool | None = None
+
+    @classmethod
+    def take(cls, reader: DataReader, limit: int) -> Any:
+        """[(bytes, SampleInfo)] or an error code."""
+        if cls.masked is None:
+            try:
+                ret = _clayer.ddspy_take(reader._ref, _ANY, limit)
+            except TypeError:
+                cls.masked = False
+            else:
+                cls.masked = True
+                return ret
+        if cls.masked:
+            return _clayer.ddspy_take(reader._ref, _ANY, limit)
+        return _clayer.ddspy_take(reader._ref, limit)
 
 
 class Subscriber(Generic[M]):
@@ -400,12 +434,71 @@ class Subscriber(Generic[M]):
         samples = self._reader.take(N=limit)
         return [sample for sample in samples if isinstance(sample, self.message_type)]
 
+    def take_cdr(self, limit: int = 256) -> list[bytes]:
+        """The serialised messages (CDR, encapsulation header first) that have arrived since
+        the last take, oldest first, undecoded (:mod:`cjik.ros.cdr`); disposal notices
+        dropped."""
+        ret = _CTake.take(self._reader, limit)
+        if isinstance(ret, int):
+            raise DDSException(ret, f"Occurred while taking data on {self.topic}")
+        return [data for data, info in ret if info.valid_data]
+
     def matched(self) -> int:
         """How many publishers (here or remote) currently match this subscriber."""
         return _matched(self._reader)
 
     def __repr__(self) -> str:
         return f"Subscriber({self.topic!r}, {self.message_type.__name__})"
+
+
+#: a recorder's hook (:meth:`cjik.ros.bag.Recorder.tap`): tap(data, log_time, publish_time)
+_Tap = Callable[[bytes, int, int], None]
+
+
+class _RecordedPublisher(Publisher[M]):
+    """A Publisher whose every message also goes to a recorder (:meth:`Participant.record`):
+    :meth:`write` serialises the message once (as cyclonedds would) and sends those bytes."""
+
+    def __init__(
+        self, writer: DataWriter, topic: str, message_type: type[M], recorder: Any
+    ) -> None:
+        super().__init__(writer, topic, message_type)
+        self.tap: _Tap = recorder.tap(topic, message_type)
+
+    def write(self, message: M) -> None:
+        if not isinstance(message, self.message_type):
+            raise InvalidInputError(
+                f"{self.topic} carries {self.message_type.__name__}, got {type(message).__name__}"
+            )
+        data = message.serialize(use_version_2=getattr(self._writer, "_use_version_2", None))
+        self.write_cdr(data + b"\0" * (-len(data) % 4))  # padded as DataWriter.write pads
+
+    def write_cdr(self, data: bytes) -> None:
+        super().write_cdr(data)
+        now = time.time_ns()
+        self.tap(data, now, now)
+
+
+class _RecordedSubscriber(Subscriber[M]):
+    """A Subscriber whose every message taken also goes to a recorder
+    (:meth:`Participant.record`): the bytes as received, stamped with the time taken."""
+
+    def __init__(
+        self, reader: DataReader, topic: str, message_type: type[M], recorder: Any
+    ) -> None:
+        super().__init__(reader, topic, message_type)
+        self.tap: _Tap = recorder.tap(topic, message_type)
+
+    def take(self, limit: int = 256) -> list[M]:
+        return [self.message_type.deserialize(data) for data in self.take_cdr(limit)]
+
+    def take_cdr(self, limit: int = 256) -> list[bytes]:
+        got = super().take_cdr(limit)
+        if got:
+            now = time.time_ns()
+            for data in got:
+                self.tap(data, now, now)
+        return got
 
 
 class Participant:
@@ -447,6 +540,7 @@ class Participant:
         self._topics: dict[str, Topic] = {}
         self._endpoints: list[Any] = []
         self._closed = False
+        self._recorder: Any = None  # (record(): cjik.ros.bag.Recorder)
 
     def _topic(self, topic: str, message_type: type[IdlStruct]) -> Topic:
         self._check_open()
@@ -467,6 +561,8 @@ class Participant:
         with _permission(topic, "publish"):
             writer = DataWriter(self._participant, self._topic(topic, message_type), qos=qos)
         self._endpoints.append(writer)
+        if self._recorder is not None:
+            return _RecordedPublisher(writer, topic, message_type, self._recorder)
         return Publisher(writer, topic, message_type)
 
     def subscriber(
@@ -476,7 +572,16 @@ class Participant:
         with _permission(topic, "subscribe"):
             reader = DataReader(self._participant, self._topic(topic, message_type), qos=qos)
         self._endpoints.append(reader)
+        if self._recorder is not None:
+            return _RecordedSubscriber(reader, topic, message_type, self._recorder)
         return Subscriber(reader, topic, message_type)
+
+    def record(self, recorder: Any) -> None:
+        """Hand every message of the publishers and subscribers made from now on to
+        ``recorder`` (a :class:`cjik.ros.bag.Recorder`; None: stop for new ones): the CDR
+        bytes each writes or takes, with the time [ns], one append each (no second
+        serialisation: what is written is serialised once and sent as those bytes)."""
+        self._recorder = recorder
 
     def _check_open(self) -> None:
         if self._closed:

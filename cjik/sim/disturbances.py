@@ -111,7 +111,9 @@ class CommandDelay(Disturbance):
 class Saturation(Disturbance):
     """Drives that cannot exceed their rated speeds nor pass their range ends: θ̇ clipped
     to :func:`cjik.limits.step_bounds` at the true q for the loop's control period T (the
-    command is held over T).
+    command is held over T), given the speed they executed over the last period (zero at
+    the start): the robot's acceleration limits hold between periods too (none in the
+    ``"urdf"`` profile).
 
     The range part is included: real drives stop at their range ends (the Gen3's joint
     limits, the flippers' end stops). MuJoCo's joint limits stop the joints in physics
@@ -124,15 +126,19 @@ class Saturation(Disturbance):
     def __init__(self, robot: Robot) -> None:
         self.robot = robot
         self.period: float | None = None
+        self.previous = np.zeros(robot.nv)  # the speeds the drives executed last period
 
     def reset(self, loop: Loop) -> None:
         self.period = as_positive(loop.period, "control period")
+        self.previous = np.zeros(self.robot.nv)
 
     def command(self, k: int, qdot: np.ndarray, q_true: np.ndarray) -> np.ndarray:
         if self.period is None:
             raise InvalidInputError("call Saturation.reset(loop) before command()")
-        lower, upper = step_bounds(self.robot, q_true, self.period)
-        return np.clip(qdot, lower, upper)
+        lower, upper = step_bounds(self.robot, q_true, self.period, self.previous)
+        out = np.clip(qdot, lower, upper)
+        self.previous = out if np.all(np.isfinite(out)) else np.zeros(self.robot.nv)
+        return out
 
 
 class TrackingLag(Disturbance):

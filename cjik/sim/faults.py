@@ -48,6 +48,7 @@ import numpy as np
 import numpy.typing as npt
 
 from cjik.exceptions import InvalidInputError, ModelError
+from cjik.model.limits import PROFILES
 from cjik.model.robot import Robot
 from cjik.sim.disturbances import Disturbance, Loop
 from cjik.validation import as_positive, as_vector
@@ -266,7 +267,9 @@ def perturbed_robot(robot: Robot, link_scale: float = 1.0, flipper_scale: float 
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
-        return Robot(name, robot.ee_site, name=f"{robot.name} (perturbed)")
+        named = robot.limits.profile in PROFILES  # (a hand-made record: the model's may differ)
+        limits = robot.limits.profile if named else robot.limits
+        return Robot(name, robot.ee_site, name=f"{robot.name} (perturbed)", limits=limits)
     finally:
         Path(name).unlink(missing_ok=True)
 

@@ -34,7 +34,14 @@ class RunLog:
         the controller sees it (its measured q, its model, its believed opening);
         supervisor (N,) str: "ok", "warn" or "stop" per sample ("" without one);
         controller_state (N,) str: a teleoperation controller's state per sample
-        (:class:`cjik.teleop.State` values; "" for a scripted run).
+        (:class:`cjik.teleop.State` values; "" for a scripted run);
+        model_clearance (N,) [m]: the true clearance as the controller's model sees it
+        (:class:`cjik.constraints.clearance.Clearance` at the measured q, around the
+        believed opening; NaN where it was not computed); contact_force (N,) [N]: the
+        largest sum of the robot–structure contacts' normal forces over the physics steps
+        of the period after sample k; contact_run (N,): the longest run of consecutive
+        physics steps in contact reached during that period (a run that goes on from the
+        period before counts from its start).
     Supervisor: events (str per event, "t=… s (k=…) stop axis_distance: …"),
         stop_rule ("" when it never stopped), stop_time [s] (NaN when it never stopped).
     Metadata: scene (the simulated MJCF text), ee_site, insertion_body,
@@ -82,6 +89,9 @@ class RunLog:
     discrete_residual: np.ndarray = field(default_factory=lambda: np.zeros(0))
     controller_state: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
     supervisor: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
+    model_clearance: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    contact_force: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    contact_run: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     events: tuple[str, ...] = ()
     stop_rule: str = ""
     stop_time: float = float("nan")

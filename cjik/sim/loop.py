@@ -7,7 +7,10 @@ At each control instant t_k = k T (t_0 = 0 at the first control step) the contro
 1. reads only the measured MuJoCo state (``qpos``; plus sensor noise if asked);
 2. takes the desired pose and twist of the trajectory at t_k (bound to the pose it
    measured at t_0) and forms ū with the pose law (eq. 21-22);
-3. asks the solver for θ̇ (the joint speeds, flipper height speed included);
+3. asks the solver for θ̇ (the joint speeds, flipper height speed included), giving it the
+   command sent at t_{k−1} (zero at t_0: the robot starts at rest) as the previous speeds,
+   so that the robot's acceleration limits hold between commands (:mod:`cjik.limits`; the
+   ``"urdf"`` profile has none, and the solver is then called without them);
 4. sends θ̇ to the drives, where it is held until t_{k+1}.
 
 Actuation. Each joint has a position servo and a velocity servo in the MJCF
@@ -56,6 +59,7 @@ import numpy.typing as npt
 import pinocchio as pin
 from tqdm import tqdm
 
+from cjik.constraints.clearance import Clearance
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.control.pose import PoseLaw
 from cjik.control.trajectories import Reference, Trajectory
@@ -92,6 +96,10 @@ class ClosedLoop:
             dt = 1/planned_rate while the loop runs at ``rate`` (a control rate lower
             than planned; default: ``rate``).
         faults: a description of the injected faults, recorded in the log.
+        clearance: the controller's true-clearance model
+            (:class:`cjik.constraints.clearance.Clearance`, on its robot and constraint):
+            evaluated at each measured q and logged (``model_clearance``); reset with the
+            constraint at the start of a run (the plate is placed at the engagement).
     """
 
     def __init__(
@@ -111,6 +119,7 @@ class ClosedLoop:
         supervisor: Supervisor | None = None,
         planned_rate: float | None = None,
         faults: str = "",
+        clearance: Clearance | None = None,
     ) -> None:
         self.robot = robot
         self.scene = scene
@@ -141,7 +150,10 @@ class ClosedLoop:
         )
         self.solver_dt = 1.0 / self.planned_rate  # what the controller believes T is
         self.faults = str(faults)
+        self.clearance = clearance
         self._pos_act, self._vel_act = self._servos(model)
+        self._run = 0  # physics steps in contact in a row (contact_run)
+        self._period_force, self._period_run = 0.0, 0
 
     def _servos(self, model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
         pos, vel = [], []
@@ -191,6 +203,8 @@ class ClosedLoop:
             solve_time=np.zeros(n), constraint_residual=np.full(n, np.nan),
             discrete_residual=np.full(n, np.nan),
             contact_steps=np.zeros(n, dtype=int), believed_axis_distance=np.full(n, np.nan),
+            model_clearance=np.full(n, np.nan), contact_force=np.zeros(n),
+            contact_run=np.zeros(n, dtype=int),
         )  # fmt: skip
         status = np.empty(n, dtype=object)
         state = np.full(n, "", dtype=object)
@@ -205,6 +219,7 @@ class ClosedLoop:
                 for d in self.disturbances:
                     q_meas = d.measure(k, q_meas)
                 cmd, status[k], state[k] = self._control(k, t, q_meas, log)
+                log["model_clearance"][k] = self._model_clearance(q_meas)
                 drive = cmd
                 for d in self.disturbances:
                     drive = d.command(k, drive, q_true)
@@ -212,6 +227,8 @@ class ClosedLoop:
                 log["qdot_cmd"][k], log["qdot_drive"][k] = cmd, drive
                 if k < n - 1:  # the last sample is logged, its command not executed
                     log["contact_steps"][k] = self._advance(data, idx, drive, q_ref)
+                    log["contact_force"][k] = self._period_force
+                    log["contact_run"][k] = self._period_run
                 bar.update(1)
                 if on_step is not None and not on_step(k, t, data):
                     n = k + 1
@@ -264,8 +281,15 @@ class ClosedLoop:
         if callable(reset):
             reset()
         if self.supervisor is not None:
-            self.supervisor.reset(self.robot, self.period)
+            self.supervisor.reset(self.robot, self.period, self.constraint)
+        if self.clearance is not None:
+            self.clearance.reset()  # placed again at this run's engagement
+        self._run = 0
         self._reference: Reference | None = None
+        # the last command sent (only where the robot has acceleration limits: a solver that
+        # predates ``previous=`` keeps working under the "urdf" profile)
+        bounded = self.robot.limits.bounds_acceleration
+        self._previous: np.ndarray | None = np.zeros(self.robot.nv) if bounded else None
 
     def _control(
         self, k: int, t: float, q_meas: np.ndarray, log: dict[str, np.ndarray]
@@ -282,7 +306,10 @@ class ClosedLoop:
         if usable and self._reference is not None:
             target, twist_des = self._reference(t)
             u = self.law(robot.ee_pose(q_meas), target, twist_des[:3], twist_des[3:])
-            sol = self.solver.solve(q_meas, u, self.solver_dt)
+            if self._previous is None:
+                sol = self.solver.solve(q_meas, u, self.solver_dt)
+            else:
+                sol = self.solver.solve(q_meas, u, self.solver_dt, previous=self._previous)
             log["believed_axis_distance"][k] = c.axis_distance(q_meas)
             self._log_solve(k, log, target, twist_des, u, sol)
         else:
@@ -290,8 +317,11 @@ class ClosedLoop:
         status = "skipped" if sol is None else sol.status.value
         if supervisor is None:
             assert sol is not None
-            return sol.qdot, status, ""
-        cmd, state = supervisor.step(k, t, q_meas, log["believed_axis_distance"][k], sol)
+            cmd, state = sol.qdot, ""
+        else:
+            cmd, state = supervisor.step(k, t, q_meas, log["believed_axis_distance"][k], sol)
+        if self._previous is not None:
+            self._previous = np.array(cmd) if np.all(np.isfinite(cmd)) else np.zeros(robot.nv)
         return cmd, status, state
 
     @staticmethod
@@ -324,6 +354,21 @@ class ClosedLoop:
         self.constraint.engage(q, opening=opening)
         return self.trajectory.bind(self.robot.ee_pose(q), self.constraint.pose(q).rotation)
 
+    def _model_clearance(self, q_meas: np.ndarray) -> float:
+        """The controller's true clearance at the measured q [m] (NaN: no model, no plate
+        yet, or a reading that is not finite)."""
+        clearance = self.clearance
+        if clearance is None or not clearance.placed or not np.all(np.isfinite(q_meas)):
+            return float("nan")
+        return clearance.distance(q_meas)
+
+    def _touching(self, in_contact: bool, force: float) -> None:
+        """Count a physics step (a period in kinematic mode) for contact_run and
+        contact_force."""
+        self._run = self._run + 1 if in_contact else 0
+        self._period_run = max(self._period_run, self._run)
+        self._period_force = max(self._period_force, force)
+
     def _advance(
         self, data: mujoco.MjData, idx: np.ndarray, drive: np.ndarray, q_ref: np.ndarray
     ) -> int:
@@ -331,9 +376,11 @@ class ClosedLoop:
 
         Physics: every step the drives' speed (after the ``actuate`` hooks) is integrated
         into the position reference ``q_ref`` (updated in place) and given to the position
-        and velocity servos. Kinematic: one Euler step q += θ̇ T.
+        and velocity servos. Kinematic: one Euler step q += θ̇ T (no contact forces: NaN).
+        Also sets the period's largest contact normal force and longest contact run.
         """
         model, monitor = self.scene.model, self.scene.monitor
+        self._period_force, self._period_run = 0.0, 0
         if self.options.mode == "kinematic":
             executed = drive
             for d in self.disturbances:
@@ -342,7 +389,10 @@ class ClosedLoop:
             data.qvel[idx] = executed
             data.time += self.period
             mujoco.mj_fwdPosition(model, data)  # kinematics and collisions
-            return int(monitor.count(data) > 0)
+            touching = monitor.count(data) > 0
+            self._touching(touching, 0.0)
+            self._period_force = float("nan")
+            return int(touching)
         in_contact = 0
         for _ in range(self.substeps):
             executed = drive
@@ -354,7 +404,9 @@ class ClosedLoop:
             mujoco.mj_step(model, data)
             for d in self.disturbances:
                 d.stepped(data)
-            in_contact += monitor.count(data) > 0
+            touching = monitor.count(data) > 0
+            self._touching(touching, monitor.normal_force(data) if touching else 0.0)
+            in_contact += touching
         return in_contact
 
 

@@ -38,13 +38,16 @@ inradius of 75 mm (a 150 mm opening for the 70 mm wrist) leaves a measured clear
 from __future__ import annotations
 
 import math
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 
 import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from cjik.constraints.clearance import OpeningGeometry, plate_axes
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.exceptions import InvalidInputError, ModelError
 from cjik.model.robot import Robot
@@ -57,6 +60,7 @@ STRUCTURE_CONTYPE, STRUCTURE_CONAFFINITY = 1, 2
 _STEEL = (0.35, 0.45, 0.55, 1.0)
 _ROLLER = (0.55, 0.55, 0.5, 1.0)
 _OVERLAP = 0.005  # [m] the hole's side boxes overlap the plate's frame by this much
+DISTMAX = 0.1  #: [m] clearances beyond this are reported as this (ContactMonitor)
 
 
 @dataclass(frozen=True)
@@ -102,6 +106,14 @@ class ConveyorSpec:
             )
 
     @property
+    def opening(self) -> OpeningGeometry:
+        """The hole and the plate as the controller's clearance model sees them
+        (:class:`cjik.constraints.clearance.OpeningGeometry`): the same ``[scene]`` figures."""
+        return OpeningGeometry(
+            sides=self.hole_sides, inradius=self.opening_radius, thickness=self.plate_thickness
+        )
+
+    @property
     def inner_half_width(self) -> float:
         """Half width of the square cut out of the plate's frame (1.5 × the hole's circumradius)."""
         return 1.5 * self.opening_radius / math.cos(math.pi / self.hole_sides)
@@ -136,20 +148,6 @@ def _box(
         conaffinity=STRUCTURE_CONAFFINITY,
         rgba=list(rgba),
     )
-
-
-def plate_axes(link_axis: np.ndarray) -> np.ndarray:
-    """Plate frame (columns u, v, n): n the link axis, u world x projected on the plate.
-
-    Falls back to world y when the link axis is (nearly) world x.
-    """
-    n = link_axis / np.linalg.norm(link_axis)
-    for guess in (np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])):
-        u = guess - (guess @ n) * n
-        if np.linalg.norm(u) > 0.3:
-            u /= np.linalg.norm(u)
-            return np.column_stack([u, np.cross(n, u), n])
-    raise ModelError("cannot build the plate frame")  # unreachable for a unit n
 
 
 def _add_plate(
@@ -239,6 +237,14 @@ def structure_geoms(model: mujoco.MjModel) -> np.ndarray:
     return np.array([g for g in range(model.ngeom) if model.geom_bodyid[g] in bodies], dtype=int)
 
 
+def plate_geoms(model: mujoco.MjModel) -> np.ndarray:
+    """Ids of the geoms of the opening's plate (the body ``opening_plate``; empty without one)."""
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, PLATE_BODY) < 0:
+        return np.zeros(0, dtype=int)
+    plate = model.body(PLATE_BODY).id
+    return np.flatnonzero(model.geom_bodyid == plate).astype(int)
+
+
 def robot_geoms(model: mujoco.MjModel) -> np.ndarray:
     """Ids of the colliding geoms on bodies that a joint moves (the robot's)."""
     moving = {b for b in range(model.nbody) if _has_joint_above(model, b)}
@@ -270,7 +276,7 @@ class ContactMonitor:
             (``mj_geomDistance`` stops looking beyond it).
     """
 
-    def __init__(self, model: mujoco.MjModel, distmax: float = 0.1) -> None:
+    def __init__(self, model: mujoco.MjModel, distmax: float = DISTMAX) -> None:
         self.model = model
         self.distmax = as_positive(distmax, "distmax")
         self.robot = robot_geoms(model)
@@ -282,6 +288,9 @@ class ContactMonitor:
         pairs = [(a, b) for a in self.robot for b in self.structure]
         self._pairs = np.array(pairs, dtype=int).reshape(-1, 2)
         self._reach = model.geom_rbound[self._pairs[:, 0]] + model.geom_rbound[self._pairs[:, 1]]
+        self.plate = plate_geoms(model)
+        self._on_plate = np.isin(self._pairs[:, 1], self.plate)
+        self._force = np.zeros(6)
 
     def count(self, data: mujoco.MjData) -> int:
         """Robot–structure contacts in ``data.contact`` (after mj_step or mj_collision)."""
@@ -294,20 +303,45 @@ class ContactMonitor:
         )
         return int(np.count_nonzero(hit))
 
+    def normal_force(self, data: mujoco.MjData) -> float:
+        """Sum of the normal forces [N] of the robot–structure contacts in ``data.contact``
+        (``mj_contactForce``: after mj_step or mj_forward; 0 without contact)."""
+        if data.ncon == 0:
+            return 0.0
+        total = 0.0
+        for i in range(data.ncon):
+            contact = data.contact[i]
+            g1, g2 = contact.geom1, contact.geom2
+            if (self._is_robot[g1] and self._is_structure[g2]) or (
+                self._is_structure[g1] and self._is_robot[g2]
+            ):
+                mujoco.mj_contactForce(self.model, data, i, self._force)
+                total += float(self._force[0])
+        return total
+
     def clearance(self, data: mujoco.MjData) -> tuple[float, tuple[str, str]]:
         """Smallest signed distance robot–structure [m] (< 0: penetration) and its geom pair.
 
         Uses ``mj_geomDistance`` on every robot × structure pair whose bounding spheres
         come within ``distmax`` (needs the geom poses of ``data``: mj_kinematics).
         """
-        if self._pairs.size == 0:
+        return self._smallest(data, np.ones(len(self._pairs), dtype=bool))
+
+    def rim_clearance(self, data: mujoco.MjData) -> tuple[float, tuple[str, str]]:
+        """:meth:`clearance` to the opening's plate alone (its frame and the hole's side
+        boxes): MuJoCo's true clearance from the rim, the counterpart of the controller's
+        model (:class:`cjik.constraints.clearance.Clearance`)."""
+        return self._smallest(data, self._on_plate)
+
+    def _smallest(self, data: mujoco.MjData, among: np.ndarray) -> tuple[float, tuple[str, str]]:
+        if self._pairs.size == 0 or not np.any(among):
             return self.distmax, ("", "")
         xpos = data.geom_xpos
         gap = (
             np.linalg.norm(xpos[self._pairs[:, 0]] - xpos[self._pairs[:, 1]], axis=1) - self._reach
         )
         best, pair = self.distmax, (-1, -1)
-        for i in np.flatnonzero(gap < self.distmax):
+        for i in np.flatnonzero((gap < self.distmax) & among):
             a, b = self._pairs[i]
             dist = mujoco.mj_geomDistance(self.model, data, int(a), int(b), self.distmax, None)
             if dist < best:
@@ -325,7 +359,8 @@ class Scene:
     """A compiled scene and what the runner and the metrics need to know about it.
 
     Attributes:
-        xml: the MJCF text that was compiled (``spec.to_xml()``; the simulated model is
+        xml: the MJCF text that was compiled (``spec.to_xml()`` with the robot's own
+            ``<inertial>`` elements, :func:`_exact_inertials`; the simulated model is
             compiled from this very text, so it can be saved and re-simulated as is).
         model: the compiled MuJoCo model.
         opening_centre: the opening's centre o in world coordinates [m] (F_r at start).
@@ -383,11 +418,32 @@ def build_scene(
         _add_frame(root, centre, axes, conveyor)
         _add_rollers(root, view_point, conveyor)
     try:
-        xml = spec.to_xml()
+        xml = _exact_inertials(spec.to_xml(), robot.mjcf_path)
         model = mujoco.MjModel.from_xml_string(xml)
     except Exception as exc:  # MuJoCo raises ValueError with its compiler's message
         raise ModelError(f"cannot compile the scene: {exc}") from exc
     return Scene(xml, model, centre, axes, conveyor, _qpos_index(robot, model))
+
+
+def _exact_inertials(xml: str, mjcf_path: Path) -> str:
+    """``xml`` with each robot body's ``<inertial>`` as its MJCF file gives it.
+
+    ``MjSpec.to_xml`` writes a body's inertia diagonalised (``quat`` + ``diaginertia``) at
+    6 significant digits: a full tensor (Kinova's, robots/rosi_gen3.xml) comes back
+    ~1e-6 off, and the scene would simulate other links than Pinocchio's. Inertials with
+    an angle-dependent ``euler`` or ``axisangle`` are left as written (the written
+    compiler's angle unit may differ from the file's).
+    """
+    bodies = ET.parse(mjcf_path).getroot().iter("body")
+    source = {body.get("name"): body.find("inertial") for body in bodies}
+    root = ET.fromstring(xml)
+    for body in root.iter("body"):
+        original, written = source.get(body.get("name")), body.find("inertial")
+        if original is None or written is None or {"euler", "axisangle"} & set(original.attrib):
+            continue
+        written.attrib.clear()
+        written.attrib.update(original.attrib)
+    return ET.tostring(root, encoding="unicode")
 
 
 #: the mocap body a viewer's mouse drags to give a pose target (cjik.teleop.devices.MouseDevice)

@@ -1,10 +1,18 @@
-r"""The one solver interface: ``Solver.solve(q, twist, dt) -> Solution``, and the status
-rule every solver shares.
+r"""The one solver interface: ``Solver.solve(q, twist, dt, previous=None) -> Solution``, and
+the status rule every solver shares.
 
 Every solver computes joint speeds θ̇ that make the end effector move with the
 world-aligned twist ū = [v; ω] while the insertion constraint holds. What it achieved
 is reported in a :class:`Solution`; a solver never raises for a configuration it cannot
 handle (that is a status), only for misuse (bad input: :class:`cjik.CjikError`).
+
+**Bounds.** θ̇ is held inside the step's bounds (:mod:`cjik.limits`): the speed limits and
+the ranges over T and, when the caller gives the previous step's speeds θ̇⁻ (``previous``),
+the acceleration limits |θ̇ − θ̇⁻| ≤ a_max T (``previous=None``: none; the ``"urdf"`` profile
+has none either). With acceleration bounds zero may be outside the bounds (a joint faster
+than a_max T cannot stop in one step); where the solvers would fall back on standing still,
+they fall back on :func:`cjik.limits.slowest` — the speeds inside the bounds closest to it,
+zero where zero is inside.
 
 **Velocity level** (``discrete=False``): A θ̇ = b = −k c(q), the paper's H V_0r = 0 (eq. 10)
 with drift feedback on the position-level error c (the opening's offset from the link
@@ -29,9 +37,14 @@ first equality is J_c(q) θ̇ = (g − c(q))/T, the velocity-level one up to the
 between J_c and A, which vanishes with c). An iterate is accepted only if its predicted residual
 |c(q + θ̇T) − g| falls, backtracking along it (θ̇_j + α(θ̇ − θ̇_j), α = 1, ½, ¼, ⅛: a blend of
 two speeds inside the bounds is inside them). If the promise is not reached within ``discrete_iterations`` and
-the predicted error ‖c(q⁺)‖ exceeds ‖c(q)‖ (standing still, always inside the bounds,
-would not increase it), θ̇ is scaled down until it does not: no step increases the
-opening error (within ``discrete_tol``).
+the predicted error ‖c(q⁺)‖ exceeds ‖c(q)‖ (standing still would not increase it), θ̇ is
+blended towards the slowest speeds the bounds allow, θ̇_s = θ̇_0 + s(θ̇ − θ̇_0) with
+θ̇_0 = :func:`cjik.limits.slowest` (zero without acceleration bounds) and s = ½, ¼, …, until
+it does not: no step increases the opening error (within ``discrete_tol``) — where the bounds
+contain zero. Where they do not (the arm faster than a_max T can stop), standing still is no
+option and no blend is sure to keep ‖c(q⁺)‖ ≤ ‖c(q)‖: the step is the blend with the smallest
+predicted ‖c(q⁺)‖ (the solver's own θ̇ among them), reported as ``correction_limited`` with
+the growth.
 
 **Statuses** (one rule, :meth:`Solver._classify`, for every solver): a Solution lists every
 condition that applies in ``conditions`` (most severe first) and ``status`` is the first;
@@ -63,10 +76,10 @@ import pinocchio as pin
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.control.objectives import Objective
 from cjik.exceptions import InvalidInputError
-from cjik.limits import active_bounds, bound_violation, step_bounds
+from cjik.limits import active_bounds, bound_violation, slowest, step_bounds
 from cjik.linalg import constrained_singular_values
 from cjik.model.robot import Robot
-from cjik.validation import as_matrix, as_period, as_positive, as_twist
+from cjik.validation import as_matrix, as_period, as_positive, as_twist, as_vector
 
 #: Named end-effector tasks: which components of the world-aligned twist [v; ω] to track.
 #: "pointing" tracks the angular rates about the tool's x and y axes (they turn its z
@@ -178,6 +191,7 @@ class Step:
     error: np.ndarray | None = None  # (r,) c(q), the position-level constraint error
     S: np.ndarray | None = None  # (k, 6) task selection (None: the full 6-D twist)
     qdot0: np.ndarray | None = None  # (nv,) secondary objective's joint velocity, or None
+    previous: np.ndarray | None = None  # (nv,) the previous step's speeds (acceleration bounds)
 
     @property
     def J_task(self) -> np.ndarray:
@@ -271,6 +285,13 @@ def note_no_growth(scale: float) -> str:
     return f"speeds scaled by {_scale(scale)} so the opening error does not grow"
 
 
+def note_least_growth(scale: float) -> str:
+    return (
+        f"speeds blended by {_scale(scale)} towards the slowest the acceleration bounds allow: "
+        "the least growth of the opening error they leave"
+    )
+
+
 def note_scaled(scale: float) -> str:
     return f"speeds scaled by {_scale(scale)} to meet the bounds"
 
@@ -319,8 +340,8 @@ class Solver(ABC):
 
     name = "solver"
     #: the solver keeps its bounds and its constraint (the literal and the clipping laws do
-    #: not): standing still is then always an option, and the discrete-time form makes
-    #: sure no step increases the opening error
+    #: not): the discrete-time form then makes sure no step increases the opening error
+    #: where standing still is inside the bounds, and keeps its growth least where not
     guards_opening = True
 
     def __init__(
@@ -443,12 +464,21 @@ class Solver(ABC):
         """Forget the state kept between solves (the secondary objective's fade-in)."""
         self._secondary_time = 0.0
 
-    def prepare(self, q: npt.ArrayLike, twist: npt.ArrayLike, dt: float) -> Step:
-        """Validate inputs, engage the constraint, and compute the step's kinematics."""
+    def prepare(
+        self,
+        q: npt.ArrayLike,
+        twist: npt.ArrayLike,
+        dt: float,
+        previous: npt.ArrayLike | None = None,
+    ) -> Step:
+        """Validate inputs, engage the constraint, and compute the step's kinematics and
+        bounds (with ``previous``, the previous step's speeds: the acceleration bounds)."""
         robot = self.robot
         q = robot.check_q(q)
         twist = as_twist(twist)
         dt = as_period(dt)
+        if previous is not None:
+            previous = as_vector(previous, robot.nv, "previous")
         c = self.constraint
         if not c.engaged:
             c.engage(q)
@@ -460,7 +490,7 @@ class Solver(ABC):
         A = c.jacobian(data=data)
         error = c.error(data=data)
         target = -self.drift_gain * error
-        lower, upper = step_bounds(robot, q, dt)
+        lower, upper = step_bounds(robot, q, dt, previous)
         qdot0 = None
         if self.secondary:
             # faded in over secondary_ramp: a self-motion that starts at full speed is a
@@ -484,21 +514,39 @@ class Solver(ABC):
             error,
             self._selection(data),
             qdot0,
+            previous,
         )
 
     # -- template --------------------------------------------------------------
-    def solve(self, q: npt.ArrayLike, twist: npt.ArrayLike, dt: float) -> Solution:
-        """Joint speeds for the end-effector twist ū (6,) at q, for a step of dt [s].
+    def solve(
+        self,
+        q: npt.ArrayLike,
+        twist: npt.ArrayLike,
+        dt: float,
+        previous: npt.ArrayLike | None = None,
+    ) -> Solution:
+        r"""Joint speeds for the end-effector twist ū (6,) at q, for a step of dt [s].
+
+        ``previous``: the joint speeds of the previous step θ̇⁻ (nv,), the command last sent;
+        with it θ̇ also keeps the acceleration limits of the robot's profile,
+        |θ̇ − θ̇⁻| ≤ a_max T (:mod:`cjik.limits`: the speed and the range win where they
+        conflict). None (the default): no acceleration bound.
 
         (A solver the compiled kernel covers answers through it: its ``solve`` is then the
         compiled step's, which hands what it cannot certify to :meth:`readable_solve`.)
         """
-        return self.readable_solve(q, twist, dt)
+        return self.readable_solve(q, twist, dt, previous)
 
-    def readable_solve(self, q: npt.ArrayLike, twist: npt.ArrayLike, dt: float) -> Solution:
+    def readable_solve(
+        self,
+        q: npt.ArrayLike,
+        twist: npt.ArrayLike,
+        dt: float,
+        previous: npt.ArrayLike | None = None,
+    ) -> Solution:
         """:meth:`solve` by the readable Python path, the reference of the compiled kernel."""
         t0 = time.perf_counter()
-        step = self.prepare(q, twist, dt)
+        step = self.prepare(q, twist, dt, previous)
         t1 = time.perf_counter()
         residual = predicted = math.nan
         if step.problem is not None:
@@ -584,7 +632,9 @@ class Solver(ABC):
             # no growth beyond |c(q)|, or beyond the form's own steady-state accuracy
             ceiling = max(standing, self.discrete_tol / min(self.drift_gain * T, 1.0))
             if self.guards_opening and predicted > ceiling:
-                attempt, predicted, residual = self._no_growth(step, attempt, goal, ceiling)
+                guarded = self._no_growth(step, attempt, goal, ceiling, predicted)
+                if guarded is not None:
+                    attempt, predicted, residual = guarded
             attempt.note(
                 Status.CORRECTION_LIMITED,
                 note_decay(predicted, standing, float(np.linalg.norm(goal)), bounded),
@@ -592,23 +642,49 @@ class Solver(ABC):
         return attempt, residual, predicted
 
     def _no_growth(
-        self, step: Step, attempt: Attempt, goal: np.ndarray, ceiling: float
-    ) -> tuple[Attempt, float, float]:
-        """θ̇ scaled by the largest s = 2⁻ʲ (j ≤ 20, else 0) with ‖c(q + sθ̇T)‖ ≤ ``ceiling``
-        (‖c(q)‖, or the form's steady-state accuracy discrete_tol / min(kT, 1) if larger):
-        standing still never increases the opening error, so no step may."""
+        self, step: Step, attempt: Attempt, goal: np.ndarray, ceiling: float, predicted: float
+    ) -> tuple[Attempt, float, float] | None:
+        r"""θ̇ blended towards the slowest speeds of the bounds θ̇_0 (:func:`cjik.limits.slowest`:
+        zero without acceleration bounds), θ̇_s = θ̇_0 + s(θ̇ − θ̇_0), by the largest s = 2⁻ʲ
+        (j ≤ 20, else 0) with ‖c(q + θ̇_s T)‖ ≤ ``ceiling`` (‖c(q)‖, or the form's steady-state
+        accuracy discrete_tol / min(kT, 1) if larger): standing still never increases the
+        opening error, so no step may. Where θ̇_0 ≠ 0 (zero outside the acceleration bounds)
+        and no blend meets the ceiling, the one with the smallest ‖c(q + θ̇_s T)‖, the
+        solver's own θ̇ (s = 1, predicted ``predicted``) among them: None when that is θ̇."""
         c, T = self.constraint, step.dt
-        s = 1.0
+        rest = slowest(step.lower, step.upper)
+        moving = bool(np.any(rest != 0.0))  # zero is outside the bounds
+        direction = attempt.qdot - rest
+        best: tuple[float, float, np.ndarray | None] = (predicted, 1.0, None)  # (‖c‖, s, c)
+        s, met = 1.0, False
         for _ in range(20):
             s *= 0.5
-            data = self.robot.placements(step.q + s * attempt.qdot * T, self._next_data)
+            data = self.robot.placements(step.q + (rest + s * direction) * T, self._next_data)
             c_next = c.error(data=data)
-            if float(np.linalg.norm(c_next)) <= ceiling:
+            norm = float(np.linalg.norm(c_next))
+            if norm <= ceiling:
+                met = True
                 break
-        else:
-            s, c_next = 0.0, step.error
-        attempt = replace(attempt, qdot=s * attempt.qdot, relaxed=True, notes=dict(attempt.notes))
-        attempt.note(Status.CORRECTION_LIMITED, note_no_growth(s))
+            if norm < best[0]:
+                best = (norm, s, c_next)
+        if not met:
+            s = 0.0
+            if not moving:  # standing still: c(q) itself
+                met, c_next = True, step.error
+            else:
+                data = self.robot.placements(step.q + rest * T, self._next_data)
+                c_next = c.error(data=data)
+                norm = float(np.linalg.norm(c_next))
+                met = norm <= ceiling
+                if not met and norm >= best[0]:
+                    _, s, best_c = best
+                    if best_c is None:
+                        return None  # the solver's own θ̇ grows the error least
+                    c_next = best_c
+        attempt = replace(
+            attempt, qdot=rest + s * direction, relaxed=True, notes=dict(attempt.notes)
+        )
+        attempt.note(Status.CORRECTION_LIMITED, note_no_growth(s) if met else note_least_growth(s))
         return attempt, float(np.linalg.norm(c_next)), _max_abs(c_next - goal)
 
     # -- the status rule ---------------------------------------------------------------

@@ -29,13 +29,37 @@ J_r is 6 × ((m − r) + (n − m)) for ``nullspace`` and 6 × ((6 − r) + (n �
 exact where σ_min(J_r) ≥ ``singular_threshold``.
 
 The law knows no limits. ``on_limit`` says what to do when θ̇ leaves the step's
-speed/position bounds: ``"scale"`` (default of ``"cj"``: shrink the homogeneous part —
-the part with A θ̇ = 0 — uniformly until every bound holds; the constraint is linear in
-θ̇, so it still holds, status LIMITED; when the drift correction alone leaves a bound,
-all of θ̇ is scaled, A θ̇ = s b, status CORRECTION_LIMITED), ``"report"`` (default of
-``"cj-paper"``: the paper's law, θ̇ unchanged, status LIMITS_EXCEEDED), or ``"clip"``
-(clip joint by joint, which breaks the constraint; for demonstration, status
-CONSTRAINT_VIOLATED).
+bounds (speed, range and, given the previous speeds, acceleration: :mod:`cjik.limits`):
+``"scale"`` (default of ``"cj"``: shrink the homogeneous part — the part with A θ̇ = 0 —
+uniformly until every bound holds; the constraint is linear in θ̇, so it still holds, status
+LIMITED; when the drift correction alone leaves a bound, all of θ̇ is scaled, A θ̇ = s b,
+status CORRECTION_LIMITED), ``"report"`` (default of ``"cj-paper"``: the paper's law, θ̇
+unchanged, status LIMITS_EXCEEDED), or ``"clip"`` (clip joint by joint, which breaks the
+constraint; for demonstration, status CONSTRAINT_VIOLATED).
+
+``"scale"`` blends from a speed o inside the bounds that keeps A o = b towards the law's θ̇,
+θ̇_s = o + s(θ̇ − o) with the largest s ∈ [0, 1] inside the bounds (A θ̇_s = b for every s).
+o is the drift part, the least-norm speed that holds the equality,
+
+.. math::  o = A^\dagger b = \arg\min \|\dot\theta\|\ \text{s.t.}\ A\dot\theta = b
+
+when it is inside the bounds (on the paper's task it is, but for the largest drift
+corrections). If it is not and zero is inside the bounds, all of θ̇ is scaled,
+θ̇_s = sθ̇ (A θ̇_s = s b: the drift is corrected more slowly, CORRECTION_LIMITED). With
+acceleration bounds (a previous speed θ̇⁻ given: :mod:`cjik.limits`) zero is outside them
+while the arm moves faster than a_max T can stop, and A^† b with it; o is then the same
+least-norm speed taken inside the bounds,
+
+.. math::  o = \arg\min_{\underline{\dot\theta} \le \dot\theta \le \overline{\dot\theta}}
+           \|A\dot\theta - b\|^2 + \varepsilon\|\dot\theta\|^2
+
+(the bounded least squares of the equality, :func:`cjik.solvers.qp.reachable`: the slowest
+speed the bounds allow that holds A o = b, or, where none does, the closest to it: relaxed,
+CORRECTION_LIMITED). It is the one step of ``"cj"`` that needs an optimiser (a bounded
+least squares in r rows, DAQP; the compiled kernel solves it by its own active set), and
+only with acceleration bounds: without them the law is analytic as before. Blending from the
+slowest constraint-keeping speed, a step the bounds cut short decelerates (the arm does
+not coast on at the previous speed), at the cost of tracking: ``"qp"`` trades it better.
 """
 
 from __future__ import annotations
@@ -44,7 +68,7 @@ import numpy as np
 
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.exceptions import InvalidInputError
-from cjik.limits import largest_feasible_scale
+from cjik.limits import largest_feasible_scale, slowest
 from cjik.linalg import damped_least_squares
 from cjik.model.robot import Robot
 from cjik.solvers import kernel
@@ -57,6 +81,7 @@ from cjik.solvers.base import (
     note_scaled,
     note_scaled_all,
 )
+from cjik.solvers.qp import reachable
 from cjik.validation import as_positive
 
 VARIANTS = ("nullspace", "paper")
@@ -192,16 +217,31 @@ class ConstrainedJacobianSolver(Solver):
         if self.on_limit == "scale":
             # (the drift part a round-off beyond a bound that is zero, at a range end: inside)
             slack = BOUND_TOL * np.maximum(1.0, np.maximum(np.abs(step.lower), np.abs(step.upper)))
-            if np.any(base > step.upper + slack) or np.any(base < step.lower - slack):
-                # the drift correction alone leaves a bound: scale all of θ̇
-                # (A θ̇ = s b then: the drift is corrected more slowly)
-                s = largest_feasible_scale(np.zeros_like(qdot), qdot, step.lower, step.upper)
-                attempt.qdot, attempt.relaxed = s * qdot, True
+            tol = self.constraint_tol * max(1.0, float(np.linalg.norm(step.twist)))
+
+            def inside(x: np.ndarray) -> bool:
+                return not (np.any(x > step.upper + slack) or np.any(x < step.lower - slack))
+
+            origin = base if inside(base) else None
+            rest = slowest(step.lower, step.upper)
+            if origin is None and np.any(rest != 0.0):
+                # zero outside the (acceleration) bounds: the slowest speeds inside them that
+                # hold A θ̇ = b, or come closest to it (relaxed)
+                found = reachable(step, tol)
+                if found is not None:
+                    origin, attempt.relaxed = found
+            if origin is None:
+                # the drift correction alone leaves a bound: scale all of θ̇ (A θ̇ = s b
+                # then: the drift is corrected more slowly; towards the slowest speeds where
+                # zero is outside the bounds and no reachable speed was found)
+                s = largest_feasible_scale(rest, qdot - rest, step.lower, step.upper)
+                attempt.qdot, attempt.relaxed = rest + s * (qdot - rest), True
                 attempt.note(Status.CORRECTION_LIMITED, note_scaled_all(s))
             else:
-                base = np.clip(base, step.lower, step.upper)
-                s = largest_feasible_scale(base, homogeneous, step.lower, step.upper)
-                attempt.qdot = base + s * homogeneous
+                direction = qdot - origin
+                origin = np.clip(origin, step.lower, step.upper)
+                s = largest_feasible_scale(origin, direction, step.lower, step.upper)
+                attempt.qdot = origin + s * direction
                 attempt.note(Status.LIMITED, note_scaled(s))
         elif self.on_limit == "clip":
             attempt.qdot = np.clip(qdot, step.lower, step.upper)

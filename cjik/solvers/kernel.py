@@ -3,14 +3,17 @@ r"""The compiled step kernel: the whole default step of "cj" and "qp" in one C++
 Most of a readable step is Python, NumPy and Pinocchio call overhead, not arithmetic. The
 kernel (``cjik/_kernel/step.cpp``, nanobind on the Pinocchio C++ of the ``pin`` wheel
 cjik depends on, built when cjik is installed) does in one call what the readable solvers
-do in about forty: the kinematics at q, the step's exact bounds (:mod:`cjik.limits`), the
+do in about forty: the kinematics at q, the step's exact bounds (:mod:`cjik.limits`: the
+speed, the range and, given the previous step's speeds, the acceleration bounds), the
 discrete-time form (sequential linearisation of c(q + θ̇T) = g with backtracking and the
 no-growth guard, :mod:`cjik.solvers.base`) and, for every linearisation, the solver's own
 problem by the null-space method — A^⊤ = QR, x_p = Q_1 R^{-⊤} b, Z = Q_2, B = J_e Z = J_r:
 
 - **cj**: θ̇ = x_p + Z B^⊤(BB^⊤)^{-1}(ū − J_e x_p) (eq. 17-20 in null-space form: the
   minimum-norm ν of eq. 18 whatever the basis), then the scaling of ``on_limit="scale"``
-  when a bound is left (:mod:`cjik.solvers.cj`);
+  when a bound is left (:mod:`cjik.solvers.cj`; where acceleration bounds keep zero and x_p
+  out, its origin is the least-norm speed inside the bounds that holds the equality, by the
+  same active set as the QP's, min ½‖θ̇‖² on the equality and the bounds);
 - **qp**: with no bound active the closed form y = B_w^⊤(B_w B_w^⊤ + λI)^{-1} d_w (B_w = W^½B),
   exact whatever λ (the 6×6 Gram matrix is well conditioned where J_r is regular); with
   bounds active a primal-dual active-set iteration on the bounds whose every subproblem is
@@ -26,7 +29,11 @@ direct DAQP backend (the defaults), the discrete-time form or the velocity level
 else goes to the readable Python path, as does every step the kernel cannot certify: bad or
 non-finite input, the first solve (it engages the constraint), J_r with σ_min below twice
 ``singular_threshold`` (the readable path damps or reports SINGULAR there), A nearly
-singular, an active set not verified within 3n + 3 iterations, an equality the step breaks.
+singular, an active set not verified within 3n + 3 iterations, an equality the step breaks,
+an equality the bounds cannot hold (the bounded least squares' relaxed target). The previous
+step's speeds (``solve(q, twist, dt, previous)``) are read in place like q; with them the
+kernel computes the acceleration bounds and the bounds' slowest speeds (:mod:`cjik.limits`)
+exactly as the readable path does.
 The kernel's Solution has the readable path's numbers, statuses and messages (the tests
 compare them step by step); its ``sigma_min`` and ``constraint_sigma_min`` are computed on
 first read, from J_r and A the kernel stored.
@@ -51,6 +58,7 @@ from cjik.solvers.base import (
     Status,
     conditions_and_message,
     note_decay,
+    note_least_growth,
     note_no_growth,
     note_on_bound,
     note_relaxed,
@@ -105,8 +113,9 @@ NO_GROWTH, DECAY, ACTIVE, MISSED, BOUNDED = 16, 32, 64, 128, 256
     _MISS,
     _RANK,
     _CONSTRAINT_RANK,
+    _NO_GROWTH_MET,
     _SCALARS,
-) = range(17)
+) = range(18)
 #: why a step went to the readable path (the fallback's reason; step.cpp: Reason)
 HANDBACK_REASONS = (
     "none",
@@ -114,7 +123,7 @@ HANDBACK_REASONS = (
     "J_r near singular (or fewer than 6 + r joints free)",
     "A near singular",
     "active set not verified",
-    "bounded least squares not verified",
+    "bounded least squares not verified (or the equality beyond the bounds' reach)",
     "equality broken",
     "speed beyond a bound",
     "a speed within round-off of a bound (cj: scaled or not)",
@@ -167,6 +176,7 @@ def make_kernel(robot: Robot, constraint: _Constraint, qp: bool = False) -> obje
         np.ascontiguousarray(constraint.placement.homogeneous),
         np.ascontiguousarray(constraint.H, dtype=float),
         np.ascontiguousarray(robot.velocity_limits, dtype=float),
+        np.ascontiguousarray(robot.acceleration_limits, dtype=float),
         np.ascontiguousarray(lower, dtype=float),
         np.ascontiguousarray(upper, dtype=float),
         -1 if flipper is None or index is None else int(index),
@@ -287,8 +297,10 @@ def _notes(flags: int, rec: np.ndarray, lay: _Layout) -> dict[Status, list[str]]
             0, note_relaxed(float(rec[_RELAX_RESIDUAL]))
         )
     if flags & NO_GROWTH:
+        scale = float(rec[_NO_GROWTH_SCALE])
+        met = bool(rec[_NO_GROWTH_MET] != 0.0)  # (0: zero outside the acceleration bounds)
         notes.setdefault(Status.CORRECTION_LIMITED, []).append(
-            note_no_growth(float(rec[_NO_GROWTH_SCALE]))
+            note_no_growth(scale) if met else note_least_growth(scale)
         )
     if flags & DECAY:
         notes.setdefault(Status.CORRECTION_LIMITED, []).append(
@@ -343,8 +355,9 @@ class CompiledStep:
         self.sync_options()
         kernel = self.kernel
         kernel.bind(self._fallback, self.constraint, KernelSolution, self.layout, _CONDITIONS)
-        #: the whole step (module docstring), q, twist, dt -> Solution: StepKernel.call behind a
-        #: builtin function bound to the kernel (step.cpp: step_kernel_solve)
+        #: the whole step (module docstring), q, twist, dt, previous=None -> Solution:
+        #: StepKernel.call behind a builtin function bound to the kernel (step.cpp:
+        #: step_kernel_solve)
         self.solve = kernel.solve_function()
 
     def sync_options(self) -> None:
@@ -374,26 +387,35 @@ class CompiledStep:
         )
         return True
 
-    def _fallback(self, q: object, twist: object, dt: object, reason: int = -1) -> Solution:
+    def _fallback(
+        self, q: object, twist: object, dt: object, previous: object = None, reason: int = -1
+    ) -> Solution:
         """The step where the kernel's one-call step did not answer: ``reason`` ≥ 0, the
         step it handed back (the readable path's answer); −1, the opening re-sent and the
         arguments converted once, then the one-call step again (else the readable path,
         which says what is wrong)."""
         if reason >= 0:
-            return self._handback(reason, q, twist, dt)
+            return self._handback(reason, q, twist, dt, previous)
         if self.constraint.version != self.kernel.version and not self._sync_opening():
-            return self._handback(1, q, twist, dt)
+            return self._handback(1, q, twist, dt, previous)
         try:  # (the checks of Solver.prepare; the readable path says what is wrong)
             q_ = _vector(as_vector(q, self.layout.n, "q"))
             twist_, dt_ = _vector(as_twist(twist)), as_period(dt)
+            prev_ = (
+                None
+                if previous is None
+                else _vector(as_vector(previous, self.layout.n, "previous"))
+            )
         except InvalidInputError:
-            return self._handback(1, q, twist, dt)
-        return self.solve(q_, twist_, dt_)  # (readable in place now: no second fallback)
+            return self._handback(1, q, twist, dt, previous)
+        return self.solve(q_, twist_, dt_, prev_)  # (readable in place now: no second fallback)
 
-    def _handback(self, reason: int, q: object, twist: object, dt: object) -> Solution:
+    def _handback(
+        self, reason: int, q: object, twist: object, dt: object, previous: object = None
+    ) -> Solution:
         """The readable path's answer, the reason counted (HANDBACK_REASONS)."""
         self.handbacks[HANDBACK_REASONS[reason]] += 1
-        return self.readable(q, twist, dt)
+        return self.readable(q, twist, dt, previous)
 
 
 def compiled_step(solver: Solver, qp: bool) -> CompiledStep | None:

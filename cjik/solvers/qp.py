@@ -20,7 +20,9 @@ constraint; the QP keeps the constraint as a hard equality and trades tracking i
   iterated (sequential QP).
 - The bounds are :func:`cjik.limits.step_bounds`: joint speed limits, the height change
   the flippers can make at 45 °/s over the step, and the joint ranges over the step,
-  (q_min − q)/dt ≤ θ̇ ≤ (q_max − q)/dt.
+  (q_min − q)/dt ≤ θ̇ ≤ (q_max − q)/dt; given the previous step's speeds θ̇⁻
+  (``solve(..., previous=θ̇⁻)``), also the acceleration limits |θ̇ − θ̇⁻| ≤ a_max T (the
+  speed and the range winning where they conflict): simple bounds all, in the same QP.
 - λ (``damping``, default 1e-10) only regularises: with 8 joints and r = 2 the
   equality leaves 6 DOF for the 6 task rows, so where J_r is regular and no bound is
   active the QP's θ̇ is the constrained-Jacobian law's (eq. 18, 20), up to a relative
@@ -50,9 +52,11 @@ returned speeds never leave the bounds.
 When the equality cannot hold inside the bounds (the drift correction asks for more than
 the joints can give in one step), the QP does the best the bounds allow, in priority
 order: DAQP first finds the smallest residual |Aθ̇ − b| inside the bounds (a bounded
-least-squares problem; θ̇ = 0 is always feasible), then solves the tracking QP with the
-equality moved to that reachable target; status CORRECTION_LIMITED. The statuses follow
-the rule of :mod:`cjik.solvers.base`; zero is always inside the bounds.
+least-squares problem; always feasible: the bounds are never empty), then solves the
+tracking QP with the equality moved to that reachable target; status CORRECTION_LIMITED.
+(With acceleration bounds that happens where the arm moves faster than a_max lets it turn
+to follow the opening.) The statuses follow the rule of :mod:`cjik.solvers.base`; zero is
+inside the bounds except where acceleration bounds keep a joint from stopping in one step.
 """
 
 from __future__ import annotations
@@ -220,7 +224,7 @@ def enforce(step: Step, x: np.ndarray, tol: float) -> tuple[np.ndarray | None, s
 def bounded_least_squares(step: Step, settings: Mapping[str, object]) -> np.ndarray | None:
     r"""θ̇ minimising ½‖Aθ̇ − b‖² + ½ε‖θ̇‖² inside the step's bounds (DAQP, bounds only).
 
-    Always feasible (θ̇ = 0 is inside the bounds); ε = ``LEAST_SQUARES_REGULARISATION`` ·
+    Always feasible (the bounds are never empty); ε = ``LEAST_SQUARES_REGULARISATION`` ·
     max(1, ‖A‖²) makes the Hessian positive definite and picks the smallest θ̇ among equal
     residuals. None if DAQP fails.
     """
@@ -236,6 +240,139 @@ def bounded_least_squares(step: Step, settings: Mapping[str, object]) -> np.ndar
     except Exception:  # DAQP raises plain Python errors on bad data
         return None
     return np.array(x, dtype=float) if flag > 0 else None
+
+
+def polish_least_squares(step: Step, x: np.ndarray) -> np.ndarray | None:
+    r"""The exact bounded least squares of the equality on x's active set (the compiled
+    kernel's own solve of it), or None where that set is not the optimum's.
+
+    The speeds within ``ACTIVE_TOL`` of a bound are fixed there; on the free ones F,
+    x_F = A_Fᵀ(A_F A_Fᵀ + εI)⁻¹ b' (b' = b − A x_fixed, ε as :func:`bounded_least_squares`).
+    Accepted if the free speeds are inside their bounds (to round-off, then clipped) and the
+    gradient z = Aᵀ(Ax − b) + εx holds every fixed one against its bound (or is within its
+    round-off ``MULTIPLIER_ROUNDOFF`` ‖A‖(‖A‖‖x‖ + ‖b‖) of zero).
+    """
+    lo, hi, A, b = step.lower, step.upper, step.A, step.target
+    scale = np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))
+    at_lo = x <= lo + ACTIVE_TOL * scale
+    at_hi = (x >= hi - ACTIVE_TOL * scale) & ~at_lo
+    free = ~(at_lo | at_hi)
+    out = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
+    eps = LEAST_SQUARES_REGULARISATION * max(1.0, float(np.sum(A * A)))
+    AF = A[:, free]
+    G = AF @ AF.T + eps * np.eye(A.shape[0])
+    try:
+        out[free] = AF.T @ np.linalg.solve(G, b - A @ out)
+    except np.linalg.LinAlgError:
+        return None
+    slack = BOUND_TOL * scale
+    if np.any(out > hi + slack) or np.any(out < lo - slack):
+        return None
+    out = np.minimum(np.maximum(out, lo), hi)
+    z = (A @ out - b) @ A + eps * out
+    norm_a = float(np.linalg.norm(A))
+    tie = (
+        MULTIPLIER_ROUNDOFF
+        * norm_a
+        * (norm_a * float(np.linalg.norm(out)) + float(np.linalg.norm(b)))
+    )
+    pinned = lo == hi
+    if np.any((z < -tie) & at_lo & ~pinned) or np.any((z > tie) & at_hi & ~pinned):
+        return None
+    return out
+
+
+def polish_min_norm(step: Step, x: np.ndarray) -> np.ndarray | None:
+    r"""The least-norm speed holding A θ̇ = b on x's active set, or None where that set is not
+    the optimum's of min ½‖θ̇‖² s.t. A θ̇ = b and the bounds.
+
+    The speeds within ``ACTIVE_TOL`` of a bound are fixed there; the free ones are
+    x_F = A_F^† (b − A x_fixed) (an SVD). Accepted if they are inside their bounds (to
+    round-off, then clipped) and the gradient z = x + Aᵀν (ν from the free rows) holds
+    every fixed one against its bound, or is within its round-off ``MULTIPLIER_ROUNDOFF``
+    (1 + ‖A‖/σ_min(A_F)) ‖x‖ of zero.
+    """
+    lo, hi, A, b = step.lower, step.upper, step.A, step.target
+    scale = np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))
+    at_lo = x <= lo + ACTIVE_TOL * scale
+    at_hi = (x >= hi - ACTIVE_TOL * scale) & ~at_lo
+    free = ~(at_lo | at_hi)
+    r = b.size
+    if int(free.sum()) < r:
+        return None
+    out = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
+    AF = A[:, free]
+    U, s, Vt = np.linalg.svd(AF)
+    if s.size < r or s[-1] <= SINGULAR_RTOL * max(1.0, float(s[0])):
+        return None
+    out[free] = Vt[:r].T @ ((U.T @ (b - A @ out)) / s)
+    slack = BOUND_TOL * scale
+    if np.any(out > hi + slack) or np.any(out < lo - slack):
+        return None
+    out = np.minimum(np.maximum(out, lo), hi)
+    nu = -np.linalg.lstsq(AF.T, out[free], rcond=None)[0]
+    z = out + nu @ A
+    tie = (
+        MULTIPLIER_ROUNDOFF
+        * (1.0 + float(np.linalg.norm(A)) / float(s[-1]))
+        * float(np.linalg.norm(out))
+    )
+    pinned = lo == hi
+    if np.any((z < -tie) & at_lo & ~pinned) or np.any((z > tie) & at_hi & ~pinned):
+        return None
+    return out
+
+
+def reachable(step: Step, tol: float) -> tuple[np.ndarray, bool] | None:
+    r"""The slowest speeds inside the bounds that hold A θ̇ = b, or, where none does, come
+    closest to it; and whether the equality is relaxed (missed by more than ``tol``). None
+    if DAQP fails.
+
+    First the target the bounds reach: the bounded least squares of the equality
+    (:func:`bounded_least_squares`, made exact on its active set by
+    :func:`polish_least_squares`, the equality restored on the free joints where it can
+    hold: :func:`enforce`), t = A θ̇_ls (b itself where it is reachable). Then
+
+    .. math::  \min \tfrac12\|\dot\theta\|^2 \ \text{s.t.}\ A\dot\theta = t,\quad
+               \underline{\dot\theta} \le \dot\theta \le \overline{\dot\theta}
+
+    by DAQP, made exact on its active set (:func:`polish_min_norm`): without bounds A^† t.
+    (The bounded least squares alone decides the speeds along null(A) by its regularisation
+    ε only — a problem of condition about ‖A‖²/ε — so they are not repeatable to round-off;
+    this problem's condition is 1.)
+    """
+    x = bounded_least_squares(step, backend_settings(DEFAULT_BACKEND))
+    if x is None:
+        return None
+    x = np.minimum(np.maximum(x, step.lower), step.upper)
+    exact = polish_least_squares(step, x)
+    if exact is not None:
+        x = exact
+    kept, _ = enforce(step, x.copy(), tol)
+    if kept is not None:
+        x = kept
+    relaxed = _max_abs(step.A @ x - step.target) > tol
+    moved = replace(step, target=step.A @ x) if relaxed else step
+    n, r = step.lower.size, step.target.size
+    sense = np.zeros(n + r, dtype=np.intc)
+    sense[n:] = _DAQP_EQUALITY
+    try:
+        y, _, flag, _ = daqp.solve(
+            np.eye(n), np.zeros(n), np.ascontiguousarray(moved.A),
+            np.concatenate([moved.upper, moved.target]),
+            np.concatenate([moved.lower, moved.target]), sense,
+            **backend_settings(DEFAULT_BACKEND),
+        )  # fmt: skip
+    except Exception:  # DAQP raises plain Python errors on bad data
+        flag = 0
+    if flag > 0:
+        y = np.minimum(np.maximum(np.array(y, dtype=float), moved.lower), moved.upper)
+        exact = polish_min_norm(moved, y)
+        y = y if exact is None else exact
+        kept, _ = enforce(moved, y.copy(), tol)
+        if kept is not None:
+            x = kept
+    return x, relaxed
 
 
 def _polished(

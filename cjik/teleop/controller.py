@@ -24,7 +24,10 @@ behaviours; defaults side by side with MoveIt Servo's in the README):
 
 - *stale command*: no command for ``command_timeout`` (0.1 s) → ``halting``: the operator
   twist ramps linearly to zero over ``halt_time`` (0.15 s; θ̇ inside the bounds all along, the
-  constraint held), then θ̇ = 0 (state ``idle``);
+  constraint held), then θ̇ = 0 (state ``idle``) — with acceleration limits (the robot's
+  ``"ros2_kortex"`` profile) once zero is inside the step's bounds: until then ū = 0 is held
+  and the solver brakes as fast as a_max allows (0.87 s from 0.8727 rad/s at 1.0 rad/s²);
+  every cycle passes the command last sent to the solver as ``previous``;
 - *deadman released* → the same halt; pressed again → the reference re-anchors at the
   measured pose (no jump);
 - *singularity*: σ_min(J_r) predicted at q + θ̇T below ``singular_slow`` (8e-3) slows
@@ -68,10 +71,13 @@ from cjik.constraints.insertion import InsertionConstraint
 from cjik.constraints.opening import OpeningConstraint, default_segment
 from cjik.control.pose import PoseLaw
 from cjik.exceptions import ConstraintDefinitionError, InvalidInputError
-from cjik.limits import step_bounds
+from cjik.limits import can_stop, step_bounds
 from cjik.model.robot import Robot
 from cjik.safety.supervisor import Supervisor, SupervisorOptions
 from cjik.solvers import Solution, Solver, Status, make_solver
+from cjik.solvers.kernel import KernelSolution
+from cjik.teleop import cycle
+from cjik.teleop.cycle import CompiledCycle
 from cjik.teleop.reasons import Limit
 from cjik.validation import as_finite, as_positive, as_vector
 
@@ -198,6 +204,10 @@ class Teleop:
         command_timeout: shortcut for ``TeleopOptions.command_timeout``.
         options: :class:`TeleopOptions`, or its fields as keywords.
         solver_options: options of the solver when it is given by name.
+        compiled: the compiled cycle (:mod:`cjik.teleop.cycle`) for the reference, the pose
+            law and the slow-downs' numbers: None (default) where it covers the controller,
+            False for the readable path only, True to require it (InvalidInputError where
+            it does not cover the controller).
     """
 
     def __init__(
@@ -209,6 +219,7 @@ class Teleop:
         command_timeout: float | None = None,
         options: TeleopOptions | None = None,
         solver_options: dict | None = None,
+        compiled: bool | None = None,
         **option_fields: object,
     ) -> None:
         if options is None:
@@ -242,16 +253,50 @@ class Teleop:
             else Supervisor(SupervisorOptions() if sup is True else sup)
         )
         self._segment = _segment(robot, constraint)  # (start, end) in the body frame, or None
+        self._segment_length = (
+            math.nan
+            if self._segment is None
+            else float(np.linalg.norm(self._segment[1] - self._segment[0]))
+        )
         lower, upper = robot.position_limits
         self._span = np.where(np.isfinite(upper - lower), upper - lower, np.inf)
+        self._cycle: CompiledCycle | None = None
+        if compiled is None or compiled:
+            if cycle.eligible(robot, constraint, solver):
+                self._cycle = CompiledCycle(robot, constraint, self.law, options, self._segment)
+            elif compiled:
+                why = cycle.status()
+                raise InvalidInputError(
+                    "the compiled teleop cycle does not cover this controller"
+                    + ("" if why == "available" else f" ({why})")
+                )
+        o = options
+        self._deadband_list = [o.deadband * o.max_linear] * 3 + [o.deadband * o.max_angular] * 3
+        self._scales_list = [o.linear_scale] * 3 + [o.angular_scale] * 3
         self._q: np.ndarray | None = None
         self.state = State.IDLE
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the compiled cycle runs this controller's cycle (:mod:`cjik.teleop.cycle`)."""
+        return self._cycle is not None
 
     @property
     def reference(self) -> pin.SE3:
         """The reference pose the pose law tracks (world frame)."""
         self._check_reset()
+        return self._get_reference()
+
+    def _get_reference(self) -> pin.SE3:
+        if self._cycle is not None:
+            return pin.SE3(self._cycle.kernel.reference())
         return pin.SE3(self._reference)
+
+    def _set_reference(self, pose: pin.SE3) -> None:
+        if self._cycle is not None:
+            self._cycle.kernel.set_reference(np.ascontiguousarray(pose.homogeneous))
+        else:
+            self._reference = pin.SE3(pose)
 
     @property
     def operator_twist(self) -> np.ndarray:
@@ -275,13 +320,17 @@ class Teleop:
         if callable(reset):
             reset()
         if self.supervisor is not None:
-            self.supervisor.reset(self.robot, self.period)
+            self.supervisor.reset(self.robot, self.period, self.constraint)
         self._q = q
         self._anchor = self.robot.ee_pose(q)
-        self._reference = pin.SE3(self._anchor)
+        self._set_reference(self._anchor)
+        if self._cycle is not None:
+            self._cycle.sync_opening(self.constraint)
         self._twist_in = np.zeros(6)  # the operator's latest twist (world axes, processed)
         self._frame = "world"
         self._raw = np.zeros(6)
+        self._processed = np.zeros(6)  # _raw through deadband, locks, scaling and clipping
+        self._clip: Limit | None = None  # the clipping of _raw, reported while it holds
         self._stamp = -math.inf  # the last command's stamp
         self._received: float | None = None  # its stamp, for staleness
         self._deadman = False
@@ -293,6 +342,7 @@ class Teleop:
         self._now: float | None = None
         self._singular_hold = False
         self._k = 0
+        self._qdot = np.zeros(self.robot.nv)  # the last command sent: the previous speeds
         self._limits: list[Limit] = []  # this cycle's, for TeleopStep.limits
         self.state = State.IDLE
 
@@ -313,8 +363,15 @@ class Teleop:
                 previous command stays in place).
         """
         self._check_reset()
-        twist = as_vector(twist, 6, "twist")
-        stamp = as_finite(stamp, "stamp")
+        if (  # (a float64 vector of six, as the bridge gives: checked without copies)
+            type(twist) is not np.ndarray
+            or twist.dtype != np.float64
+            or twist.shape != (6,)
+            or not math.isfinite(float(twist.sum()))
+        ):
+            twist = as_vector(twist, 6, "twist")
+        if type(stamp) is not float or not math.isfinite(stamp):
+            stamp = as_finite(stamp, "stamp")
         if frame not in FRAMES:
             raise InvalidInputError(f"unknown frame {frame!r}; valid: {', '.join(FRAMES)}")
         if not isinstance(deadman, (bool, np.bool_)):
@@ -323,6 +380,7 @@ class Teleop:
             return False
         self._stamp = self._received = stamp
         self._raw, self._frame = twist.copy(), frame
+        self._process(twist)
         self._goal = None
         self._press(bool(deadman))
         return True
@@ -342,6 +400,7 @@ class Teleop:
         self._stamp = self._received = stamp
         self._goal = pin.SE3(pose)
         self._raw = np.zeros(6)
+        self._process(self._raw)
         self._press(bool(deadman))
         return True
 
@@ -354,10 +413,13 @@ class Teleop:
     def update(self, q_measured: npt.ArrayLike, now: float) -> TeleopStep:
         """Joint speeds for the measured q at time ``now`` [s] (module docstring)."""
         self._check_reset()
-        now = as_finite(now, "now")
+        if type(now) is not float or not math.isfinite(now):
+            now = as_finite(now, "now")
         q = np.asarray(q_measured, dtype=float)
         if q.shape != (self.robot.nv,):
             raise InvalidInputError(f"q_measured must have shape ({self.robot.nv},), got {q.shape}")
+        if self._cycle is not None:
+            self._cycle.sync_opening(self.constraint)
         dt = self.period if self._now is None else min(max(now - self._now, 0.0), 4 * self.period)
         self._now = now
         self._q = q
@@ -365,7 +427,7 @@ class Teleop:
         self._limits = []
         if self.state is State.STOPPED:
             return self._stopped(q)
-        if not np.all(np.isfinite(q)):
+        if not math.isfinite(q.sum()) and not np.all(np.isfinite(q)):  # (a sum may overflow)
             return self._supervise(q, None, np.zeros(6), 1.0, "measured q is not finite")
 
         stale = self._received is None or now - self._received > self.options.command_timeout
@@ -377,6 +439,9 @@ class Teleop:
         if not active and (self.state is State.FOLLOWING or self.state is State.HALTING):
             why = "command stale" if stale else ("deadman released" if not self._deadman else "")
             twist_in = self._halt(dt)
+            if twist_in is None and not can_stop(self.robot, q, self.period, self._qdot):
+                self._anchor_here()  # the acceleration bounds: ū = 0, decelerate as they allow
+                twist_in = np.zeros(6)
             if twist_in is None:  # the ramp is over: hold, and start from here next time
                 self.state = State.IDLE
                 self._anchor_here()
@@ -393,45 +458,85 @@ class Teleop:
     def _follow(self, q: np.ndarray, twist_in: np.ndarray, dt: float, why: str) -> TeleopStep:
         """The reference moved by the last cycle's twist over dt, the pose law, the
         slow-downs."""
+        u, distance, depth, sigma = self._lead(q, twist_in, dt)
+        solution = self.solver.solve(q, u, self.period, previous=self._qdot)
+        if solution.status in (Status.FAILED, Status.INFEASIBLE):
+            self._v_last = np.zeros(6)
+            return self._supervise(q, solution, u, 0.0, solution.message, distance)
+        scale, reasons = self._slowdowns(q, solution, depth, sigma)
+        if scale < 1.0:  # the twist and the reference's lead, both scaled
+            u = self._rescale(q, twist_in, scale)
+            solution = self.solver.solve(q, u, self.period, previous=self._qdot)
+        self._v_last = scale * twist_in  # what the reference follows until the next cycle
+        message = "; ".join([r for r in (why, *reasons) if r]) if why or reasons else ""
+        return self._supervise(q, solution, u, scale, message, distance)
+
+    def _lead(
+        self, q: np.ndarray, twist_in: np.ndarray, dt: float
+    ) -> tuple[np.ndarray, float, float, float]:
+        """The reference moved by the last cycle's twist over dt and capped to lead the
+        measured pose by max_lead; ū = twist + K (X_ref ⊖ X) (eq. 21-22, the twist fed
+        forward). Returns (ū, the axis distance, the depth and σ_min(J_r) at q; NaN: the
+        solution's)."""
+        c = self._cycle
+        if c is not None:
+            c.lead(q, self._v_last, dt, twist_in, c.out)
+            u = c.out[:6].copy()
+            _, _, _, _, _, _, distance, depth, sigma = c.out.tolist()
+            return u, distance, depth, sigma
         pose = self.robot.ee_pose(q)
         ref = pin.SE3(self._reference)
         ref.translation = ref.translation + self._v_last[:3] * dt
         ref.rotation = pin.exp3(self._v_last[3:] * dt) @ ref.rotation
         self._reference = _capped(ref, pose, self.options.max_lead)
-        u, solution = self._solve(q, pose, twist_in)
-        if solution.status in (Status.FAILED, Status.INFEASIBLE):
-            self._v_last = np.zeros(6)
-            return self._supervise(q, solution, u, 0.0, solution.message)
-        scale, reasons = self._slowdowns(q, solution)
-        if scale < 1.0:  # the twist and the reference's lead, both scaled
-            self._reference = _between(pose, self._reference, scale)
-            u, solution = self._solve(q, pose, scale * twist_in)
-        self._v_last = scale * twist_in  # what the reference follows until the next cycle
-        message = "; ".join([r for r in (why, *reasons) if r])
-        return self._supervise(q, solution, u, scale, message)
+        self._pose = pose
+        u = self.law(pose, self._reference, twist_in[:3], twist_in[3:])
+        depth = math.nan if self._segment is None else _depth(self.constraint, q, self._segment)
+        return u, _axis_distance(self.constraint, q), depth, math.nan
 
-    def _solve(
-        self, q: np.ndarray, pose: pin.SE3, twist_in: np.ndarray
-    ) -> tuple[np.ndarray, Solution]:
-        """ū = twist + K (X_ref ⊖ X) (eq. 21-22, the twist fed forward) and the solver's θ̇."""
-        ref = self._reference
-        u = self.law(pose, ref, twist_in[:3], twist_in[3:])
-        return u, self.solver.solve(q, u, self.period)
+    def _rescale(self, q: np.ndarray, twist_in: np.ndarray, scale: float) -> np.ndarray:
+        """The reference a fraction ``scale`` of the way from the pose, ū for scale · twist."""
+        c = self._cycle
+        if c is not None:
+            c.rescale(scale, twist_in, c.out)
+            return c.out[:6].copy()
+        pose = self._pose
+        self._reference = _between(pose, self._reference, scale)
+        twist = scale * twist_in
+        return self.law(pose, self._reference, twist[:3], twist[3:])
+
+    def _process(self, raw: np.ndarray) -> None:
+        """The raw command through deadband, locks, scaling and clipping (in its frame), once
+        per command; the clipping is reported every cycle it holds. (On Python floats: six
+        numbers, a NumPy call each would cost more than the arithmetic.)"""
+        o = self.options
+        x = [
+            0.0 if lock or abs(v) < band else v * scale
+            for v, band, lock, scale in zip(
+                raw.tolist(), self._deadband_list, o.locks, self._scales_list, strict=True
+            )
+        ]
+        linear, angular = math.hypot(x[0], x[1], x[2]), math.hypot(x[3], x[4], x[5])
+        ratio = max(linear / o.max_linear, angular / o.max_angular)
+        self._clip = None if ratio <= 1.0 else self._clip_limit(ratio)
+        if linear > o.max_linear:
+            x[0:3] = [v * (o.max_linear / linear) for v in x[0:3]]
+        if angular > o.max_angular:
+            x[3:6] = [v * (o.max_angular / angular) for v in x[3:6]]
+        self._processed = np.array(x)
 
     def _operator_twist(self, q: np.ndarray, dt: float) -> np.ndarray:
-        """The operator's twist in world axes — towards the goal, or the raw command through
-        deadband, locks, scaling and clipping (in its frame) — then acceleration-limited."""
+        """The operator's twist in world axes — towards the goal, or the processed command
+        (:meth:`_process`) — then acceleration-limited."""
         o = self.options
         if self._goal is not None:
             world = self._towards_goal(dt)
         else:
-            raw = self._raw.copy()
-            limits = np.r_[[o.max_linear] * 3, [o.max_angular] * 3]
-            raw[np.abs(raw) < o.deadband * limits] = 0.0
-            raw[np.asarray(o.locks)] = 0.0
-            raw = raw * np.r_[[o.linear_scale] * 3, [o.angular_scale] * 3]
-            self._note_clip(raw)
-            world = self._to_world(q, _clip_norms(raw, o.max_linear, o.max_angular))
+            if self._clip is not None:
+                self._limits.append(self._clip)
+            world = self._to_world(q, self._processed)
+        if np.array_equal(world, self._smooth):  # (steady: nothing to ramp)
+            return self._smooth.copy()
         # the change limited in norm (not per component: a straight command stays straight)
         change = _clip_norms(
             world - self._smooth, o.max_linear_accel * dt, o.max_angular_accel * dt
@@ -446,7 +551,7 @@ class Teleop:
         by what reaches the goal in one period."""
         o, goal = self.options, self._goal
         assert goal is not None
-        ref = self._reference  # where it will be after this cycle's advance:
+        ref = self._get_reference()  # where it will be after this cycle's advance:
         p = ref.translation + self._v_last[:3] * dt
         R = pin.exp3(self._v_last[3:] * dt) @ ref.rotation
         twist = np.zeros(6)
@@ -483,15 +588,19 @@ class Teleop:
         return self._smooth.copy()
 
     # -- the slow-downs -----------------------------------------------------------------------
-    def _slowdowns(self, q: np.ndarray, solution: Solution) -> tuple[float, list[str]]:
-        """The common factor for the singularity, range-end and depth slow-downs."""
+    def _slowdowns(
+        self, q: np.ndarray, solution: Solution, depth: float, sigma: float
+    ) -> tuple[float, list[str]]:
+        """The common factor for the singularity, range-end and depth slow-downs (σ_min(J_r)
+        at q: ``sigma``, or the solution's when NaN)."""
         o, T = self.options, self.period
         qdot = solution.qdot
-        q_next = q + qdot * T
+        sigma_next, depth_next, s_worst, worst = self._next(q, qdot)
         scales, reasons = [1.0], []
         # singularity: σ_min(J_r) at q⁺, slowed only if the step goes towards it; after a
         # halt, towards it stays blocked until σ_min rises past singular_halt × hysteresis
-        sigma, sigma_next = solution.sigma_min, self.solver.sigma_min_at(q_next)
+        if sigma != sigma:
+            sigma = solution.sigma_min
         if self._singular_hold and sigma > o.singular_halt * o.singular_hysteresis:
             self._singular_hold = False
         if sigma_next < sigma:
@@ -510,20 +619,13 @@ class Teleop:
                 ))  # fmt: skip
                 self._singular_hold = self._singular_hold or s <= 0.0
         # range ends: distance to the end each joint moves towards, in fractions of range
-        lower, upper = self.robot.position_limits
-        with np.errstate(invalid="ignore"):
-            room = np.where(qdot > 0, upper - q_next, np.where(qdot < 0, q_next - lower, np.inf))
-            frac = np.where(np.isfinite(self._span), room / self._span, np.inf)
-        s_range = np.clip((frac - o.range_halt) / (o.range_slow - o.range_halt), 0.0, 1.0)
-        worst = int(np.argmin(s_range))
-        if s_range[worst] < 1.0:
-            scales.append(float(s_range[worst]))
+        if s_worst < 1.0:
+            scales.append(s_worst)
             reasons.append(f"{self.robot.joint_names[worst]} near its range end")
-        self._note_range_ends(q, qdot, s_range)
+            self._note_range_ends(q, qdot, _range_scales(self, q + qdot * T, qdot))
         # insertion depth inside the segment
         if self._segment is not None:
-            depth, depth_next = (_depth(self.constraint, x, self._segment) for x in (q, q_next))
-            length = float(np.linalg.norm(self._segment[1] - self._segment[0]))
+            length = self._segment_length
             change = depth_next - depth
             limit = length - o.depth_margin if change > 0 else o.depth_margin
             if change != 0.0 and (depth_next - limit) * np.sign(change) > 0:
@@ -538,6 +640,23 @@ class Teleop:
                     f"the segment's {side}",
                 ))  # fmt: skip
         return min(scales), reasons
+
+    def _next(self, q: np.ndarray, qdot: np.ndarray) -> tuple[float, float, float, int]:
+        """At q⁺ = q + θ̇T: σ_min(J_r), the depth, the smallest range-end factor and its
+        joint (−1: none below 1)."""
+        c = self._cycle
+        if c is not None:
+            c.next(q, qdot, self.period, c.after)
+            sigma, depth, s, j = c.after.tolist()
+            return sigma, depth, s, int(j)
+        q_next = q + qdot * self.period
+        sigma = self.solver.sigma_min_at(q_next)
+        depth = (
+            math.nan if self._segment is None else _depth(self.constraint, q_next, self._segment)
+        )
+        s_range = _range_scales(self, q_next, qdot)
+        j = int(np.argmin(s_range))
+        return sigma, depth, float(s_range[j]), (j if s_range[j] < 1.0 else -1)
 
     # -- the reasons (TeleopStep.limits): reports of what the cycle computed, no control --------
     def _inactive(self, now: float, stale: bool) -> list[Limit]:
@@ -557,19 +676,14 @@ class Teleop:
             out.append(Limit("deadman", text="deadman released"))
         return out
 
-    def _note_clip(self, raw: np.ndarray) -> None:
-        """The operator's command beyond max_linear / max_angular (margin: its ratio)."""
+    def _clip_limit(self, ratio: float) -> Limit:
+        """The operator's command ``ratio`` × beyond max_linear / max_angular: clipped."""
         o = self.options
-        ratio = max(
-            float(np.linalg.norm(raw[:3])) / o.max_linear,
-            float(np.linalg.norm(raw[3:])) / o.max_angular,
-        )
-        if ratio > 1.0:
-            self._limits.append(Limit(
-                "operator_speed", margin=ratio, scale=1.0 / ratio,
-                text=f"command {ratio:.3g} × the largest ({o.max_linear:g} m/s, "
-                f"{o.max_angular:g} rad/s): clipped",
-            ))  # fmt: skip
+        return Limit(
+            "operator_speed", margin=ratio, scale=1.0 / ratio,
+            text=f"command {ratio:.3g} × the largest ({o.max_linear:g} m/s, "
+            f"{o.max_angular:g} rad/s): clipped",
+        )  # fmt: skip
 
     def _note_ramp(self, lag: np.ndarray) -> None:
         """The smoothed twist still behind the command by ``lag`` (margin: the time the
@@ -608,10 +722,19 @@ class Teleop:
             text = f"{solution.status.value}: {solution.message}" if solution.message else ""
             self._limits.append(Limit("solver", scale=0.0, text=text or solution.status.value))
         names = self.robot.joint_names
+        accel = self.robot.acceleration_limits * self.period
         for name in solution.active_bounds:
             j = names.index(name)
-            bound = float(upper[j] if solution.qdot[j] > 0 else lower[j])
+            x = float(solution.qdot[j])
+            bound = float(upper[j] if abs(upper[j] - x) <= abs(x - lower[j]) else lower[j])
             flipper = self.robot.flipper if j == self.robot.flipper_index else None
+            # the acceleration bound θ̇⁻ ± a T, when it is the one that binds
+            what = (
+                "acceleration bound"
+                if math.isfinite(accel[j])
+                and abs(abs(bound - float(self._qdot[j])) - float(accel[j])) <= 1e-9
+                else "speed bound"
+            )
             size = (
                 f"{math.degrees(bound):.3g}°/s"
                 if flipper is None
@@ -620,15 +743,22 @@ class Teleop:
             )
             self._limits.append(Limit(
                 "speed_bound", name, margin=bound,
-                text=f"{name} on its speed bound {size} (tracking reduced)",
+                text=f"{name} on its {what} {size} (tracking reduced)",
             ))  # fmt: skip
 
     # -- output --------------------------------------------------------------------------------
     def _supervise(
-        self, q: np.ndarray, solution: Solution | None, u: np.ndarray, scale: float, message: str
+        self,
+        q: np.ndarray,
+        solution: Solution | None,
+        u: np.ndarray,
+        scale: float,
+        message: str,
+        distance: float | None = None,
     ) -> TeleopStep:
         qdot = np.zeros(self.robot.nv) if solution is None else solution.qdot
-        distance = _axis_distance(self.constraint, q)
+        if distance is None:
+            distance = _axis_distance(self.constraint, q)
         if self.supervisor is not None:
             qdot, state = self.supervisor.step(self._k, self._now or 0.0, q, distance, solution)
             if state == "stop":
@@ -638,21 +768,24 @@ class Teleop:
                     f"stopped by the supervisor: {event.rule} ({event.detail})" if event else ""
                 )
                 self._limits.append(Limit("supervisor_stop", scale=0.0, text=message))
-        if not np.all(np.isfinite(q)):
+        if not math.isfinite(q.sum()) and not np.all(np.isfinite(q)):  # (a sum may overflow)
             q_target = np.full(self.robot.nv, np.nan)
         else:
-            lower, upper = step_bounds(self.robot, q, self.period)
-            qdot = np.clip(qdot, lower, upper)  # (already inside: the solvers keep them)
+            if self._cycle is None or solution is None or solution.status is not Status.OK:
+                # (the compiled step verifies its bounds: with none active, nothing to clip)
+                lower, upper = step_bounds(self.robot, q, self.period, self._qdot)
+                qdot = np.clip(qdot, lower, upper)  # (already inside: the solvers keep them)
+                if solution is not None and self.state is not State.STOPPED:
+                    self._note_solution(solution, lower, upper)
             q_target = q + qdot * self.period
-            if solution is not None and self.state is not State.STOPPED:
-                self._note_solution(solution, lower, upper)
+        self._qdot = qdot if math.isfinite(qdot.sum()) else np.zeros(self.robot.nv)
         return TeleopStep(
             qdot=qdot,
             q_target=q_target,
             state=self.state,
             status=None if solution is None else solution.status,
             scale=scale,
-            message=message if message else ("" if solution is None else solution.message),
+            message=message or _message(solution),
             twist=u,
             solution=solution,
             axis_distance=distance,
@@ -662,6 +795,7 @@ class Teleop:
     def _hold(self, q: np.ndarray, message: str) -> TeleopStep:
         """θ̇ = 0: the drives hold position."""
         finite = bool(np.all(np.isfinite(q)))
+        self._qdot = np.zeros(self.robot.nv)
         return TeleopStep(
             qdot=np.zeros(self.robot.nv),
             q_target=q.copy() if finite else np.full(self.robot.nv, np.nan),
@@ -679,6 +813,7 @@ class Teleop:
         distance = _axis_distance(self.constraint, q)
         qdot, _ = self.supervisor.step(self._k, self._now or 0.0, q, distance, None)
         finite = bool(np.all(np.isfinite(q)))
+        self._qdot = qdot
         event = self.supervisor.stop_event
         why = f"{event.rule} ({event.detail}) at {event.t:.3f} s" if event else "its rule"
         self._limits.append(
@@ -697,7 +832,7 @@ class Teleop:
 
     def _anchor_here(self) -> None:
         if self._q is not None and np.all(np.isfinite(self._q)):
-            self._reference = self.robot.ee_pose(self._q)
+            self._set_reference(self.robot.ee_pose(self._q))
         self._smooth = np.zeros(6)
         self._v_last = np.zeros(6)
         self._halt_from = None
@@ -735,6 +870,18 @@ def _capped(ref: pin.SE3, pose: pin.SE3, lead: tuple[float, float]) -> pin.SE3:
     return pin.SE3(rotation, translation)
 
 
+def _range_scales(teleop: Teleop, q_next: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+    """The range-end factor of each joint at q⁺: clip((f − halt)/(slow − halt), 0, 1), f the
+    room to the end it moves towards in fractions of its range (1 for a joint at rest)."""
+    o = teleop.options
+    lower, upper = teleop.robot.position_limits
+    with np.errstate(invalid="ignore"):
+        room = np.where(qdot > 0, upper - q_next, np.where(qdot < 0, q_next - lower, np.inf))
+        frac = np.where(np.isfinite(teleop._span), room / teleop._span, np.inf)
+        s = (frac - o.range_halt) / (o.range_slow - o.range_halt)
+    return np.clip(np.where(np.isnan(s), 1.0, s), 0.0, 1.0)
+
+
 def _segment(robot: Robot, constraint: InsertionConstraint) -> tuple[np.ndarray, np.ndarray] | None:
     """(start, end) of the inserted link's axis in its body frame, None if it has none."""
     if isinstance(constraint, OpeningConstraint):
@@ -757,6 +904,14 @@ def _depth(
     data = constraint.robot.placements(q, constraint.robot.data)
     o_body = data.oMf[constraint.frame_id].actInv(constraint.opening)
     return float(direction @ (o_body - start))
+
+
+def _message(solution: Solution | None) -> str:
+    """The solution's message ("" for none; a compiled step with status OK has none: its
+    message is not decoded)."""
+    if solution is None or (type(solution) is KernelSolution and solution.status is Status.OK):
+        return ""
+    return solution.message
 
 
 def _axis_distance(constraint: InsertionConstraint, q: np.ndarray) -> float:

@@ -22,8 +22,9 @@ KINDS: dict[str, str] = {
     "inserted link's segment: slowed to stop at its edge (margin: room left [m])",
     "singularity": "σ_min(J_r) predicted at q + θ̇T below singular_slow (8e-3), moving "
     "towards it: slowed, halted at singular_halt (3e-3) (margin: that σ_min)",
-    "speed_bound": "the solver holds a joint's speed on its step bound (rated speed, the "
-    "flipper's 45 °/s, or the range end reached within one period): tracking reduced, the "
+    "speed_bound": "the solver holds a joint's speed on its step bound (rated speed, its "
+    "acceleration limit over a period, the flipper's 45 °/s, or the range end reached within "
+    "one period): tracking reduced, the "
     "constraint kept; solver status limited (margin: the bound [rad/s, m/s])",
     "acceleration": "the operator's twist is still ramping towards the command at "
     "max_linear_accel / max_angular_accel (smoothing) (margin: how long the ramp still "
