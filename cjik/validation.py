@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import numpy.typing as npt
 
@@ -21,6 +23,13 @@ def _number(value: object, name: str) -> float:
     if isinstance(value, np.complexfloating):
         raise InvalidInputError(f"{name} must be a real number, got {value!r}")
     return float(value)
+
+
+def all_finite(x: np.ndarray) -> bool:
+    """``np.all(np.isfinite(x))`` for a float vector, from the sum of its values first (a
+    finite sum means every value is finite; a sum that overflows is settled exactly): a
+    control cycle's check of a handful of numbers without NumPy's reduction overhead."""
+    return math.isfinite(sum(x.tolist())) or bool(np.all(np.isfinite(x)))
 
 
 def _real_array(value: npt.ArrayLike, name: str) -> np.ndarray:

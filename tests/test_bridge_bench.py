@@ -40,7 +40,7 @@ def test_a_short_run_gives_ordered_positive_finite_numbers(report):
     for r in report["rates"]:
         assert CYCLES - 2 <= r["measured"] <= CYCLES  # the first cycle only engages
         assert r["missed_cycles"] == 0
-        for key in ("latency_ms", "cpu_us", "wall_us", "step_us", "update_us"):
+        for key in ("latency_ms", "cpu_us", "wall_us", "step_us", "step_alone_us", "update_us"):
             assert _ordered(r[key]) and r[key]["p50"] > 0, key
         assert set(r["bridge_parts_us"]) == set(BRIDGE_PARTS)
         assert set(r["update_parts_us"]) == set(TELEOP_PARTS)
@@ -50,6 +50,9 @@ def test_a_short_run_gives_ordered_positive_finite_numbers(report):
         assert sum(s["p50"] for s in r["bridge_parts_us"].values()) <= r["wall_us"]["p99"]
         assert r["bridge_parts_us"]["Teleop.update"]["p50"] > r["step_us"]["p50"] / 2
         assert r["ratios"]["cpu_p50"] == pytest.approx(r["cpu_us"]["p50"] / r["step_us"]["p50"])
+        assert r["ratios"]["update_p50"] == pytest.approx(
+            r["update_us"]["p50"] / r["step_alone_us"]["p50"]
+        )
         assert r["max_axis_distance_mm"] <= 0.01  # the loop is closed and keeps the constraint
         assert r["ee_moved_mm"] > 0
     json.dumps(report)  # --json

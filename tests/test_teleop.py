@@ -445,3 +445,37 @@ def test_the_stale_halt_takes_as_long_as_the_acceleration_limits_need():
         if k >= 34 and not np.any(step.qdot):
             break
     assert (k - 33) * T - tel.options.command_timeout <= 0.25 + T  # within 0.25 s of the timeout
+
+
+@pytest.mark.parametrize("period", [1 / 40, 1 / 500])
+def test_the_halts_and_the_deadman_are_the_same_at_servo_rate(robot, period):
+    """The stale-command halt and a deadman release end at the same times at 40 and 500 Hz
+    (Teleop's clock, not its cycle count), and the opening is held at both rates."""
+    c = cjik.InsertionConstraint(robot)
+    tel = Teleop(robot, c, "qp", period=period)
+    q = robot.q_home.copy()
+    tel.reset(q)
+    twist = np.r_[0.01, 0.0, -0.005, 0.0, 0.0, 0.05]
+    rows = []
+    for k in range(round(3.0 / period)):
+        t = k * period
+        if t <= 1.0:  # 1 s of commands, then silence
+            tel.command(twist, t)
+        elif 1.8 <= t <= 2.4:  # 0.5 s of commands, then the deadman released with them going on
+            tel.command(twist, t, deadman=t < 2.3)
+        step = tel.update(q, t)
+        rows.append((t, step, c.axis_distance(q)))
+        q = q + step.qdot * period
+    timeout = 1.0 + tel.options.command_timeout
+
+    def zero_after(t0: float) -> float:
+        return next(t for t, s, _ in rows if t > t0 and not np.any(s.qdot))
+
+    # halting from the timeout, at rest within the ramp (+ a period of either rate)
+    assert zero_after(timeout) - timeout <= tel.options.halt_time + period + 1e-9
+    assert zero_after(timeout) - timeout >= tel.options.halt_time - 2 * period
+    assert all(
+        s.state is State.HALTING for t, s, _ in rows if timeout + period < t < zero_after(timeout)
+    )
+    assert zero_after(2.3) - 2.3 <= tel.options.halt_time + period + 1e-9
+    assert max(d for _, _, d in rows) <= 1e-5  # the opening within 0.01 mm

@@ -12,11 +12,18 @@
 //            and σ_min(J_r) at q (as at q⁺ below)
 //   rescale  the reference a fraction s of the way from X (X ⊕ s (X_ref ⊖ X)) and ū again for
 //            the twist s · twist (the slow-downs' common factor)
-//   next     at q⁺ = q + θ̇T: σ_min(J_r) — the singular values of J_e on null(A), A = Λ J_0a^B,
-//            rank of A at 1e-9 max(1, σ_max(A)) (cjik.linalg.constrained_singular_values) — the depth
+//   next     at q⁺ = q + θ̇T: σ_min(J_r) — the smallest singular value of J_e on null(A),
+//            A = Λ J_0a^B, rank of A at 1e-9 max(1, σ_max(A))
+//            (cjik.linalg.constrained_singular_values), from the eigenvalues of the Gram
+//            matrix — the depth
 //            at q⁺, and the range-end slow-down (q⁺'s room to the end each joint moves
 //            towards, in fractions of its range: clip((f − halt)/(slow − halt), 0, 1)), its
 //            smallest factor and that joint
+//
+//   ramp     the operator's twist s towards its command c at the acceleration limits, each
+//            part's change limited in norm (a straight command stays straight):
+//              s ← s + [clip(c_v − s_v, a_v dt); clip(c_ω − s_ω, a_ω dt)]
+//            returns the time the limits still need to close the gap, max(‖Δv‖/a_v, ‖Δω‖/a_ω)
 //
 // The calls are CPython builtins bound to the kernel (METH_FASTCALL, NumPy's C API for the
 // arrays): a few hundred nanoseconds of call overhead each.
@@ -36,6 +43,7 @@
 #include <pinocchio/multibody/model.hpp>
 #include <pinocchio/spatial/explog.hpp>
 
+#include <Eigen/Eigenvalues>
 #include <Eigen/SVD>
 
 #include <algorithm>
@@ -246,9 +254,11 @@ class CycleKernel {
     const int k = n_ - rank;
     if (k <= 0) return 0.0;
     const Mat B = Je * svd_a.matrixV().rightCols(k);
-    Eigen::JacobiSVD<Mat> svd_b(B);
-    const auto& sb = svd_b.singularValues();
-    return sb.size() ? sb[sb.size() - 1] : 0.0;
+    // σ_min² as the smallest eigenvalue of the smaller Gram matrix (B Bᵀ, 6×6, or BᵀB):
+    // an error of ε σ_max² in σ_min², far inside what the slow-down's thresholds resolve
+    const Mat G = k >= 6 ? Mat(B * B.transpose()) : Mat(B.transpose() * B);
+    Eigen::SelfAdjointEigenSolver<Mat> eig(G, Eigen::EigenvaluesOnly);
+    return std::sqrt(std::max(0.0, eig.eigenvalues()[0]));
   }
 
   // ū = s·[v; ω] + [K_p (p_ref − p); R K_o e_qv] (eq. 21-22), e_q = quat(Rᵀ R_ref), e_qs ≥ 0
@@ -334,6 +344,37 @@ PyObject* cycle_next(PyObject* self, PyObject* const* args, Py_ssize_t nargs) {
   Py_RETURN_NONE;
 }
 
+// ramp(target, smooth, a_linear, a_angular, dt) -> the time still needed [s]; smooth in place
+PyObject* cycle_ramp(PyObject*, PyObject* const* args, Py_ssize_t nargs) {
+  if (!take_args<5>("ramp", args, nargs)) return nullptr;
+  const double* c = in_vector(args[0], 6);
+  double* s = out_vector(args[1], 6);
+  double al, aa, dt;
+  if (!as_double(args[2], al) || !as_double(args[3], aa) || !as_double(args[4], dt))
+    return nullptr;
+  if (!c || !s) return bad("ramp(target, smooth, a_linear, a_angular, dt): float64 6-vectors");
+  const double cap[2] = {al * dt, aa * dt}, rate[2] = {al, aa};
+  double need = 0.0;
+  for (int part = 0; part < 2; ++part) {
+    const int o = 3 * part;
+    double d[3], n2 = 0.0;
+    for (int i = 0; i < 3; ++i) d[i] = c[o + i] - s[o + i], n2 += d[i] * d[i];
+    const double norm = std::sqrt(n2);
+    const double f = norm > cap[part] ? cap[part] / norm : 1.0;
+    double lag2 = 0.0;
+    for (int i = 0; i < 3; ++i) {
+      s[o + i] += d[i] * f;
+      const double l = c[o + i] - s[o + i];
+      lag2 += l * l;
+    }
+    need = std::max(need, std::sqrt(lag2) / rate[part]);
+  }
+  return PyFloat_FromDouble(need);
+}
+
+PyMethodDef ramp_def = {"ramp", reinterpret_cast<PyCFunction>(reinterpret_cast<void (*)(void)>(cycle_ramp)),
+                        METH_FASTCALL, "ramp(target, smooth, a_linear, a_angular, dt): smooth in place; the time still needed"};
+
 PyMethodDef lead_def = {"lead", reinterpret_cast<PyCFunction>(reinterpret_cast<void (*)(void)>(cycle_lead)),
                         METH_FASTCALL, "lead(q, v_last, dt, twist, out)"};
 PyMethodDef rescale_def = {"rescale", reinterpret_cast<PyCFunction>(reinterpret_cast<void (*)(void)>(cycle_rescale)),
@@ -354,6 +395,7 @@ NB_MODULE(_cycle, m) {
   m.attr("PINOCCHIO_VERSION") = CJIK_PINOCCHIO_BUILT;
   m.attr("LEAD_SIZE") = (int)L_COUNT;
   m.attr("NEXT_SIZE") = (int)N_COUNT;
+  m.attr("ramp") = nb::steal(PyCFunction_New(&ramp_def, nullptr));
   nb::class_<CycleKernel>(m, "CycleKernel")
       .def(nb::init<const std::string&, int, int,
                     nb::ndarray<const double, nb::shape<4, 4>, nb::c_contig, nb::device::cpu>,

@@ -30,10 +30,11 @@ Measured per cycle:
 - overruns: cycles that started more than one period late;
 - the step: after each bridge cycle, the same step (q, ū, T) solved once more by a second
   solver built alike (its median is the unit of the ratios: the cycle's cost in steps);
-- ``Teleop.update`` alone: a second pass without DDS, a Teleop fed the same sine at the
-  rate's period, its total per cycle, then its parts in a third pass (the operator's twist
-  and its acceleration limit, the reference and the pose law, the solver, the slow-downs,
-  the supervisor and the output; each part timed by a wrapper, which adds a little).
+- ``Teleop.update`` alone: without DDS, two Teleops fed the same sine at the rate's period,
+  interleaved cycle by cycle: one plain (its total per cycle), one whose methods are wrapped
+  to time its parts (the operator's twist and its acceleration limit, the reference and the
+  pose law, the solver, the slow-downs, the supervisor and the output; a wrapper adds a
+  little to each).
 """
 
 from __future__ import annotations
@@ -96,7 +97,8 @@ def run_bridge_bench(
     more than a period), ``step_us`` / ``update_us`` / ``cpu_us`` / ``wall_us`` (each
     ``p50``, ``p99``, ``max``), ``update_parts_us`` and ``bridge_parts_us`` (each part's
     stats), ``latency_ms``, ``ratios`` (``cpu_p50``, ``cpu_p99``, ``update_p50``: over the
-    step's median), ``max_axis_distance_mm`` and ``ee_moved_mm``.
+    step's median in the bridge's loop; ``update_p50`` over ``step_alone_us``, the step's
+    median beside Teleop.update alone), ``max_axis_distance_mm`` and ``ee_moved_mm``.
     """
     if isinstance(cycles, bool) or not isinstance(cycles, int) or cycles < 1:
         raise InvalidInputError(f"cycles must be an integer >= 1, got {cycles!r}")
@@ -209,7 +211,7 @@ def _run_rate(cycles: int, domain: int, rate: float) -> dict[str, Any]:
     if not latency or not step:
         raise RuntimeError("the bridge published no command")
     moved = robot.ee_pose(q).translation - p0
-    update, update_parts = _teleop_alone(cycles, period, sine)
+    update, step_alone, update_parts = _teleop_alone(cycles, period, sine)
     step_p50 = float(np.median(step))
     bridge_parts = {
         name: _stats([p[i] for p in parts[1:]], 1e6) for i, name in enumerate(BRIDGE_PARTS)
@@ -222,6 +224,7 @@ def _run_rate(cycles: int, domain: int, rate: float) -> dict[str, Any]:
         "missed_cycles": missed,
         "overruns": overruns,
         "step_us": _stats(step, 1e6),
+        "step_alone_us": _stats(step_alone, 1e6),
         "update_us": update_us,
         "cpu_us": cpu_us,
         "wall_us": _stats(wall[1:], 1e6),
@@ -233,7 +236,7 @@ def _run_rate(cycles: int, domain: int, rate: float) -> dict[str, Any]:
         "ratios": {
             "cpu_p50": cpu_us["p50"] / (1e6 * step_p50),
             "cpu_p99": cpu_us["p99"] / (1e6 * step_p50),
-            "update_p50": update_us["p50"] / (1e6 * step_p50),
+            "update_p50": update_us["p50"] / (1e6 * float(np.median(step_alone))),
         },
         "max_axis_distance_mm": 1e3 * max_distance,
         "ee_moved_mm": 1e3 * float(np.linalg.norm(moved)),
@@ -242,17 +245,20 @@ def _run_rate(cycles: int, domain: int, rate: float) -> dict[str, Any]:
 
 def _teleop_alone(
     cycles: int, period: float, sine: Any
-) -> tuple[list[float], dict[str, dict[str, float]]]:
-    """Teleop.update without DDS: the totals of one pass, then each part's time in a second
-    pass with its methods wrapped (module docstring)."""
+) -> tuple[list[float], list[float], dict[str, dict[str, float]]]:
+    """Teleop.update without DDS: two controllers fed the same stream, interleaved cycle by
+    cycle — one plain (its total per cycle, and after it the same step solved by a solver
+    built alike), one with its methods wrapped (each part's time; module docstring)."""
     from cjik.experiments.build import build_loop
     from cjik.experiments.taskfile import load_task
+    from cjik.solvers import make_solver
     from cjik.teleop import Teleop
 
-    def run(wrap: bool) -> tuple[list[float], dict[str, list[float]]]:
+    spent = dict.fromkeys(TELEOP_PARTS, 0.0)
+    runs = []
+    for wrap in (False, True):
         loop = build_loop(load_task(TASK), "qp", mode="kinematic", duration=1.0)
         teleop = Teleop(loop.robot, loop.constraint, "qp", period=period)
-        spent = dict.fromkeys(TELEOP_PARTS, 0.0)
         if wrap:
             for part, names in _WRAPPED.items():
                 for name in names:
@@ -260,25 +266,33 @@ def _teleop_alone(
             teleop.solver.solve = _timed(teleop.solver.solve, spent, "solver")
         q = loop.q0.copy()
         teleop.reset(q)
-        totals: list[float] = []
-        each: dict[str, list[float]] = {p: [] for p in TELEOP_PARTS}
-        gc.collect()
-        for k in range(cycles):
-            t = (k + 1) * period
+        runs.append([teleop, q])
+    timer = make_solver("qp", runs[0][0].robot, runs[0][0].constraint)
+    totals: list[float] = []
+    steps: list[float] = []
+    each: dict[str, list[float]] = {p: [] for p in TELEOP_PARTS}
+    gc.collect()
+    for k in range(cycles):
+        t = (k + 1) * period
+        for wrap, run in enumerate(runs):
+            teleop, q = run
             teleop.command(sine(k * period), t)
             for p in spent:
                 spent[p] = 0.0
             t0 = time.perf_counter()
             out = teleop.update(q, t)
-            totals.append(time.perf_counter() - t0)
-            for p in TELEOP_PARTS:
-                each[p].append(spent[p])
-            q = q + out.qdot * period
-        return totals[1:], {p: v[1:] for p, v in each.items()}
-
-    totals, _ = run(False)
-    _, each = run(True)
-    return totals, {p: _stats(v, 1e6) for p, v in each.items()}
+            elapsed = time.perf_counter() - t0
+            if wrap:
+                for p in TELEOP_PARTS:
+                    each[p].append(spent[p])
+            else:
+                totals.append(elapsed)
+                if out.solution is not None:
+                    s0 = time.perf_counter()
+                    timer.solve(q, out.twist, period)
+                    steps.append(time.perf_counter() - s0)
+            run[1] = q + out.qdot * period
+    return totals[1:], steps[1:], {p: _stats(v[1:], 1e6) for p, v in each.items()}
 
 
 def _timed(method: Any, spent: dict[str, float], part: str) -> Any:
@@ -304,14 +318,15 @@ def format_bridge_report(report: dict[str, Any]) -> str:
         "operator streams the sine's twist. Times in µs; × = over the step's median in the "
         "same run.",
         "",
-        "| rate | step p50 | Teleop.update alone p50 (×) | bridge CPU p50 (×) | bridge CPU p99 (×) "
+        "| rate | step p50: beside the bridge / alone | Teleop.update alone p50 (× step alone) "
+        "| bridge CPU p50 (× step beside it) | bridge CPU p99 (×) "
         "| latency p50 / p99 / max ms | overruns | missed | constraint ≤ mm |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rates:
         x, lat = r["ratios"], r["latency_ms"]
         lines.append(
-            f"| {r['rate_hz']:g} Hz | {r['step_us']['p50']:.1f} "
+            f"| {r['rate_hz']:g} Hz | {r['step_us']['p50']:.1f} / {r['step_alone_us']['p50']:.1f} "
             f"| {r['update_us']['p50']:.1f} ({x['update_p50']:.1f}×) "
             f"| {r['cpu_us']['p50']:.1f} ({x['cpu_p50']:.1f}×) "
             f"| {r['cpu_us']['p99']:.1f} ({x['cpu_p99']:.1f}×) "
@@ -331,7 +346,9 @@ def format_bridge_report(report: dict[str, Any]) -> str:
         rows += [("bridge CPU (thread_time of spin_once)", r["cpu_us"])]
         rows += [("bridge wall (spin_once)", r["wall_us"])]
         rows += [(f"Teleop.update alone: {n}", s) for n, s in r["update_parts_us"].items()]
-        rows += [("Teleop.update alone", r["update_us"]), ("the step alone", r["step_us"])]
+        rows += [("Teleop.update alone", r["update_us"])]
+        rows += [("the step beside Teleop.update alone", r["step_alone_us"])]
+        rows += [("the step beside the bridge's cycle", r["step_us"])]
         for label, s in rows:
             lines.append(f"| {label} | {s['p50']:.1f} | {s['p99']:.1f} | {s['max']:.1f} |")
     return "\n".join(lines)

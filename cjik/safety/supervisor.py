@@ -81,7 +81,7 @@ from cjik.exceptions import InvalidInputError
 from cjik.limits import step_bounds
 from cjik.model.robot import Robot
 from cjik.solvers import Solution, Status
-from cjik.validation import as_positive
+from cjik.validation import all_finite, as_positive
 
 logger = logging.getLogger("cjik.safety.supervisor")
 logger.addHandler(logging.NullHandler())  # a library: the application decides what is shown
@@ -217,12 +217,11 @@ class Supervisor:
         self, q: np.ndarray, distance: float, solution: Solution | None
     ) -> tuple[str, str] | None:
         """(rule, detail) of the first rule that fires, or None."""
-        # (a sum is finite when every entry is, bar overflow: then the exact test decides)
-        if not math.isfinite(q.sum()) and not np.all(np.isfinite(q)):
+        if not all_finite(q):
             bad = [self._robot.joint_names[i] for i in np.flatnonzero(~np.isfinite(q))]
             return "non_finite", f"measured q is not finite at {', '.join(bad)}"
         qdot = None if solution is None else solution.qdot
-        if qdot is not None and not math.isfinite(qdot.sum()) and not np.all(np.isfinite(qdot)):
+        if qdot is not None and not all_finite(qdot):
             return "non_finite", "the solver's joint speeds are not finite"
         stop = self.options.stop_distance
         if not math.isfinite(distance) or distance > stop:

@@ -79,7 +79,7 @@ from cjik.solvers.kernel import KernelSolution
 from cjik.teleop import cycle
 from cjik.teleop.cycle import CompiledCycle
 from cjik.teleop.reasons import Limit
-from cjik.validation import as_finite, as_positive, as_vector
+from cjik.validation import all_finite, as_finite, as_positive, as_vector
 
 FRAMES = ("world", "tool", "insertion")
 
@@ -367,7 +367,7 @@ class Teleop:
             type(twist) is not np.ndarray
             or twist.dtype != np.float64
             or twist.shape != (6,)
-            or not math.isfinite(float(twist.sum()))
+            or not all_finite(twist)
         ):
             twist = as_vector(twist, 6, "twist")
         if type(stamp) is not float or not math.isfinite(stamp):
@@ -427,7 +427,7 @@ class Teleop:
         self._limits = []
         if self.state is State.STOPPED:
             return self._stopped(q)
-        if not math.isfinite(q.sum()) and not np.all(np.isfinite(q)):  # (a sum may overflow)
+        if not all_finite(q):
             return self._supervise(q, None, np.zeros(6), 1.0, "measured q is not finite")
 
         stale = self._received is None or now - self._received > self.options.command_timeout
@@ -535,14 +535,34 @@ class Teleop:
             if self._clip is not None:
                 self._limits.append(self._clip)
             world = self._to_world(q, self._processed)
-        if np.array_equal(world, self._smooth):  # (steady: nothing to ramp)
+        if self._cycle is not None:  # the same ramp, compiled (cjik.teleop.cycle.ramp)
+            need = cycle.ramp(
+                world, self._smooth, o.max_linear_accel, o.max_angular_accel, float(dt)
+            )
+            self._note_ramp(need)
             return self._smooth.copy()
-        # the change limited in norm (not per component: a straight command stays straight)
-        change = _clip_norms(
-            world - self._smooth, o.max_linear_accel * dt, o.max_angular_accel * dt
+        target, smooth = world.tolist(), self._smooth.tolist()
+        if target == smooth:  # (steady: nothing to ramp)
+            return self._smooth.copy()
+        # the change limited in norm (not per component: a straight command stays straight);
+        # on Python floats: six numbers
+        change = [a - b for a, b in zip(target, smooth, strict=True)]
+        for part, cap in (
+            (slice(0, 3), o.max_linear_accel * dt),
+            (slice(3, 6), o.max_angular_accel * dt),
+        ):
+            norm = math.hypot(*change[part])
+            if norm > cap:
+                change[part] = [x * (cap / norm) for x in change[part]]
+        smooth = [a + b for a, b in zip(smooth, change, strict=True)]
+        self._smooth = np.array(smooth)
+        lag = [a - b for a, b in zip(target, smooth, strict=True)]
+        self._note_ramp(
+            max(
+                math.hypot(*lag[0:3]) / o.max_linear_accel,
+                math.hypot(*lag[3:6]) / o.max_angular_accel,
+            )
         )
-        self._smooth = self._smooth + change
-        self._note_ramp(world - self._smooth)
         return self._smooth.copy()
 
     def _towards_goal(self, dt: float) -> np.ndarray:
@@ -685,14 +705,11 @@ class Teleop:
             f"{o.max_angular:g} rad/s): clipped",
         )  # fmt: skip
 
-    def _note_ramp(self, lag: np.ndarray) -> None:
-        """The smoothed twist still behind the command by ``lag`` (margin: the time the
-        acceleration limits need to close it [s])."""
+    def _note_ramp(self, need: float) -> None:
+        """The smoothed twist still behind the command: ``need`` [s], the time the
+        acceleration limits need to close the gap, max(‖Δv‖ / a_lin, ‖Δω‖ / a_ang) (the
+        margin)."""
         o = self.options
-        need = max(
-            float(np.linalg.norm(lag[:3])) / o.max_linear_accel,
-            float(np.linalg.norm(lag[3:])) / o.max_angular_accel,
-        )
         if need > 1e-6:  # (a change inside the limit leaves only round-off)
             self._limits.append(Limit(
                 "acceleration", margin=need,
@@ -768,7 +785,7 @@ class Teleop:
                     f"stopped by the supervisor: {event.rule} ({event.detail})" if event else ""
                 )
                 self._limits.append(Limit("supervisor_stop", scale=0.0, text=message))
-        if not math.isfinite(q.sum()) and not np.all(np.isfinite(q)):  # (a sum may overflow)
+        if not all_finite(q):
             q_target = np.full(self.robot.nv, np.nan)
         else:
             if self._cycle is None or solution is None or solution.status is not Status.OK:
@@ -778,7 +795,7 @@ class Teleop:
                 if solution is not None and self.state is not State.STOPPED:
                     self._note_solution(solution, lower, upper)
             q_target = q + qdot * self.period
-        self._qdot = qdot if math.isfinite(qdot.sum()) else np.zeros(self.robot.nv)
+        self._qdot = qdot if all_finite(qdot) else np.zeros(self.robot.nv)
         return TeleopStep(
             qdot=qdot,
             q_target=q_target,

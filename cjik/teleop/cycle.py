@@ -5,8 +5,10 @@ small computations around the step: the reference pose moved by the last twist a
 to lead the measured pose by at most ``max_lead``, the pose law (eq. 21-22), the opening's
 distance from the link axis and its depth along the inserted link, and at q⁺ = q + θ̇T the
 slow-downs' numbers — σ_min(J_r) (J_e on null(A), as :meth:`cjik.Solver.sigma_min_at`), the
-depth, the range-end factor. :class:`CompiledCycle` does them in C++ on the same Pinocchio
-model (three calls: :attr:`lead`, :attr:`rescale`, :attr:`next`); the readable path in
+depth, the range-end factor — and the operator's twist ramped at the acceleration limits.
+:class:`CompiledCycle` does them in C++ on the same Pinocchio
+model (three calls: :attr:`lead`, :attr:`rescale`, :attr:`next`; and :data:`ramp`, the
+operator's twist brought towards its command at the acceleration limits); the readable path in
 :mod:`cjik.teleop.controller` stays the reference and the tests hold both to the same
 numbers.
 
@@ -42,6 +44,11 @@ def _load() -> tuple[object | None, str]:
 
 
 _cycle, _WHY = _load()
+
+#: ``ramp(target, smooth, a_linear, a_angular, dt)``: ``smooth`` moved in place towards
+#: ``target`` (float64 6-vectors, world twists) with each part's change limited in norm to
+#: a·dt; returns the time the limits still need, max(‖Δv‖/a_v, ‖Δω‖/a_ω) [s]
+ramp = None if _cycle is None else _cycle.ramp
 
 #: offsets in :attr:`CompiledCycle.out` (cycle.cpp: Lead) and :attr:`CompiledCycle.after`
 #: (cycle.cpp: Next)
