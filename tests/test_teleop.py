@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -479,3 +481,37 @@ def test_the_halts_and_the_deadman_are_the_same_at_servo_rate(robot, period):
     )
     assert zero_after(2.3) - 2.3 <= tel.options.halt_time + period + 1e-9
     assert max(d for _, _, d in rows) <= 1e-5  # the opening within 0.01 mm
+
+
+def test_the_true_clearance_slows_a_push_towards_the_rim(robot):
+    """Pushing along +x brings the forearm towards the rim (the model's clearance from 40 mm
+    to 7.6 mm in 5 s at 2 cm/s without the slow-down); with a Clearance given, the motion
+    towards it is slowed from clearance_slow and halted at clearance_halt, named so."""
+    from cjik.constraints.clearance import Clearance, OpeningGeometry
+
+    def push(clearance):
+        c = cjik.InsertionConstraint(robot)
+        model = Clearance(robot, OpeningGeometry(), c)
+        options = {"clearance_slow": 0.02, "clearance_halt": 0.01}
+        tel = Teleop(robot, c, "qp", period=T, supervisor=False,
+                     clearance=model if clearance else None, **options)  # fmt: skip
+        q = robot.q_home.copy()
+        tel.reset(q)
+        lowest, kinds = math.inf, set()
+        for k in range(200):
+            tel.command(np.r_[0.02, 0, 0, 0, 0, 0], k * T)
+            step = tel.update(q, k * T)
+            kinds |= {x.kind for x in step.limits}
+            q = q + step.qdot * T
+            lowest = min(lowest, model.distance(q))
+        return lowest, kinds, step
+
+    free, free_kinds, _ = push(False)
+    held, kinds, last = push(True)
+    assert free < 0.008 and "clearance" not in free_kinds
+    # never below clearance_halt (10 mm), the approach slowing linearly towards it (11.9 mm
+    # after 5 s)
+    assert 0.0099 <= held < 0.013
+    assert "clearance" in kinds and last.scale < 0.2  # (11.7 mm: (11.7 − 10) / (20 − 10))
+    with pytest.raises(cjik.InvalidInputError):
+        TeleopOptions(clearance_slow=0.001, clearance_halt=0.002)

@@ -45,6 +45,7 @@ once, and the solvers run the readable path: slower, the same numbers.
 
 from __future__ import annotations
 
+import importlib
 import warnings
 from collections import Counter
 from typing import TYPE_CHECKING
@@ -74,22 +75,24 @@ if TYPE_CHECKING:
     from cjik.solvers.base import Solver
 
 
-def _load() -> tuple[object | None, str]:
+def load_extension(module: str, what: str) -> tuple[object | None, str]:
+    """(the compiled module ``cjik.<module>``, "") or (None, why not): it must import and
+    have been built against this environment's Pinocchio. ``what`` names it in the reason."""
     try:
         import pinocchio  # loads the pin wheel's libraries the extension links to
 
-        import cjik._step as _step
+        extension = importlib.import_module(f"cjik.{module}")
     except ImportError as exc:
-        return None, f"the compiled step kernel cannot be imported ({exc})"
-    if _step.PINOCCHIO_VERSION != pinocchio.__version__:
+        return None, f"{what} cannot be imported ({exc})"
+    if extension.PINOCCHIO_VERSION != pinocchio.__version__:
         return None, (
-            f"the compiled step kernel was built against Pinocchio {_step.PINOCCHIO_VERSION}, "
+            f"{what} was built against Pinocchio {extension.PINOCCHIO_VERSION}, "
             f"this environment has {pinocchio.__version__}"
         )
-    return _step, ""
+    return extension, ""
 
 
-_step, _WHY = _load()
+_step, _WHY = load_extension("_step", "the compiled step kernel")
 _WARNED: list[bool] = []  # (one warning per process)
 
 # flags of the kernel's record (step.cpp: Flag)

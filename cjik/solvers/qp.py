@@ -132,6 +132,39 @@ def _normal(K: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return K.T @ K, -(h @ K)
 
 
+def _active_set(
+    x: np.ndarray, lo: np.ndarray, hi: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(scale, on the lower bound, on the upper bound) of x: within ACTIVE_TOL · max(1, |bound|)."""
+    scale = np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))
+    at_lo = x <= lo + ACTIVE_TOL * scale
+    return scale, at_lo, (x >= hi - ACTIVE_TOL * scale) & ~at_lo
+
+
+def _inside(
+    out: np.ndarray, lo: np.ndarray, hi: np.ndarray, scale: np.ndarray
+) -> np.ndarray | None:
+    """``out`` clipped to its bounds if it is inside them to round-off (BOUND_TOL), else None."""
+    slack = BOUND_TOL * scale
+    if np.any(out > hi + slack) or np.any(out < lo - slack):
+        return None
+    return np.minimum(np.maximum(out, lo), hi)
+
+
+def _held(
+    z: np.ndarray,
+    tie: float,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    at_lo: np.ndarray,
+    at_hi: np.ndarray,
+) -> bool:
+    """Every speed fixed on a bound is held there by its multiplier z (the right sign, or
+    within the round-off ``tie`` of zero); a pinned speed (lo = hi) holds either way."""
+    pinned = lo == hi
+    return not (np.any((z < -tie) & at_lo & ~pinned) or np.any((z > tie) & at_hi & ~pinned))
+
+
 def polish(step: Step, x: np.ndarray, K: np.ndarray, h: np.ndarray) -> np.ndarray | None:
     r"""The exact optimum on x's active set, or None where that set is not the optimum's.
 
@@ -146,9 +179,7 @@ def polish(step: Step, x: np.ndarray, K: np.ndarray, h: np.ndarray) -> np.ndarra
     of zero — a tie, whose speed is the same either way.
     """
     lo, hi, A, b = step.lower, step.upper, step.A, step.target
-    scale = np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))
-    at_lo = x <= lo + ACTIVE_TOL * scale
-    at_hi = (x >= hi - ACTIVE_TOL * scale) & ~at_lo
+    scale, at_lo, at_hi = _active_set(x, lo, hi)
     fixed = at_lo | at_hi
     free = ~fixed
     r = b.size
@@ -163,10 +194,9 @@ def polish(step: Step, x: np.ndarray, K: np.ndarray, h: np.ndarray) -> np.ndarra
     Z = Vt[r:].T
     y = np.linalg.lstsq(KF @ Z, h - K @ out - KF @ xp, rcond=None)[0]
     out[free] = xp + Z @ y
-    slack = BOUND_TOL * scale
-    if np.any(out > hi + slack) or np.any(out < lo - slack):
+    out = _inside(out, lo, hi, scale)
+    if out is None:
         return None
-    out = np.minimum(np.maximum(out, lo), hi)
     g = (K @ out - h) @ K
     nu = -np.linalg.lstsq(AF.T, g[free], rcond=None)[0]
     z = g + nu @ A
@@ -177,10 +207,7 @@ def polish(step: Step, x: np.ndarray, K: np.ndarray, h: np.ndarray) -> np.ndarra
         * norm_k
         * (norm_k * float(np.linalg.norm(out)) + float(np.linalg.norm(h)))
     )
-    pinned = lo == hi
-    if np.any((z < -tie) & at_lo & ~pinned) or np.any((z > tie) & at_hi & ~pinned):
-        return None
-    return out
+    return out if _held(z, tie, lo, hi, at_lo, at_hi) else None
 
 
 def enforce(step: Step, x: np.ndarray, tol: float) -> tuple[np.ndarray | None, str]:
@@ -253,9 +280,7 @@ def polish_least_squares(step: Step, x: np.ndarray) -> np.ndarray | None:
     round-off ``MULTIPLIER_ROUNDOFF`` ‖A‖(‖A‖‖x‖ + ‖b‖) of zero).
     """
     lo, hi, A, b = step.lower, step.upper, step.A, step.target
-    scale = np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))
-    at_lo = x <= lo + ACTIVE_TOL * scale
-    at_hi = (x >= hi - ACTIVE_TOL * scale) & ~at_lo
+    scale, at_lo, at_hi = _active_set(x, lo, hi)
     free = ~(at_lo | at_hi)
     out = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
     eps = LEAST_SQUARES_REGULARISATION * max(1.0, float(np.sum(A * A)))
@@ -265,10 +290,9 @@ def polish_least_squares(step: Step, x: np.ndarray) -> np.ndarray | None:
         out[free] = AF.T @ np.linalg.solve(G, b - A @ out)
     except np.linalg.LinAlgError:
         return None
-    slack = BOUND_TOL * scale
-    if np.any(out > hi + slack) or np.any(out < lo - slack):
+    out = _inside(out, lo, hi, scale)
+    if out is None:
         return None
-    out = np.minimum(np.maximum(out, lo), hi)
     z = (A @ out - b) @ A + eps * out
     norm_a = float(np.linalg.norm(A))
     tie = (
@@ -276,10 +300,7 @@ def polish_least_squares(step: Step, x: np.ndarray) -> np.ndarray | None:
         * norm_a
         * (norm_a * float(np.linalg.norm(out)) + float(np.linalg.norm(b)))
     )
-    pinned = lo == hi
-    if np.any((z < -tie) & at_lo & ~pinned) or np.any((z > tie) & at_hi & ~pinned):
-        return None
-    return out
+    return out if _held(z, tie, lo, hi, at_lo, at_hi) else None
 
 
 def polish_min_norm(step: Step, x: np.ndarray) -> np.ndarray | None:
@@ -293,9 +314,7 @@ def polish_min_norm(step: Step, x: np.ndarray) -> np.ndarray | None:
     (1 + ‖A‖/σ_min(A_F)) ‖x‖ of zero.
     """
     lo, hi, A, b = step.lower, step.upper, step.A, step.target
-    scale = np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))
-    at_lo = x <= lo + ACTIVE_TOL * scale
-    at_hi = (x >= hi - ACTIVE_TOL * scale) & ~at_lo
+    scale, at_lo, at_hi = _active_set(x, lo, hi)
     free = ~(at_lo | at_hi)
     r = b.size
     if int(free.sum()) < r:
@@ -306,10 +325,9 @@ def polish_min_norm(step: Step, x: np.ndarray) -> np.ndarray | None:
     if s.size < r or s[-1] <= SINGULAR_RTOL * max(1.0, float(s[0])):
         return None
     out[free] = Vt[:r].T @ ((U.T @ (b - A @ out)) / s)
-    slack = BOUND_TOL * scale
-    if np.any(out > hi + slack) or np.any(out < lo - slack):
+    out = _inside(out, lo, hi, scale)
+    if out is None:
         return None
-    out = np.minimum(np.maximum(out, lo), hi)
     nu = -np.linalg.lstsq(AF.T, out[free], rcond=None)[0]
     z = out + nu @ A
     tie = (
@@ -317,10 +335,7 @@ def polish_min_norm(step: Step, x: np.ndarray) -> np.ndarray | None:
         * (1.0 + float(np.linalg.norm(A)) / float(s[-1]))
         * float(np.linalg.norm(out))
     )
-    pinned = lo == hi
-    if np.any((z < -tie) & at_lo & ~pinned) or np.any((z > tie) & at_hi & ~pinned):
-        return None
-    return out
+    return out if _held(z, tie, lo, hi, at_lo, at_hi) else None
 
 
 def reachable(step: Step, tol: float) -> tuple[np.ndarray, bool] | None:

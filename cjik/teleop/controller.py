@@ -67,6 +67,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from cjik.constraints.clearance import Clearance
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.constraints.opening import OpeningConstraint, default_segment
 from cjik.control.pose import PoseLaw
@@ -112,6 +113,8 @@ class TeleopOptions:
         singular_slow, singular_halt, singular_hysteresis: the σ_min(J_r) slow-down.
         range_slow, range_halt: the range-end slow-down, fractions of each joint's range.
         depth_margin: how far the opening stays inside the inserted link's segment [m].
+        clearance_slow, clearance_halt: the true-clearance slow-down [m] (with a
+            ``clearance`` model given to :class:`Teleop`).
         supervisor: the supervisor's options, True for its defaults, None/False for none.
     """
 
@@ -134,6 +137,8 @@ class TeleopOptions:
     range_slow: float = 0.08
     range_halt: float = 0.01
     depth_margin: float = 0.02
+    clearance_slow: float = 0.003
+    clearance_halt: float = 0.001
     supervisor: SupervisorOptions | bool | None = True
 
     def __post_init__(self) -> None:
@@ -158,6 +163,8 @@ class TeleopOptions:
             raise InvalidInputError("singular_halt must be below singular_slow")
         if self.range_halt >= self.range_slow:
             raise InvalidInputError("range_halt must be below range_slow")
+        if self.clearance_halt >= self.clearance_slow:
+            raise InvalidInputError("clearance_halt must be below clearance_slow")
         if not self.deadband < 1.0:
             raise InvalidInputError(f"deadband must be < 1, got {self.deadband!r}")
 
@@ -204,6 +211,11 @@ class Teleop:
         command_timeout: shortcut for ``TeleopOptions.command_timeout``.
         options: :class:`TeleopOptions`, or its fields as keywords.
         solver_options: options of the solver when it is given by name.
+        clearance: the true clearance (:class:`cjik.Clearance`, the arm's surface to the
+            opening's rim on the controller's model): motion that brings the clearance
+            predicted at q + θ̇T below ``clearance_slow`` is slowed, to a halt at
+            ``clearance_halt``, and the supervisor's ``min_clearance`` rule uses it. None
+            (default): only the axis distance is watched. (It costs tens of µs a cycle.)
         compiled: the compiled cycle (:mod:`cjik.teleop.cycle`) for the reference, the pose
             law and the slow-downs' numbers: None (default) where it covers the controller,
             False for the readable path only, True to require it (InvalidInputError where
@@ -219,6 +231,7 @@ class Teleop:
         command_timeout: float | None = None,
         options: TeleopOptions | None = None,
         solver_options: dict | None = None,
+        clearance: Clearance | None = None,
         compiled: bool | None = None,
         **option_fields: object,
     ) -> None:
@@ -252,6 +265,11 @@ class Teleop:
             if sup is None or sup is False
             else Supervisor(SupervisorOptions() if sup is True else sup)
         )
+        if clearance is not None and not isinstance(clearance, Clearance):
+            raise InvalidInputError(f"clearance must be a cjik.Clearance, got {clearance!r}")
+        self.clearance = clearance
+        if self.supervisor is not None and clearance is not None:
+            self.supervisor.attach_clearance(clearance)
         self._segment = _segment(robot, constraint)  # (start, end) in the body frame, or None
         self._segment_length = (
             math.nan
@@ -659,6 +677,20 @@ class Teleop:
                     f"{1e3 * room:.1f} mm from its limit {1e3 * o.depth_margin:g} mm inside "
                     f"the segment's {side}",
                 ))  # fmt: skip
+        # the true clearance: slowed only if the step brings the arm towards the rim
+        if self.clearance is not None:
+            now, after = self.clearance.distance(q), self.clearance.distance_after(q, qdot, T)
+            if after < now:
+                s = (after - o.clearance_halt) / (o.clearance_slow - o.clearance_halt)
+                if s < 1.0:
+                    scales.append(max(0.0, s))
+                    reasons.append(f"clearance {1e3 * now:.2f} mm to the rim")
+                    self._limits.append(Limit(
+                        "clearance", margin=after, scale=max(0.0, s),
+                        text=f"the arm {1e3 * after:.2f} mm from the opening's rim at q + θ̇T "
+                        f"(slowing from {1e3 * o.clearance_slow:g} mm, halting at "
+                        f"{1e3 * o.clearance_halt:g} mm)",
+                    ))  # fmt: skip
         return min(scales), reasons
 
     def _next(self, q: np.ndarray, qdot: np.ndarray) -> tuple[float, float, float, int]:

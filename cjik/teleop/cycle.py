@@ -26,24 +26,9 @@ import numpy as np
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.control.pose import PoseLaw
 from cjik.model.robot import Robot
+from cjik.solvers.kernel import load_extension
 
-
-def _load() -> tuple[object | None, str]:
-    try:
-        import pinocchio  # loads the pin wheel's libraries the extension links to
-
-        import cjik._cycle as _cycle
-    except ImportError as exc:
-        return None, f"the compiled teleop cycle cannot be imported ({exc})"
-    if _cycle.PINOCCHIO_VERSION != pinocchio.__version__:
-        return None, (
-            f"the compiled teleop cycle was built against Pinocchio {_cycle.PINOCCHIO_VERSION}, "
-            f"this environment has {pinocchio.__version__}"
-        )
-    return _cycle, ""
-
-
-_cycle, _WHY = _load()
+_cycle, _WHY = load_extension("_cycle", "the compiled teleop cycle")
 
 #: ``ramp(target, smooth, a_linear, a_angular, dt)``: ``smooth`` moved in place towards
 #: ``target`` (float64 6-vectors, world twists) with each part's change limited in norm to

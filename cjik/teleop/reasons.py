@@ -20,6 +20,9 @@ KINDS: dict[str, str] = {
     "left to that end at the measured q)",
     "insertion_depth": "the opening would leave the band depth_margin (2 cm) inside the "
     "inserted link's segment: slowed to stop at its edge (margin: room left [m])",
+    "clearance": "the arm's surface would come within clearance_slow (3 mm) of the opening's "
+    "rim at q + θ̇T, moving towards it (the controller's model, cjik.Clearance): slowed, "
+    "halted at clearance_halt (1 mm) (margin: that clearance [m])",
     "singularity": "σ_min(J_r) predicted at q + θ̇T below singular_slow (8e-3), moving "
     "towards it: slowed, halted at singular_halt (3e-3) (margin: that σ_min)",
     "speed_bound": "the solver holds a joint's speed on its step bound (rated speed, its "
