@@ -898,16 +898,6 @@ def _between(a: pin.SE3, b: pin.SE3, s: float) -> pin.SE3:
     return pin.SE3(rotation, a.translation + s * (b.translation - a.translation))
 
 
-def _clip_norms(twist: np.ndarray, linear: float, angular: float) -> np.ndarray:
-    """[v; ω] with |v| ≤ linear and |ω| ≤ angular, directions kept."""
-    out = twist.copy()
-    for part, cap in ((slice(0, 3), linear), (slice(3, 6), angular)):
-        norm = float(np.linalg.norm(out[part]))
-        if norm > cap:
-            out[part] *= cap / norm
-    return out
-
-
 def _capped(ref: pin.SE3, pose: pin.SE3, lead: tuple[float, float]) -> pin.SE3:
     """ref moved towards pose so that it leads by at most ``lead`` = (m, rad)."""
     dp = ref.translation - pose.translation
