@@ -515,3 +515,21 @@ def test_the_true_clearance_slows_a_push_towards_the_rim(robot):
     assert "clearance" in kinds and last.scale < 0.2  # (11.7 mm: (11.7 − 10) / (20 − 10))
     with pytest.raises(cjik.InvalidInputError):
         TeleopOptions(clearance_slow=0.001, clearance_halt=0.002)
+
+
+def test_a_task_with_a_clearance_table_gives_teleop_its_model(tmp_path):
+    """`[clearance]` in the task file reaches the teleop controller's slow-down; without
+    it there is none (the slow-down costs a cycle's time, so it is asked for)."""
+    from cjik.experiments.taskfile import load_task
+    from cjik.experiments.teleop import teleop_loop
+    from cjik.teleop.devices import ScriptedDevice
+
+    text = load_task("paper_sine_x").path.read_text()
+    path = tmp_path / "with_clearance.toml"
+    path.write_text(text + '\n[clearance]\nbodies = ["forearm_link", "spherical_wrist_1_link"]\n')
+    device = ScriptedDevice(lambda t: None)
+    plain = teleop_loop(load_task("paper_sine_x"), device, mode="kinematic", duration=0.1)
+    watched = teleop_loop(load_task(path), device, mode="kinematic", duration=0.1)
+    assert plain.teleop.clearance is None
+    assert watched.teleop.clearance is not None
+    assert watched.teleop.clearance.bodies == ("forearm_link", "spherical_wrist_1_link")

@@ -63,11 +63,23 @@ def teleop_loop(
     options: TeleopOptions | None = None,
 ) -> TeleopLoop:
     """The task's scene under teleoperation by ``device`` (solver default: the task's;
-    ``options``: the controller's, default :class:`TeleopOptions`)."""
+    ``options``: the controller's, default :class:`TeleopOptions`). A task with a
+    ``[clearance]`` table (or ``[supervisor] min_clearance``) gives the controller its
+    true-clearance model: Teleop's clearance slow-down then runs."""
     if frame not in FRAMES:
         raise InvalidInputError(f"unknown frame {frame!r}; valid: {', '.join(FRAMES)}")
     base = build_loop(task, solver, duration=duration, mode=mode)
-    teleop = Teleop(base.robot, base.constraint, base.solver, period=base.period, options=options)
+    asked = task.clearance_bodies is not None or (
+        task.supervisor is not None and task.supervisor.min_clearance is not None
+    )  # (the loop builds the model for its log whenever it can)
+    teleop = Teleop(
+        base.robot,
+        base.constraint,
+        base.solver,
+        period=base.period,
+        options=options,
+        clearance=base.clearance if asked else None,
+    )
     return TeleopLoop(
         base.robot,
         base.scene,
