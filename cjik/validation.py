@@ -61,6 +61,16 @@ def as_vector(value: npt.ArrayLike, size: int, name: str) -> np.ndarray:
     return array
 
 
+def as_direction(value: npt.ArrayLike, name: str, tol: float = 1e-12) -> np.ndarray:
+    """``value`` as a unit 3-vector (a finite 3-vector of norm above ``tol``, normalised) or
+    InvalidInputError."""
+    vector = as_vector(value, 3, name)
+    norm = float(np.linalg.norm(vector))
+    if norm < tol:
+        raise InvalidInputError(f"{name} must be a nonzero 3-vector, got {vector.tolist()}")
+    return vector / norm
+
+
 def as_matrix(value: npt.ArrayLike, shape: tuple[int | None, int | None], name: str) -> np.ndarray:
     """Return ``value`` as a finite 2-D float array whose shape matches ``shape`` (None: any)."""
     array = _real_array(value, name)

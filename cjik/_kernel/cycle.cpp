@@ -36,6 +36,8 @@
 #define NPY_TARGET_VERSION NPY_1_24_API_VERSION
 #include <numpy/arrayobject.h>
 
+#include "numpy_vector.hpp"  // vector_data, writable_vector_data
+
 #include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/algorithm/kinematics.hpp>
@@ -71,24 +73,6 @@ constexpr double RANK_RTOL = 1e-9;  // cjik.linalg.constrained_singular_values' 
 // outputs (cycle.py reads them by these offsets)
 enum Lead : int { L_U = 0, L_DISTANCE = 6, L_DEPTH = 7, L_SIGMA = 8, L_COUNT = 9 };
 enum Next : int { N_SIGMA, N_DEPTH, N_RANGE_SCALE, N_RANGE_JOINT, N_COUNT };
-
-const double* in_vector(PyObject* o, int n) {
-  if (!PyArray_Check(o)) return nullptr;
-  auto* a = reinterpret_cast<PyArrayObject*>(o);
-  if (PyArray_TYPE(a) != NPY_DOUBLE || PyArray_NDIM(a) != 1 || PyArray_DIM(a, 0) != n ||
-      !PyArray_ISCARRAY_RO(a))
-    return nullptr;
-  return static_cast<const double*>(PyArray_DATA(a));
-}
-
-double* out_vector(PyObject* o, int n) {
-  if (!PyArray_Check(o)) return nullptr;
-  auto* a = reinterpret_cast<PyArrayObject*>(o);
-  if (PyArray_TYPE(a) != NPY_DOUBLE || PyArray_NDIM(a) != 1 || PyArray_DIM(a, 0) < n ||
-      !PyArray_ISCARRAY(a))
-    return nullptr;
-  return static_cast<double*>(PyArray_DATA(a));
-}
 
 bool as_double(PyObject* o, double& x) {
   x = PyFloat_AsDouble(o);
@@ -307,10 +291,10 @@ PyObject* cycle_lead(PyObject* self, PyObject* const* args, Py_ssize_t nargs) {
   if (!take_args<5>("lead", args, nargs)) return nullptr;
   auto* k = nb::inst_ptr<CycleKernel>(self);
   const int n = k->nv();
-  const double* q = in_vector(args[0], n);
-  const double* v = in_vector(args[1], 6);
-  const double* tw = in_vector(args[3], 6);
-  double* out = out_vector(args[4], L_COUNT);
+  const double* q = vector_data(args[0], n);
+  const double* v = vector_data(args[1], 6);
+  const double* tw = vector_data(args[3], 6);
+  double* out = writable_vector_data(args[4], L_COUNT);
   double dt;
   if (!as_double(args[2], dt)) return nullptr;
   if (!q || !v || !tw || !out) return bad("lead(q, v_last, dt, twist, out): float64 vectors");
@@ -323,8 +307,8 @@ PyObject* cycle_rescale(PyObject* self, PyObject* const* args, Py_ssize_t nargs)
   auto* k = nb::inst_ptr<CycleKernel>(self);
   double s;
   if (!as_double(args[0], s)) return nullptr;
-  const double* tw = in_vector(args[1], 6);
-  double* out = out_vector(args[2], L_COUNT);
+  const double* tw = vector_data(args[1], 6);
+  double* out = writable_vector_data(args[2], L_COUNT);
   if (!tw || !out) return bad("rescale(s, twist, out): float64 vectors");
   k->rescale(s, tw, out);
   Py_RETURN_NONE;
@@ -334,9 +318,9 @@ PyObject* cycle_next(PyObject* self, PyObject* const* args, Py_ssize_t nargs) {
   if (!take_args<4>("next", args, nargs)) return nullptr;
   auto* k = nb::inst_ptr<CycleKernel>(self);
   const int n = k->nv();
-  const double* q = in_vector(args[0], n);
-  const double* qd = in_vector(args[1], n);
-  double* out = out_vector(args[3], N_COUNT);
+  const double* q = vector_data(args[0], n);
+  const double* qd = vector_data(args[1], n);
+  double* out = writable_vector_data(args[3], N_COUNT);
   double T;
   if (!as_double(args[2], T)) return nullptr;
   if (!q || !qd || !out) return bad("next(q, qdot, T, out): float64 vectors");
@@ -347,8 +331,8 @@ PyObject* cycle_next(PyObject* self, PyObject* const* args, Py_ssize_t nargs) {
 // ramp(target, smooth, a_linear, a_angular, dt) -> the time still needed [s]; smooth in place
 PyObject* cycle_ramp(PyObject*, PyObject* const* args, Py_ssize_t nargs) {
   if (!take_args<5>("ramp", args, nargs)) return nullptr;
-  const double* c = in_vector(args[0], 6);
-  double* s = out_vector(args[1], 6);
+  const double* c = vector_data(args[0], 6);
+  double* s = writable_vector_data(args[1], 6);
   double al, aa, dt;
   if (!as_double(args[2], al) || !as_double(args[3], aa) || !as_double(args[4], dt))
     return nullptr;

@@ -39,6 +39,8 @@
 #define NPY_TARGET_VERSION NPY_1_24_API_VERSION
 #include <numpy/arrayobject.h>
 
+#include "numpy_vector.hpp"  // vector_data
+
 #include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/algorithm/kinematics.hpp>
@@ -141,17 +143,6 @@ enum Scalar : int {
   S_NO_GROWTH_MET,  // with NO_GROWTH: 1 the ceiling met, 0 the least growth (zero outside the bounds)
   S_COUNT
 };
-
-// the data of a float64 NumPy vector of n entries, C-contiguous, aligned and in native byte
-// order; else nullptr
-const double* vector_data(PyObject* o, int n) {
-  if (!PyArray_Check(o)) return nullptr;
-  auto* a = reinterpret_cast<PyArrayObject*>(o);
-  if (PyArray_TYPE(a) != NPY_DOUBLE || PyArray_NDIM(a) != 1 || PyArray_DIM(a, 0) != n ||
-      !PyArray_ISCARRAY_RO(a))
-    return nullptr;
-  return static_cast<const double*>(PyArray_DATA(a));
-}
 
 double max_abs(const Vec& x) { return x.size() ? x.cwiseAbs().maxCoeff() : 0.0; }
 
@@ -908,6 +899,19 @@ class StepKernel {
     rinv = std::sqrt(rinv);
     sp.sigma_A = std::isfinite(rinv) && rinv > 0 ? 1.0 / rinv : 0.0;
     if (!(sp.sigma_A >= A_REGULAR)) return fail(R_CONSTRAINT);
+    // the multipliers z = g + Aᵀν, ν = −R⁻¹ (Qᵀ g_F)[:r], of a gradient g at sp.x
+    auto multipliers = [&](const Vec& g) {
+      Vec t(nf);
+      for (int j = 0; j < nf; ++j) t[j] = g[idx[j]];
+      qr.apply_qt(t);
+      Vec nu(r);
+      for (int i = 0; i < r; ++i) {
+        double acc = 0.0;
+        for (int j = i; j < r; ++j) acc += Rinv[i][j] * t[j];
+        nu[i] = -acc;
+      }
+      sp.z = g + A.transpose().lazyProduct(nu);
+    };
     // x_p = Q [R⁻ᵀ b'; 0]; J_F Q = [J_F Q_1, B]: B = J_F Z, and J_F x_p = (J_F Q_1) w
     Vec& v = sp.v;
     v.setZero(nf);
@@ -921,17 +925,7 @@ class StepKernel {
       Vec xF = v;
       qr.apply_q(xF);
       for (int j = 0; j < nf; ++j) sp.x[idx[j]] = xF[j];
-      if (gradient) {
-        Vec t = xF;
-        qr.apply_qt(t);
-        Vec nu(r);
-        for (int i = 0; i < r; ++i) {
-          double acc = 0.0;
-          for (int j = i; j < r; ++j) acc += Rinv[i][j] * t[j];
-          nu[i] = -acc;
-        }
-        sp.z = sp.x + A.transpose().lazyProduct(nu);
-      }
+      if (gradient) multipliers(sp.x);  // (g = x: its free part is x_F)
       return true;
     }
     Mat6x JQ(6, nf);
@@ -981,18 +975,7 @@ class StepKernel {
       // g = Jᵀ W (J x − ū) + λ x; ν = −R⁻¹ (Qᵀ g_F)[:r]; z = g + Aᵀ ν
       Vec6 res = Je_.lazyProduct(sp.x) - u_;
       if (weighted_) res = (sqrt_w_.array() * sqrt_w_.array() * res.array()).matrix();
-      Vec g = Je_.transpose().lazyProduct(res) + damping_ * sp.x;
-      Vec gF(nf);
-      for (int j = 0; j < nf; ++j) gF[j] = g[idx[j]];
-      Vec t = gF;
-      qr.apply_qt(t);
-      Vec nu(r);
-      for (int i = 0; i < r; ++i) {
-        double acc = 0.0;
-        for (int j = i; j < r; ++j) acc += Rinv[i][j] * t[j];
-        nu[i] = -acc;
-      }
-      sp.z = g + A.transpose().lazyProduct(nu);
+      multipliers(Je_.transpose().lazyProduct(res) + damping_ * sp.x);
     }
     return true;
   }

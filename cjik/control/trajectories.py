@@ -23,11 +23,10 @@ from pathlib import Path
 from typing import Protocol
 
 import numpy as np
-import numpy.typing as npt
 import pinocchio as pin
 
 from cjik.exceptions import InvalidInputError
-from cjik.validation import as_positive, as_vector
+from cjik.validation import as_direction, as_positive, as_vector
 
 Reference = Callable[[float], tuple[pin.SE3, np.ndarray]]
 FRAMES = ("world", "insertion")
@@ -39,14 +38,6 @@ class Trajectory(Protocol):
     def bind(self, start: pin.SE3, insertion_rotation: np.ndarray) -> Reference:
         """The reference t -> (desired pose, desired twist) from the pose at t = 0."""
         ...
-
-
-def _unit(vector: npt.ArrayLike, name: str) -> np.ndarray:
-    v = as_vector(vector, 3, name)
-    norm = float(np.linalg.norm(v))
-    if norm < 1e-12:
-        raise InvalidInputError(f"{name} must be a non-zero 3-vector")
-    return v / norm
 
 
 def _frame(frame: str) -> str:
@@ -88,7 +79,7 @@ class _Line:
     def __post_init__(self) -> None:
         as_vector([self.amplitude], 1, "amplitude")
         as_positive(self.period, "period")
-        _unit(self.axis, "axis")
+        as_direction(self.axis, "axis")
         _frame(self.frame)
 
     @staticmethod
@@ -97,7 +88,7 @@ class _Line:
         raise NotImplementedError
 
     def bind(self, start: pin.SE3, insertion_rotation: np.ndarray) -> Reference:
-        a = _direction(_unit(self.axis, "axis"), self.frame, insertion_rotation)
+        a = _direction(as_direction(self.axis, "axis"), self.frame, insertion_rotation)
         p0, R0, w = start.translation.copy(), start.rotation.copy(), 2 * math.pi / self.period
 
         def reference(t: float) -> tuple[pin.SE3, np.ndarray]:
@@ -166,13 +157,13 @@ class Circle:
             raise InvalidInputError(
                 f"plane must be one of {', '.join(self._PLANES)}, got {self.plane!r}"
             )
-        _unit(self.rotation_axis, "rotation_axis")
+        as_direction(self.rotation_axis, "rotation_axis")
         as_vector([self.rotation_amplitude], 1, "rotation_amplitude")
 
     def bind(self, start: pin.SE3, insertion_rotation: np.ndarray) -> Reference:
         i, j = self._PLANES[self.plane]
         e1, e2 = np.eye(3)[i], np.eye(3)[j]
-        b = _unit(self.rotation_axis, "rotation_axis")
+        b = as_direction(self.rotation_axis, "rotation_axis")
         p0, R0, w = start.translation.copy(), start.rotation.copy(), 2 * math.pi / self.period
         theta_max = math.radians(self.rotation_amplitude)
 
@@ -209,13 +200,15 @@ class Figure8:
     def __post_init__(self) -> None:
         as_vector([self.amplitude], 1, "amplitude")
         as_positive(self.period, "period")
-        _unit(self.axis, "axis")
-        _unit(self.second_axis, "second_axis")
+        as_direction(self.axis, "axis")
+        as_direction(self.second_axis, "second_axis")
         _frame(self.frame)
 
     def bind(self, start: pin.SE3, insertion_rotation: np.ndarray) -> Reference:
-        a1 = _direction(_unit(self.axis, "axis"), self.frame, insertion_rotation)
-        a2 = _direction(_unit(self.second_axis, "second_axis"), self.frame, insertion_rotation)
+        a1 = _direction(as_direction(self.axis, "axis"), self.frame, insertion_rotation)
+        a2 = _direction(
+            as_direction(self.second_axis, "second_axis"), self.frame, insertion_rotation
+        )
         p0, R0, w, A = (
             start.translation.copy(),
             start.rotation.copy(),
@@ -251,11 +244,11 @@ class Wobble:
     def __post_init__(self) -> None:
         as_vector([self.amplitude], 1, "amplitude")
         as_positive(self.period, "period")
-        _unit(self.axis, "axis")
+        as_direction(self.axis, "axis")
         _frame(self.frame)
 
     def bind(self, start: pin.SE3, insertion_rotation: np.ndarray) -> Reference:
-        b = _direction(_unit(self.axis, "axis"), self.frame, insertion_rotation)
+        b = _direction(as_direction(self.axis, "axis"), self.frame, insertion_rotation)
         p0, R0, w = start.translation.copy(), start.rotation.copy(), 2 * math.pi / self.period
         theta_max = math.radians(self.amplitude)
 

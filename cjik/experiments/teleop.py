@@ -212,17 +212,10 @@ def replay(recording: Recording, solver: str | None = None) -> TeleopLoop:
     return loop
 
 
-class StreamDevice:
+class StreamDevice(ReplayDevice):
     """Rows (control time, stamp, vx, vy, vz, wx, wy, wz, deadman), each due when the clock
     passes its time; a read gives the latest row due and not delivered yet (the earlier
     ones are superseded, as a bridge's cycle takes the latest twist)."""
-
-    def __init__(self, rows: list[list[float]]) -> None:
-        self.rows = [np.asarray(r, dtype=float) for r in rows]
-        self._next = 0
-
-    def reset(self) -> None:
-        self._next = 0
 
     def read(self, now: float) -> DeviceReading | None:
         k = self._next

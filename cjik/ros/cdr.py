@@ -25,14 +25,12 @@ raises :class:`CdrError`, and the caller falls back to cyclonedds' deserialiser.
 
 from __future__ import annotations
 
-import math
 import struct
 from collections.abc import Sequence
 from typing import NamedTuple
 
-import numpy as np
-
 from cjik.exceptions import InvalidInputError
+from cjik.ros.messages import split_seconds
 
 HEADER = b"\x00\x01\x00\x00"  #: encapsulation CDR_LE (XCDR1, little-endian), options 0
 _U32 = struct.Struct("<I")
@@ -132,17 +130,6 @@ class CdrReader:
     def strings(self) -> tuple[str, ...]:
         return tuple(self.string() for _ in range(self.uint32()))
 
-    def float64s(self) -> np.ndarray:
-        n = self.uint32()
-        if n:
-            self.align(8)
-        end = self.pos + 8 * n
-        if end > len(self.data):
-            raise CdrError("message ends inside a float64 sequence")
-        values = np.frombuffer(self.data, dtype="<f8", count=n, offset=self.pos)
-        self.pos = end
-        return values
-
 
 class JointStateData(NamedTuple):
     """A decoded sensor_msgs/JointState: stamp [s], frame, names, and per name position,
@@ -237,12 +224,12 @@ def decode_bool(data: bytes) -> bool:
 
 
 def _time_parts(t: float) -> tuple[int, int]:
-    """Seconds as (sec, nanosec) as :func:`cjik.ros.messages.to_time` rounds them (rclpy's
-    convention, nanosec in [0, 1e9)); (0, 0) if not finite or outside int32 seconds."""
-    if not math.isfinite(t):
+    """Seconds as (sec, nanosec) rounded as :func:`cjik.ros.messages.to_time` rounds them;
+    (0, 0) where it refuses them (not finite, outside int32 seconds)."""
+    try:
+        return split_seconds(t, "time")
+    except InvalidInputError:
         return 0, 0
-    sec, nanosec = divmod(round(t * 1_000_000_000), 1_000_000_000)
-    return (sec, nanosec) if -(2**31) <= sec < 2**31 else (0, 0)
 
 
 class CommandBuffer:

@@ -64,6 +64,7 @@ __all__ = [
     "from_duration",
     "from_time",
     "ros_type_name",
+    "split_seconds",
     "to_duration",
     "to_time",
     "topic_name",
@@ -328,7 +329,10 @@ _NS = 1_000_000_000
 _INT32 = 2**31
 
 
-def _split(seconds: float, what: str) -> tuple[int, int]:
+def split_seconds(seconds: float, what: str) -> tuple[int, int]:
+    """(sec, nanosec) of ``seconds``, rounded to the nanosecond, nanosec in [0, 1e9) (rclpy's
+    convention); InvalidInputError naming ``what`` for a non-number, non-finite or beyond
+    int32 seconds."""
     if isinstance(seconds, bool) or not isinstance(seconds, numbers.Real):
         raise InvalidInputError(f"{what} must be a number of seconds, got {seconds!r}")
     try:
@@ -350,7 +354,7 @@ def to_time(seconds: float) -> Time:
     ``Time(sec=-2, nanosec=500_000_000)``. Raises InvalidInputError for a non-finite time
     or one outside int32 seconds.
     """
-    sec, nanosec = _split(seconds, "time")
+    sec, nanosec = split_seconds(seconds, "time")
     return Time(sec=sec, nanosec=nanosec)
 
 
@@ -361,7 +365,7 @@ def from_time(stamp: Time) -> float:
 
 def to_duration(seconds: float) -> Duration:
     """builtin_interfaces/Duration of ``seconds`` (rounded to the nanosecond, as :func:`to_time`)."""
-    sec, nanosec = _split(seconds, "duration")
+    sec, nanosec = split_seconds(seconds, "duration")
     return Duration(sec=sec, nanosec=nanosec)
 
 

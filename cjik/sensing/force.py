@@ -48,15 +48,11 @@ from cjik.exceptions import InvalidInputError
 from cjik.linalg import damped_least_squares
 from cjik.model.robot import Robot
 from cjik.sensing.joints import measured_joints
-from cjik.validation import as_positive, as_vector
+from cjik.validation import as_direction, as_positive, as_vector
 
 
 def _unit(value: npt.ArrayLike, name: str) -> np.ndarray:
-    vector = as_vector(value, 3, name)
-    norm = float(np.linalg.norm(vector))
-    if norm < 1e-9:
-        raise InvalidInputError(f"{name} must be a nonzero vector, got {vector.tolist()}")
-    return vector / norm
+    return as_direction(value, name, tol=1e-9)  # (a sensed direction: a coarser zero)
 
 
 def plate_frame(normal: npt.ArrayLike, u: npt.ArrayLike | None = None) -> np.ndarray:

@@ -98,6 +98,7 @@ _WARNED: list[bool] = []  # (one warning per process)
 # flags of the kernel's record (step.cpp: Flag)
 HANDBACK, LIMITED_SCALE, SCALE_ALL, RELAXED = 1, 2, 4, 8
 NO_GROWTH, DECAY, ACTIVE, MISSED, BOUNDED = 16, 32, 64, 128, 256
+_NOTED = SCALE_ALL | LIMITED_SCALE | RELAXED | NO_GROWTH | DECAY | ACTIVE | MISSED  # (_notes)
 # scalars at the head of the record (step.cpp: Scalar)
 (
     _FLAGS,
@@ -251,7 +252,10 @@ def _active(rec: np.ndarray, lay: _Layout) -> tuple[str, ...]:
 
 
 def _message(rec: np.ndarray, lay: _Layout) -> str:
-    return conditions_and_message(_notes(int(rec[_FLAGS]), rec, lay))[1]
+    flags = int(rec[_FLAGS])
+    if not flags & _NOTED:  # (most steps: nothing to say, nothing to format)
+        return ""
+    return conditions_and_message(_notes(flags, rec, lay))[1]
 
 
 def _timings(rec: np.ndarray, lay: _Layout) -> dict[str, float]:

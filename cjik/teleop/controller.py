@@ -76,7 +76,6 @@ from cjik.limits import can_stop, step_bounds
 from cjik.model.robot import Robot
 from cjik.safety.supervisor import Supervisor, SupervisorOptions
 from cjik.solvers import Solution, Solver, Status, make_solver
-from cjik.solvers.kernel import KernelSolution
 from cjik.teleop import cycle
 from cjik.teleop.cycle import CompiledCycle
 from cjik.teleop.reasons import Limit
@@ -834,7 +833,7 @@ class Teleop:
             state=self.state,
             status=None if solution is None else solution.status,
             scale=scale,
-            message=message or _message(solution),
+            message=message if message else ("" if solution is None else solution.message),
             twist=u,
             solution=solution,
             axis_distance=distance,
@@ -943,14 +942,6 @@ def _depth(
     data = constraint.robot.placements(q, constraint.robot.data)
     o_body = data.oMf[constraint.frame_id].actInv(constraint.opening)
     return float(direction @ (o_body - start))
-
-
-def _message(solution: Solution | None) -> str:
-    """The solution's message ("" for none; a compiled step with status OK has none: its
-    message is not decoded)."""
-    if solution is None or (type(solution) is KernelSolution and solution.status is Status.OK):
-        return ""
-    return solution.message
 
 
 def _axis_distance(constraint: InsertionConstraint, q: np.ndarray) -> float:
