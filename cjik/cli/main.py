@@ -28,6 +28,7 @@ from typing import Any
 from cjik.cli import (
     bench,
     bridge,
+    calibrate,
     compare,
     console,
     operator,
@@ -45,8 +46,8 @@ from cjik.exceptions import CjikError
 
 #: The subcommands, in the order ``cjik --help`` lists them.
 COMMANDS: tuple[ModuleType, ...] = (
-    tasks, run, compare, teleop, reach, replay, render, bench, rates, stress, bridge, sim_robot,
-    operator, console,
+    tasks, run, compare, teleop, reach, replay, render, bench, rates, stress, calibrate, bridge,
+    sim_robot, operator, console,
 )  # fmt: skip
 
 

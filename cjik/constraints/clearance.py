@@ -483,54 +483,70 @@ class Clearance:
 
     def closest(self, q: npt.ArrayLike) -> ClearanceResult:
         """The clearance and where it is: which capsule, which side, the points."""
+        results = self._pairs(q, every=False)
+        return results[0]
+
+    def closest_each(self, q: npt.ArrayLike) -> tuple[ClearanceResult, ...]:
+        """:meth:`closest` for each capsule (in :attr:`capsules` order): where each one
+        comes nearest the rim — the places a touch can happen."""
+        return self._pairs(q, every=True)
+
+    def _pairs(self, q: npt.ArrayLike, every: bool) -> tuple[ClearanceResult, ...]:
         ends = self._ends(self._q(q))
         z0, dz, c, e = self._project(ends)
         g, lam = self._squared(z0, dz, c, e)
         start, span = self._plate_frame(ends)
         K = len(self.capsules)
         smallest = g.min(axis=(0, 2))
-        values = np.sqrt(smallest) - self.radii
+        values = np.sqrt(np.maximum(smallest, 0.0)) - self.radii
         depths = np.zeros(K)
         for k in np.flatnonzero(smallest <= 0.0):
             depths[k] = self._depth(int(k), z0, dz, c, e)[0]
             values[k] = -self.radii[k] - depths[k]
-        k = int(np.argmin(values))
+        chosen = range(K) if every else [int(np.argmin(values))]
         o, A = self._plate()  # type: ignore[misc]
-        rho = float(self.radii[k])
-        if smallest[k] > 0.0:
-            j, side = divmod(int(np.argmin(g[:, k, :])), self.geometry.sides)
-            lam_k = float(lam[j, k, side])
-            x = start[k] + lam_k * span[k]  # plate frame
-            n_i = self._normals_t[:, side]
-            s = float(n_i @ x[:2])
-            y = np.array([*(x[:2] + max(self._r - s, 0.0) * n_i), np.clip(x[2], -self._h, self._h)])
-            w = (x - y) / np.linalg.norm(x - y)
-            surface, depth = x - rho * w, 0.0
-        else:
-            depth, side, lam_k = self._depth(k, z0, dz, c, e)
-            x = start[k] + lam_k * span[k]
-            n_i = self._normals_t[:, side]
-            through_face = self._h - abs(x[2]) <= float(n_i @ x[:2]) - self._r
-            w = (
-                np.array([0.0, 0.0, 1.0 if x[2] >= 0 else -1.0])
-                if through_face
-                else np.array([-n_i[0], -n_i[1], 0.0])
-            )
-            y = x + depth * w
-            surface = x - rho * w
         world = lambda p: o + A @ p  # noqa: E731
-        capsule = self.capsules[k]
-        return ClearanceResult(
-            distance=float(values[k]),
-            geom=capsule.name,
-            body=capsule.body,
-            side=side,
-            axis_point=world(x),
-            surface_point=world(surface),
-            rim_point=world(y),
-            direction=A @ w,
-            depth=float(depth),
-        )
+        out = []
+        for k in chosen:
+            rho = float(self.radii[k])
+            if smallest[k] > 0.0:
+                j, side = divmod(int(np.argmin(g[:, k, :])), self.geometry.sides)
+                lam_k = float(lam[j, k, side])
+                x = start[k] + lam_k * span[k]  # plate frame
+                n_i = self._normals_t[:, side]
+                s = float(n_i @ x[:2])
+                y = np.array(
+                    [*(x[:2] + max(self._r - s, 0.0) * n_i), np.clip(x[2], -self._h, self._h)]
+                )
+                w = (x - y) / np.linalg.norm(x - y)
+                surface, depth = x - rho * w, 0.0
+            else:
+                depth, side, lam_k = self._depth(k, z0, dz, c, e)
+                x = start[k] + lam_k * span[k]
+                n_i = self._normals_t[:, side]
+                through_face = self._h - abs(x[2]) <= float(n_i @ x[:2]) - self._r
+                w = (
+                    np.array([0.0, 0.0, 1.0 if x[2] >= 0 else -1.0])
+                    if through_face
+                    else np.array([-n_i[0], -n_i[1], 0.0])
+                )
+                y = x + depth * w
+                surface = x - rho * w
+            capsule = self.capsules[k]
+            out.append(
+                ClearanceResult(
+                    distance=float(values[k]),
+                    geom=capsule.name,
+                    body=capsule.body,
+                    side=side,
+                    axis_point=world(x),
+                    surface_point=world(surface),
+                    rim_point=world(y),
+                    direction=A @ w,
+                    depth=float(depth),
+                )
+            )
+        return tuple(out)
 
     def gradient(self, q: npt.ArrayLike) -> tuple[ClearanceResult, np.ndarray]:
         """The closest pair and ∂δ/∂q (nv,) = wᵀ J_p(x) (module docstring): δ̇ = ∂δ/∂q · θ̇,

@@ -270,6 +270,15 @@ class InsertionConstraint:
         self.reference_rotation = read_only(oMr.rotation)
         self.version += 1
 
+    def move_opening(self, opening: npt.ArrayLike) -> None:
+        """Move the engaged opening's centre o to ``opening`` (world [m]), keeping the
+        reference rotation: the discrete-time form then brings the link axis to it (a
+        contact reaction backing off, a re-registration). Move it in small steps: the
+        solver removes c in about 1/k."""
+        self._check_engaged()
+        self.opening = read_only(as_vector(opening, 3, "opening"))
+        self.version += 1
+
     def reset(self) -> None:
         """Forget the engagement (the opening returns to the one given at construction)."""
         self.opening = self._given_opening

@@ -11,6 +11,7 @@ one-line ``<file>: <key>: <problem>`` :class:`cjik.TaskFileError`.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import numpy as np
@@ -22,14 +23,19 @@ from cjik.constraints.opening import OpeningConstraint
 from cjik.control.objectives import JointLimitAvoidance, Manipulability, Objective, PreferredPosture
 from cjik.control.pose import PoseLaw
 from cjik.exceptions import CjikError, InvalidInputError, TaskFileError
+from cjik.experiments.sensing import sensing_parts
 from cjik.experiments.taskfile import Task, _one_line, duration_problem
 from cjik.experiments.taskhead import start_posture
 from cjik.model.robot import Robot, load_robot
 from cjik.safety.supervisor import Supervisor, SupervisorOptions
+from cjik.sensing.contact import load_thresholds
+from cjik.sensing.detector import Thresholds, calibrate
+from cjik.sensing.observer import MomentumObserver
 from cjik.sim.faults import Faults, describe_sim
 from cjik.sim.loop import ClosedLoop
 from cjik.sim.options import SimOptions
 from cjik.sim.scene import Scene, build_scene
+from cjik.sim.torques import TorqueLog
 from cjik.solvers import make_solver
 
 
@@ -43,6 +49,8 @@ def build_loop(
     faults: Faults | None = None,
     supervisor: SupervisorOptions | bool | None = None,
     solver_options: dict[str, Any] | None = None,
+    sensing: bool | None = None,
+    thresholds: Thresholds | None = None,
 ) -> ClosedLoop:
     """The closed loop of ``task``; the arguments override the file's settings.
 
@@ -53,6 +61,9 @@ def build_loop(
         supervisor: options, True (the file's, or the defaults), False (none) or
             None (as the file says).
         solver_options: extra keyword options of the solver (over the file's).
+        sensing: contact sensing on or off (None: as ``[sensing] enabled`` says).
+        thresholds: the detector's thresholds (None: the file's, or a calibration run:
+            :func:`task_thresholds`).
 
     With model error the scene keeps the true robot and the controller (constraint,
     solver, loop) gets the perturbed one (:meth:`Faults.controller_robot`).
@@ -115,6 +126,14 @@ def build_loop(
         disturbances = faults.disturbances(controller, scene.plate_axes)
     except CjikError as exc:
         raise TaskFileError(f"{task.path}: faults: {_one_line(exc)}") from exc
+    sensed = task.sensing.enabled if sensing is None else bool(sensing)
+    parts: tuple[Any, ...] = (None, None, None)
+    if sensed:
+        if thresholds is None:
+            thresholds = task_thresholds(task, name)
+        parts = sensing_parts(
+            task, controller, constraint, scene, clearance, thresholds, options_sim.mode
+        )
     described = ", ".join(
         x for x in (describe_sim(sim.noise, sim.delay, sim.lag), faults.describe()) if x
     )
@@ -135,6 +154,9 @@ def build_loop(
             supervisor=None if chosen is None else Supervisor(chosen, clearance=watched),
             faults=described,
             clearance=clearance,
+            sensing=parts[0],
+            sensors=parts[1],
+            reaction=parts[2],
         )
     except CjikError as exc:
         raise TaskFileError(f"{task.path}: {_one_line(exc)}") from exc
@@ -198,3 +220,68 @@ def _supervisor_options(
     if supervisor is True:
         return task.supervisor or SupervisorOptions()
     return supervisor or None
+
+
+def calibrate_task(
+    task: Task, solver: str | None = None, *, duration: float | None = None
+) -> tuple[Thresholds, dict[str, Any]]:
+    """The contact thresholds of ``task`` from its contact-free run;
+    (thresholds, what they were calibrated on: task, solver, duration, noise, seed, gain,
+    margin, release, peak and rms of the residual per joint).
+
+    The task runs as it is planned — its trajectory, its sensor noise, no faults, no
+    supervisor, no contact — with the torque sensors on another noise seed than the runs
+    it guards (seed + 1); the observer's residual over the run (its first 5 / K_O left out:
+    the start transient) gives each joint's offset, peak and thresholds
+    (:func:`cjik.sensing.calibrate`). The controller's model is the nominal one: a robot is
+    calibrated before its faults arise.
+
+    Raises:
+        InvalidInputError: the run is not in physics mode, or it touched the structure
+            (a calibration run must be free of contact).
+    """
+    if task.sim.mode != "physics":
+        raise InvalidInputError("contact calibration needs the physics mode (torques)")
+    options = task.sensing
+    sensors_options = task.sensors
+    loop = build_loop(task, solver, duration=duration, faults=Faults(), supervisor=False,
+                      sensing=False)  # fmt: skip
+    log = TorqueLog(sensors_options.sensors(loop.scene.model, seed=sensors_options.seed + 1),
+                    robot_dofs=loop.robot.nv, external=False)  # fmt: skip
+    loop.disturbances.append(log)
+    run = loop.run()
+    if int(np.sum(run.contact_steps)) > 0:
+        raise InvalidInputError(
+            f"{task.name}: the calibration run touches the structure at "
+            f"t = {float(run.t[int(np.argmax(run.contact_steps > 0))]):.3f} s: it must be "
+            "contact-free"
+        )
+    rec = log.record()
+    observer = MomentumObserver(loop.robot, options.gain, loop.timestep, rule=options.rule)
+    observer.reset(rec.q[0], rec.qdot[0])
+    r = np.array([observer.update(rec.q[k], rec.qdot[k], rec.tau[k]) for k in range(1, len(rec.t))])
+    skip = int(math.ceil(5.0 / (options.gain * loop.timestep)))
+    thresholds = calibrate(r, options.margin, release=options.release, skip=skip,
+                           floor=options.floor)  # fmt: skip
+    centred = r[skip:] - thresholds.offset
+    about = dict(
+        task=task.name, solver=loop.solver.name, duration=float(run.t[-1]),
+        joints=list(observer.joints), torque_noise=_listed(sensors_options.torque_noise),
+        seed=sensors_options.seed + 1, gain=options.gain, margin=options.margin,
+        release=options.release, rms=np.sqrt(np.mean(centred**2, axis=0)).tolist(),
+    )  # fmt: skip
+    return thresholds, about
+
+
+def _listed(value: float | tuple[float, ...]) -> float | list[float]:
+    return list(value) if isinstance(value, tuple) else float(value)
+
+
+def task_thresholds(task: Task, solver: str | None = None) -> Thresholds:
+    """The thresholds ``[sensing] thresholds`` names, or those of :func:`calibrate_task`."""
+    if task.sensing.thresholds is None:
+        return calibrate_task(task, solver)[0]
+    try:
+        return load_thresholds(task.sensing.thresholds)[0]
+    except CjikError as exc:
+        raise TaskFileError(f"{task.path}: sensing.thresholds: {exc}") from exc

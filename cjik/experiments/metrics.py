@@ -468,6 +468,7 @@ def compute(log: RunLog, model: mujoco.MjModel | None = None) -> tuple[dict[str,
         "paper": dict(PAPER),
         "faults": log.faults,
         "supervisor": supervisor_summary(log, s),
+        "sensing": sensing_summary(log),
     }
     return metrics, s
 
@@ -505,4 +506,50 @@ def supervisor_summary(log: RunLog, s: Series) -> dict[str, object]:
         "first_contact_s": contact,
         "stop_before_contact": before,
         "believed_axis_distance_mm_max": 1e3 * _max(believed) if believed.size else float("nan"),
+    }
+
+
+#: a detection with no MuJoCo contact this close [s] is a false one
+FALSE_DETECTION_WINDOW = 0.05
+
+
+def sensing_summary(log: RunLog) -> dict[str, object]:
+    """Contact sensing against MuJoCo's contacts (physics-step resolution): detections,
+    the first one, its delay from the first contact, false detections (no contact within
+    50 ms), and the lateral force estimate's error while in contact — the largest
+    |f_est − f_true| [N] and the share of steps within 20 % + 1 N of |f_true|; the
+    reaction's last state and how far it moved the believed opening."""
+    detections = np.asarray(log.detections, dtype=float)
+    rows = np.asarray(log.force_samples, dtype=float).reshape(-1, 8)
+    touching = rows[rows[:, 7] > 0.5] if rows.size else rows
+    contact_t = touching[:, 0] if touching.size else np.zeros(0)
+    first_contact_s = float(contact_t[0]) if contact_t.size else float("nan")
+    first = float(detections[0]) if detections.size else float("nan")
+    false = sum(
+        1 for t in detections if not np.any(np.abs(contact_t - t) <= FALSE_DETECTION_WINDOW + 1e-9)
+    )
+    if touching.size:
+        error = np.linalg.norm(touching[:, 1:4] - touching[:, 4:7], axis=1)
+        true = np.linalg.norm(touching[:, 4:7], axis=1)
+        worst, within, peak = (
+            float(error.max()),
+            float(np.mean(error <= 0.2 * true + 1.0)),
+            float(true.max()),
+        )
+    else:
+        worst = within = peak = float("nan")
+    states = np.asarray(log.reaction_state)
+    moved = np.asarray(log.opening_moved).reshape(-1, 3)
+    return {
+        "enabled": bool(log.sensing),
+        "detections": int(detections.size),
+        "first_detection_s": first,
+        "first_contact_s": first_contact_s,
+        "detection_delay_s": first - first_contact_s,
+        "false_detections": int(false),
+        "force_estimate_error_n": worst,
+        "force_estimate_within_bound": within,
+        "peak_lateral_force_n": peak,
+        "reaction_state": str(states[-1]) if states.size else "",
+        "opening_moved_mm": 1e3 * float(np.linalg.norm(moved[-1])) if len(moved) else 0.0,
     }

@@ -37,9 +37,12 @@ from cjik.experiments.taskhead import (  # noqa: F401 (some re-exported for the 
     shipped_tasks,
 )
 from cjik.safety.supervisor import SupervisorOptions
+from cjik.sensing.contact import SensingOptions
+from cjik.sensing.reaction import ReactionOptions
 from cjik.sim.faults import Faults, Stall
 from cjik.sim.options import SimOptions
 from cjik.sim.scene import ConveyorSpec
+from cjik.sim.torques import SensorOptions
 from cjik.solvers import available_solvers, solver_options, unknown_option
 
 #: keys of [solver.secondary] (each a gain >= 0 [1/s]; 0 or absent: off)
@@ -69,6 +72,9 @@ class Task(TaskHead):
             below it, :func:`cjik.constraints.clearance.default_bodies`). The hole and the
             plate come from ``[scene]`` (:attr:`cjik.ConveyorSpec.opening`), shared by the
             scene and the controller; the capsules' radii from the robot's MJCF geoms.
+        sensors: the simulated joint torque sensors' errors (``[sensors]``).
+        sensing, reaction: contact sensing and its reaction (``[sensing]``; off by
+            default).
     """
 
     trajectory: Trajectory
@@ -84,6 +90,9 @@ class Task(TaskHead):
     faults: Faults = field(default_factory=Faults)
     supervisor: SupervisorOptions | None = None
     clearance_bodies: tuple[str, ...] | None = None
+    sensors: SensorOptions = field(default_factory=SensorOptions)
+    sensing: SensingOptions = field(default_factory=SensingOptions)
+    reaction: ReactionOptions = field(default_factory=ReactionOptions)
 
     secondary: tuple[tuple[str, float], ...] = ()  # [solver.secondary]: (objective, gain)
 
@@ -161,6 +170,8 @@ def load_task(name_or_path: str | Path) -> Task:
     sc.done()
     conveyor = _construct(path, "scene", ConveyorSpec, conveyor_kwargs)
     clearance_bodies = _clearance(top)
+    sensors = _sensors(top)
+    sensing, reaction = _sensing(top)
     top.done()
 
     return Task(
@@ -179,6 +190,9 @@ def load_task(name_or_path: str | Path) -> Task:
         faults=faults,
         supervisor=supervisor,
         clearance_bodies=clearance_bodies,
+        sensors=sensors,
+        sensing=sensing,
+        reaction=reaction,
     )
 
 
@@ -373,3 +387,64 @@ def _clearance(top: _Reader) -> tuple[str, ...] | None:
         raise r.fail("bodies", f"repeated body {repeated[0]!r}")
     r.done()
     return tuple(bodies)
+
+
+def _per_joint(reader: _Reader, name: str, allow_negative: bool) -> float | tuple[float, ...]:
+    """A number or a list of numbers (one per sensed joint) [N·m or N·m/s]."""
+    value = reader.get(name, "number_or_vector", 0.0)
+    values = value if isinstance(value, list) else [value]
+    if not values:
+        raise reader.fail(name, "must be a number or a non-empty list")
+    if not allow_negative and any(x < 0 for x in values):
+        raise reader.fail(name, f"must be >= 0, got {value!r}")
+    return tuple(values) if isinstance(value, list) else float(value)
+
+
+def _sensors(top: _Reader) -> SensorOptions:
+    """``[sensors]``: the simulated joint torque sensors' torque_noise (σ, N·m),
+    torque_offset (N·m), torque_drift (N·m/s) — each a number or one per arm joint — and
+    seed."""
+    r = top.sub("sensors")
+    kwargs: dict[str, Any] = dict(
+        torque_noise=_per_joint(r, "torque_noise", allow_negative=False),
+        torque_offset=_per_joint(r, "torque_offset", allow_negative=True),
+        torque_drift=_per_joint(r, "torque_drift", allow_negative=True),
+        seed=_seed(r),
+    )
+    r.done()
+    return _construct(r.path, "sensors", SensorOptions, kwargs)
+
+
+def _sensing(top: _Reader) -> tuple[SensingOptions, ReactionOptions]:
+    """``[sensing]``: enabled (default false), gain K_O [1/s], margin, release, floor
+    [N·m], offset_time [s] (0: off), rule, thresholds (a file of ``cjik
+    calibrate-contact``, relative to the task file), and the reaction: reaction ("stop",
+    "reregister", "none"), backoff, max_backoff [m], speed [m/s], min_force [N]."""
+    r = top.sub("sensing")
+    s, a = SensingOptions(), ReactionOptions()
+    thresholds = r.get("thresholds", "string", None)
+    if thresholds is not None and not Path(thresholds).is_absolute():
+        thresholds = str((r.path.parent / thresholds).resolve())
+    offset_time = r.positive("offset_time", s.offset_time, allow_zero=True)
+    sensing_kwargs: dict[str, Any] = dict(
+        enabled=r.get("enabled", "bool", False),
+        gain=r.positive("gain", s.gain),
+        margin=r.positive("margin", s.margin),
+        release=r.positive("release", s.release, allow_zero=True),
+        floor=r.positive("floor", s.floor, allow_zero=True),
+        offset_time=None if not offset_time else offset_time,
+        rule=r.get("rule", "string", s.rule),
+        thresholds=thresholds,
+    )
+    reaction_kwargs: dict[str, Any] = dict(
+        mode=r.get("reaction", "string", a.mode),
+        backoff=r.positive("backoff", a.backoff),
+        max_backoff=r.positive("max_backoff", a.max_backoff),
+        speed=r.positive("speed", a.speed),
+        min_force=r.positive("min_force", a.min_force, allow_zero=True),
+    )
+    r.done()
+    return (
+        _construct(r.path, "sensing", SensingOptions, sensing_kwargs),
+        _construct(r.path, "sensing", ReactionOptions, reaction_kwargs),
+    )

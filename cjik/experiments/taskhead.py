@@ -58,7 +58,7 @@ _VECTOR = "list of numbers"
 #: the tables and keys of a task file's top level
 TOP_KEYS = (
     "name", "description", "robot", "insertion", "trajectory", "solver", "gains", "control",
-    "sim", "limits", "faults", "supervisor", "scene", "clearance",
+    "sim", "limits", "faults", "supervisor", "scene", "clearance", "sensors", "sensing",
 )  # fmt: skip
 
 

@@ -10,6 +10,9 @@ import numpy as np
 
 from cjik.exceptions import InvalidInputError
 
+#: per-sample string arrays (saved as unicode)
+_STRING_ARRAYS = ("status", "supervisor", "controller_state", "reaction_state")
+
 
 @dataclass
 class RunLog:
@@ -42,6 +45,15 @@ class RunLog:
         of the period after sample k; contact_run (N,): the longest run of consecutive
         physics steps in contact reached during that period (a run that goes on from the
         period before counts from its start).
+    Contact sensing (``sensing``: it ran): sensing_contact (N,) bool: the detector's state
+        at the sample; reaction_state (N,) str: the reaction's state
+        (:data:`cjik.sensing.reaction.STATES`; "" without one); estimated_force (N, 3) [N]:
+        the estimated lateral force at the opening while a contact is detected (NaN
+        otherwise); opening_moved (N, 3) [m]: how far the reaction has moved the believed
+        opening; detections (D,) [s]: when detections began (to the physics step);
+        force_samples (M, 8): every physics step where MuJoCo or the detector saw a
+        contact, [t, estimated lateral force (3), MuJoCo's lateral force on the robot
+        (3), 1 if MuJoCo had a contact], world axes [N].
     Supervisor: events (str per event, "t=… s (k=…) stop axis_distance: …"),
         stop_rule ("" when it never stopped), stop_time [s] (NaN when it never stopped).
     Metadata: scene (the simulated MJCF text), ee_site, insertion_body,
@@ -96,6 +108,13 @@ class RunLog:
     stop_rule: str = ""
     stop_time: float = float("nan")
     faults: str = ""
+    sensing: bool = False
+    sensing_contact: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    reaction_state: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=str))
+    estimated_force: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    opening_moved: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    detections: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    force_samples: np.ndarray = field(default_factory=lambda: np.zeros((0, 8)))
 
     _STRINGS = (
         "scene",
@@ -114,6 +133,7 @@ class RunLog:
         "rate",
         "timestep",
         "stop_time",
+        "sensing",
     )
     _TUPLES = ("joint_names", "events")
 
@@ -123,7 +143,7 @@ class RunLog:
         for name, value in vars(self).items():
             if name in self._TUPLES:
                 arrays[name] = np.array(value, dtype=str)
-            elif name in self._STRINGS or name in ("status", "supervisor", "controller_state"):
+            elif name in self._STRINGS or name in _STRING_ARRAYS:
                 arrays[name] = np.asarray(value, dtype=str)
             else:
                 arrays[name] = np.asarray(value)
@@ -157,6 +177,8 @@ class RunLog:
                 kwargs[name] = tuple(str(v) for v in value)
             elif name == "flipper_index":
                 kwargs[name] = int(value)
+            elif name == "sensing":
+                kwargs[name] = bool(value)
             elif name in cls._SCALARS:
                 kwargs[name] = float(value)
             else:

@@ -66,10 +66,13 @@ from cjik.control.trajectories import Reference, Trajectory
 from cjik.exceptions import InvalidInputError, ModelError
 from cjik.model.robot import Robot
 from cjik.safety.supervisor import Supervisor
+from cjik.sensing.contact import ContactSensing
+from cjik.sensing.reaction import ContactReaction
 from cjik.sim.disturbances import Disturbance
 from cjik.sim.log import RunLog
 from cjik.sim.options import MAX_DELAY, MODES, SimOptions  # noqa: F401 (MAX_DELAY, MODES: re-exported)
 from cjik.sim.scene import Scene
+from cjik.sim.torques import TorqueSensors
 from cjik.solvers import Solution, Solver
 from cjik.validation import as_positive
 
@@ -100,6 +103,12 @@ class ClosedLoop:
             (:class:`cjik.constraints.clearance.Clearance`, on its robot and constraint):
             evaluated at each measured q and logged (``model_clearance``); reset with the
             constraint at the start of a run (the plate is placed at the engagement).
+        sensing: contact sensing on the controller's model
+            (:class:`cjik.sensing.ContactSensing`), fed every physics step by ``sensors``
+            (physics mode only; module docstring, "Contact sensing").
+        sensors: the simulated joint torque sensors (:class:`cjik.sim.torques.TorqueSensors`).
+        reaction: what a detection does (:class:`cjik.sensing.reaction.ContactReaction`;
+            None: detect and log only).
     """
 
     def __init__(
@@ -120,6 +129,9 @@ class ClosedLoop:
         planned_rate: float | None = None,
         faults: str = "",
         clearance: Clearance | None = None,
+        sensing: ContactSensing | None = None,
+        sensors: TorqueSensors | None = None,
+        reaction: ContactReaction | None = None,
     ) -> None:
         self.robot = robot
         self.scene = scene
@@ -151,8 +163,21 @@ class ClosedLoop:
         self.solver_dt = 1.0 / self.planned_rate  # what the controller believes T is
         self.faults = str(faults)
         self.clearance = clearance
+        self.sensing, self.sensors, self.reaction = sensing, sensors, reaction
+        if sensing is not None:
+            if sensors is None or self.options.mode != "physics":
+                raise InvalidInputError("contact sensing needs the torque sensors and physics")
+            if tuple(sensors.joints) != tuple(sensing.joints):
+                raise InvalidInputError(
+                    f"the torque sensors' joints {list(sensors.joints)} are not the sensing's "
+                    f"{list(sensing.joints)}"
+                )
         self._pos_act, self._vel_act = self._servos(model)
         self._run = 0  # physics steps in contact in a row (contact_run)
+        self._paused = 0.0  # [s] the reference clock stood still (a contact reaction)
+        self._halted = False  # a detection stopped the drives until the next command
+        self._force_rows: list[tuple[float, ...]] = []
+        self._reading_error = np.zeros(robot.nv)
         self._period_force, self._period_run = 0.0, 0
 
     def _servos(self, model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
@@ -204,11 +229,13 @@ class ClosedLoop:
             discrete_residual=np.full(n, np.nan),
             contact_steps=np.zeros(n, dtype=int), believed_axis_distance=np.full(n, np.nan),
             model_clearance=np.full(n, np.nan), contact_force=np.zeros(n),
-            contact_run=np.zeros(n, dtype=int),
+            contact_run=np.zeros(n, dtype=int), sensing_contact=np.zeros(n, dtype=bool),
+            estimated_force=np.full((n, 3), np.nan), opening_moved=np.zeros((n, 3)),
         )  # fmt: skip
         status = np.empty(n, dtype=object)
         state = np.full(n, "", dtype=object)
         log["controller_state"] = np.full(n, "", dtype=object)
+        log["reaction_state"] = np.full(n, "", dtype=object)
         self._point0, self._rotation0 = c.point.copy(), c.rotation.copy()
 
         with _progress(n, progress, f"{self.task or 'run'} [{self.solver.name}]") as bar:
@@ -218,13 +245,20 @@ class ClosedLoop:
                 q_meas = q_true
                 for d in self.disturbances:
                     q_meas = d.measure(k, q_meas)
+                if self.sensing is not None:  # the encoders' error, held over the period
+                    error = q_meas - q_true
+                    self._reading_error = np.where(np.isfinite(error), error, 0.0)
                 cmd, status[k], state[k] = self._control(k, t, q_meas, log)
+                self._halted = False  # the command of this period replaces a sensed stop
+                self._log_sensing(k, q_meas, log)
                 log["model_clearance"][k] = self._model_clearance(q_meas)
                 drive = cmd
                 for d in self.disturbances:
                     drive = d.command(k, drive, q_true)
                 log["q"][k], log["qdot"][k], log["q_measured"][k] = q_true, data.qvel[idx], q_meas
                 log["qdot_cmd"][k], log["qdot_drive"][k] = cmd, drive
+                if self._pressed():  # holding against the rim: the servos stop pushing
+                    q_ref[:] = q_true
                 if k < n - 1:  # the last sample is logged, its command not executed
                     log["contact_steps"][k] = self._advance(data, idx, drive, q_ref)
                     log["contact_force"][k] = self._period_force
@@ -264,7 +298,14 @@ class ClosedLoop:
             stop_rule="" if stop is None else stop.rule,
             stop_time=float("nan") if stop is None else stop.t,
             faults=self.faults,
-            **{**log, "controller_state": log["controller_state"].astype(str)},
+            sensing=self.sensing is not None,
+            detections=np.array([] if self.sensing is None else self.sensing.detections),
+            force_samples=np.array(self._force_rows).reshape(-1, 8),
+            **{
+                **log,
+                "controller_state": log["controller_state"].astype(str),
+                "reaction_state": log["reaction_state"].astype(str),
+            },
         )
 
     def _attach(self, data: mujoco.MjData) -> None:
@@ -286,6 +327,15 @@ class ClosedLoop:
             self.clearance.reset()  # placed again at this run's engagement
         self._run = 0
         self._reference: Reference | None = None
+        self._paused = 0.0  # [s] the reference clock stood still (a contact reaction)
+        self._halted = False  # a detection stopped the drives until the next command
+        self._force_rows: list[tuple[float, ...]] = []
+        if self.sensing is not None:
+            assert self.sensors is not None
+            self.sensing.reset()
+            self.sensors.reset()
+        if self.reaction is not None:
+            self.reaction.reset()
         # the last command sent (only where the robot has acceleration limits: a solver that
         # predates ``previous=`` keeps working under the "urdf" profile)
         bounded = self.robot.limits.bounds_acceleration
@@ -304,7 +354,7 @@ class ClosedLoop:
             self._reference = self._engage(q_meas)
             self._point0, self._rotation0 = c.point.copy(), c.rotation.copy()  # F_r at t = 0
         if usable and self._reference is not None:
-            target, twist_des = self._reference(t)
+            target, twist_des = self._reference(self._reference_time(t))
             u = self.law(robot.ee_pose(q_meas), target, twist_des[:3], twist_des[3:])
             if self._previous is None:
                 sol = self.solver.solve(q_meas, u, self.solver_dt)
@@ -320,6 +370,8 @@ class ClosedLoop:
             cmd, state = sol.qdot, ""
         else:
             cmd, state = supervisor.step(k, t, q_meas, log["believed_axis_distance"][k], sol)
+        if self.reaction is not None and self.reaction.state == "holding":
+            cmd = np.zeros(robot.nv)  # the drives hold still: no correction presses on
         if self._previous is not None:
             self._previous = np.array(cmd) if np.all(np.isfinite(cmd)) else np.zeros(robot.nv)
         return cmd, status, state
@@ -341,6 +393,63 @@ class ClosedLoop:
         )  # fmt: skip
         for name, value in values.items():
             log[name][k] = value
+
+    def _reference_time(self, t: float) -> float:
+        """The reference's time at control time t: it stands still while a contact
+        reaction is in progress or holds (the last pose asked before it, twist 0), and goes
+        on from there when the operator is followed again."""
+        reaction = self.reaction
+        if reaction is not None:
+            assert self.sensing is not None
+            reaction.step(self.period, self.sensing.contact)
+            if not reaction.following:
+                self._paused += self.period
+                return t - self._paused
+        return t - self._paused
+
+    def _sense(self, data: mujoco.MjData, idx: np.ndarray, touching: bool) -> None:
+        """One torque sample after a physics step: the observer and the detector; on a
+        new detection, the reaction starts and the drives stop at once: the held command
+        is zero until the next control step and the position servos hold the measured
+        position (not the reference the command had integrated, which the rim held back). While MuJoCo or the detector sees a contact,
+        the estimated and the true lateral force are kept for the metrics."""
+        sensing, sensors = self.sensing, self.sensors
+        assert sensing is not None and sensors is not None
+        # what the encoders read: the true position plus the error of the period's reading
+        # (a fault the controller cannot see, such as the unobserved flipper slip, is there)
+        q, qdot = data.qpos[idx] + self._reading_error, data.qvel[idx]
+        t = float(data.time)
+        contact = sensing.update(q, qdot, sensors.read(data), t)
+        engaged = self.constraint.engaged
+        if sensing.rising and engaged and self.reaction is not None:
+            if self.reaction.trigger(sensing.estimate(q), q, sensing.away):
+                self._halted = True
+        if (touching or contact) and engaged:
+            estimate = sensing.estimate(q).force
+            true = self.scene.monitor.force(data)
+            n = np.asarray(self.scene.plate_axes)[:, 2]
+            lateral = true - (true @ n) * n
+            self._force_rows.append((t, *estimate, *lateral, float(touching)))
+
+    def _pressed(self) -> bool:
+        """The reaction holds while the contact is still felt: the position servos are
+        then re-based on the measured position each period, so the drives hold the arm
+        where the rim leaves it instead of pressing towards the reference it had reached."""
+        reaction, sensing = self.reaction, self.sensing
+        return (
+            reaction is not None and sensing is not None and reaction.state == "holding"
+            and sensing.contact
+        )  # fmt: skip
+
+    def _log_sensing(self, k: int, q: np.ndarray, log: dict[str, np.ndarray]) -> None:
+        sensing, reaction = self.sensing, self.reaction
+        if sensing is not None:
+            log["sensing_contact"][k] = sensing.contact
+            if sensing.contact and self.constraint.engaged and np.all(np.isfinite(q)):
+                log["estimated_force"][k] = sensing.estimate(q).force
+        if reaction is not None:
+            log["reaction_state"][k] = reaction.state
+            log["opening_moved"][k] = reaction.moved
 
     def _engage(self, q: np.ndarray) -> Reference:
         """Engage the constraint at the first measurement q and bind the trajectory to it.
@@ -394,8 +503,9 @@ class ClosedLoop:
             self._period_force = float("nan")
             return int(touching)
         in_contact = 0
+        stopped = np.zeros_like(drive)
         for _ in range(self.substeps):
-            executed = drive
+            executed = stopped if self._halted else drive
             for d in self.disturbances:
                 executed = d.actuate(self.timestep, executed)
             q_ref += executed * self.timestep
@@ -407,6 +517,11 @@ class ClosedLoop:
             touching = monitor.count(data) > 0
             self._touching(touching, monitor.normal_force(data) if touching else 0.0)
             in_contact += touching
+            if self.sensing is not None:
+                halted = self._halted
+                self._sense(data, idx, touching)
+                if self._halted and not halted:  # stop where the arm is, not where it went
+                    q_ref[:] = data.qpos[idx]
         return in_contact
 
 

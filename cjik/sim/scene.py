@@ -319,6 +319,26 @@ class ContactMonitor:
                 total += float(self._force[0])
         return total
 
+    def force(self, data: mujoco.MjData) -> np.ndarray:
+        """The total force [N] (world axes) the structure puts on the robot through the
+        robot–structure contacts in ``data.contact`` (``mj_contactForce``; each contact's
+        force, normal and friction, acts on geom2 as given in its frame and on geom1
+        reversed)."""
+        total = np.zeros(3)
+        for i in range(data.ncon):
+            contact = data.contact[i]
+            g1, g2 = contact.geom1, contact.geom2
+            if self._is_structure[g1] and self._is_robot[g2]:
+                sign = 1.0
+            elif self._is_robot[g1] and self._is_structure[g2]:
+                sign = -1.0
+            else:
+                continue
+            mujoco.mj_contactForce(self.model, data, i, self._force)
+            frame = np.asarray(contact.frame).reshape(3, 3)  # rows: normal, two tangents
+            total += sign * (frame.T @ self._force[:3])
+        return total
+
     def clearance(self, data: mujoco.MjData) -> tuple[float, tuple[str, str]]:
         """Smallest signed distance robot–structure [m] (< 0: penetration) and its geom pair.
 

@@ -139,6 +139,30 @@ def joint_torques(
     return TorqueSensors(model, joints).true_torques(data)
 
 
+@dataclass(frozen=True)
+class SensorOptions:
+    """The simulated torque sensors' errors (a task file's ``[sensors]`` table).
+
+    Attributes:
+        torque_noise: σ [N·m], one value or one per sensed joint (≥ 0).
+        torque_offset: a constant error [N·m], one value or one per joint.
+        torque_drift: an error rate [N·m/s], one value or one per joint.
+        seed: the noise's seed.
+    """
+
+    torque_noise: float | tuple[float, ...] = 0.0
+    torque_offset: float | tuple[float, ...] = 0.0
+    torque_drift: float | tuple[float, ...] = 0.0
+    seed: int = 0
+
+    def sensors(self, model: mujoco.MjModel, seed: int | None = None) -> TorqueSensors:
+        """The sensors on the scene's model (``seed`` replaces this record's)."""
+        return TorqueSensors(
+            model, noise=self.torque_noise, offset=self.torque_offset,
+            drift=self.torque_drift, seed=self.seed if seed is None else seed,
+        )  # fmt: skip
+
+
 class TorqueSensors:
     """The sensed joints' torques as a Gen3 reports them, with noise, offset and drift.
 

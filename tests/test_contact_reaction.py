@@ -1,0 +1,276 @@
+"""Contact sensing in the closed loop and the reaction to a detection (cjik.sensing.contact,
+cjik.sensing.reaction, the [sensors] / [sensing] tables, the metrics' ``sensing`` block).
+
+The physics cases run the paper's task with the opening registered 7 mm off along the
+plate's u axis (the link reaches the rim at 27.8 s) and the Gen3-like torque noise
+σ = 0.1 N·m on joints 1-4, 0.05 N·m on 5-7, calibrated on a contact-free run of the task
+on another noise seed. Tolerances: the measured value with a small margin (in comments).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+import cjik
+from cjik.constraints.insertion import InsertionConstraint
+from cjik.exceptions import InvalidInputError, TaskFileError
+from cjik.experiments.build import build_loop, calibrate_task
+from cjik.experiments.metrics import compute
+from cjik.experiments.sensing import with_sensing
+from cjik.experiments.taskfile import load_task
+from cjik.sensing import Thresholds
+from cjik.sensing.contact import SensingOptions, load_thresholds, save_thresholds
+from cjik.sensing.force import LateralForce
+from cjik.sensing.reaction import ContactReaction, ReactionOptions
+from cjik.sim.faults import Faults
+from cjik.sim.torques import SensorOptions
+
+NOISE = (0.1, 0.1, 0.1, 0.1, 0.05, 0.05, 0.05)  # [N·m]
+OFF_7MM = Faults(opening_error=(0.007, 0.0, 0.0), opening_frame="plate")
+
+
+def _force(vector) -> LateralForce:
+    f = np.asarray(vector, dtype=float)
+    return LateralForce(
+        force=f, components=f[:2], magnitude=float(np.linalg.norm(f)),
+        direction=math.atan2(f[1], f[0]), axial=0.0, fit_error=0.0, sigma_min=0.1,
+        damping=0.0, point=np.zeros(3),
+    )  # fmt: skip
+
+
+@pytest.fixture
+def engaged(robot) -> tuple[InsertionConstraint, np.ndarray]:
+    c = InsertionConstraint(robot)
+    c.engage(robot.q_home)
+    return c, robot.q_home.copy()
+
+
+# -- the reaction, alone ----------------------------------------------------------------------
+def test_stop_backs_off_along_the_force_then_holds(engaged):
+    """o moves at ``speed`` along f̂ until it has moved ``backoff`` with the contact released;
+    while the contact is still felt it goes on, to max_backoff at most; then it holds."""
+    c, q = engaged
+    o0 = np.array(c.opening)
+    options = ReactionOptions(backoff=0.002, max_backoff=0.004, speed=0.01)
+    reaction = ContactReaction(options, c)
+    assert reaction.trigger(_force([0.0, 3.0, 4.0]), q)
+    assert reaction.state == "backing_off" and not reaction.following
+    for _ in range(8):  # 8 × 25 ms × 10 mm/s = 2 mm, still in contact
+        reaction.step(0.025, contact=True)
+    assert reaction.state == "backing_off"
+    assert np.allclose(c.opening, o0 + 0.002 * np.array([0.0, 0.6, 0.8]), atol=1e-12)
+    reaction.step(0.025, contact=False)  # released at the planned 2 mm: hold
+    assert reaction.state == "holding"
+    assert np.allclose(reaction.moved, 0.002 * np.array([0.0, 0.6, 0.8]), atol=1e-12)
+    # felt again while holding: on along f̂, never past max_backoff
+    for _ in range(20):
+        reaction.step(0.025, contact=True)
+    assert np.linalg.norm(reaction.moved) == pytest.approx(0.004, abs=1e-12)
+    assert reaction.state == "holding"
+    reaction.resume()
+    assert reaction.following
+
+
+def test_reregister_moves_by_the_model_clearance_and_follows(engaged):
+    class Model:  # the clearance the controller's model sees at the contact: 6.5 mm
+        placed = True
+        plate = (np.zeros(3), np.eye(3))
+
+        def distance(self, q):
+            return 0.0065
+
+        def place(self, centre, axes):
+            self.plate = (np.array(centre), np.array(axes))
+
+    c, q = engaged
+    o0 = np.array(c.opening)
+    model = Model()
+    reaction = ContactReaction(ReactionOptions(mode="reregister", speed=0.02), c, model)
+    reaction.trigger(_force([1.0, 0.0, 0.0]), q)
+    assert reaction.state == "reregistering"
+    steps = 0
+    while not reaction.following:
+        reaction.step(0.025, contact=False)
+        steps += 1
+    assert steps == math.ceil(0.0065 / (0.02 * 0.025))
+    assert np.allclose(c.opening, o0 + [0.0065, 0.0, 0.0], atol=1e-12)
+    assert np.allclose(model.plate[0], c.opening)  # the model's plate moved with it
+
+
+def test_reaction_holds_without_a_direction_or_control(engaged):
+    c, q = engaged
+    reaction = ContactReaction(ReactionOptions(min_force=0.5), c)
+    reaction.trigger(_force([0.1, 0.0, 0.0]), q)  # too small, no model: no direction
+    assert reaction.state == "holding" and not np.any(reaction.direction)
+    reaction.step(0.025, contact=True)
+    assert np.allclose(reaction.moved, 0.0)
+    # the controller is off its own axis by more than the back-off: it stops
+    far = ContactReaction(ReactionOptions(), c)
+    c.move_opening(np.array(c.opening) + [0.0, 0.01, 0.0])
+    far.trigger(_force([5.0, 0.0, 0.0]), q)
+    assert far.state == "holding"
+    none = ContactReaction(ReactionOptions(mode="none"), c)
+    assert not none.trigger(_force([5.0, 0.0, 0.0]), q) and none.following
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [dict(mode="back"), dict(backoff=0.0), dict(backoff=0.004, max_backoff=0.002),
+     dict(speed=float("nan")), dict(min_force=-1.0)],
+)  # fmt: skip
+def test_bad_reaction_options(kwargs):
+    with pytest.raises(InvalidInputError):
+        ReactionOptions(**kwargs)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [dict(gain=0.0), dict(margin=0.5), dict(release=1.0), dict(rule="rk4"),
+     dict(enabled="yes"), dict(offset_time=-1.0)],
+)  # fmt: skip
+def test_bad_sensing_options(kwargs):
+    with pytest.raises(InvalidInputError):
+        SensingOptions(**kwargs)
+
+
+def test_thresholds_file_round_trip_and_bad_files(tmp_path):
+    th = Thresholds(on=[0.1, 0.2], off=[0.05, 0.1], offset=[0.01, -0.02], peak=[0.06, 0.13])
+    path = save_thresholds(tmp_path / "t.json", th, task="x")
+    back, about = load_thresholds(path)
+    assert np.array_equal(back.on, th.on) and np.array_equal(back.offset, th.offset)
+    assert np.array_equal(back.peak, th.peak) and about == {"task": "x"}
+    (tmp_path / "bad.json").write_text("{")
+    (tmp_path / "other.json").write_text(json.dumps({"format": "x"}))
+    record = json.loads(path.read_text())
+    record["on"] = [0.1, -1.0]
+    (tmp_path / "neg.json").write_text(json.dumps(record))
+    for name in ("missing.json", "bad.json", "other.json", "neg.json"):
+        with pytest.raises(InvalidInputError):
+            load_thresholds(tmp_path / name)
+
+
+# -- the task file ------------------------------------------------------------------------------
+def _task_file(tmp_path, extra: str):
+    text = (load_task("paper_sine_x").path.read_text()) + "\n" + extra
+    path = tmp_path / "t.toml"
+    path.write_text(text)
+    return path
+
+
+def test_sensing_tables(tmp_path):
+    task = load_task(
+        _task_file(
+            tmp_path,
+            "[sensors]\ntorque_noise = [0.1, 0.1, 0.1, 0.1, 0.05, 0.05, 0.05]\n"
+            "torque_drift = 0.001\nseed = 4\n"
+            '[sensing]\nenabled = true\nreaction = "reregister"\nbackoff = 0.003\n'
+            'thresholds = "th.json"\n',
+        )
+    )
+    assert task.sensors == SensorOptions(torque_noise=NOISE, torque_drift=0.001, seed=4)
+    assert task.sensing.enabled and task.reaction.mode == "reregister"
+    assert task.reaction.backoff == 0.003
+    assert task.sensing.thresholds == str((tmp_path / "th.json").resolve())
+    assert not load_task("paper_sine_x").sensing.enabled  # off unless asked
+    for bad, key in (
+        ('[sensing]\nreaction = "back"\n', "sensing"),
+        ("[sensing]\nenabeld = true\n", "enabeld"),
+        ("[sensors]\ntorque_noise = -0.1\n", "torque_noise"),
+        ("[sensing]\nenabled = true\nthresholds = 'nope.json'\n", "thresholds"),
+    ):
+        with pytest.raises(TaskFileError, match=key):
+            build_loop(load_task(_task_file(tmp_path, bad)))
+
+
+# -- in the closed loop -------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def noisy_task():
+    task = load_task("paper_sine_x")
+    return dataclasses.replace(task, sensors=SensorOptions(torque_noise=NOISE, seed=3))
+
+
+@pytest.fixture(scope="module")
+def thresholds(noisy_task):
+    th, about = calibrate_task(noisy_task, "cj")
+    # the residual's rms is the noise low-passed by the observer: 0.016 / 0.0079 N·m
+    assert np.allclose(about["rms"][:4], 0.016, rtol=0.05)
+    assert np.allclose(about["rms"][4:], 0.0079, rtol=0.05)
+    return th
+
+
+def _run(task, thresholds, reaction="stop", sensing=True, duration=None):
+    task = with_sensing(task, enabled=sensing)
+    task = dataclasses.replace(task, reaction=dataclasses.replace(task.reaction, mode=reaction))
+    loop = build_loop(task, "cj", faults=OFF_7MM, supervisor=False, thresholds=thresholds,
+                      duration=duration)  # fmt: skip
+    log = loop.run()
+    return log, compute(log, loop.scene.model)[0]
+
+
+def test_a_touch_is_felt_and_left(noisy_task, thresholds):
+    """Opening 7 mm off: without sensing the link presses on the rim up to 126 N for 6.1 s
+    of contact; with it the touch is detected 10 ms after MuJoCo's first contact, the link
+    backs off 2 mm and holds: 1.4 N at most, 29 ms of contact, no false detection, the
+    force estimate within 20 % + 1 N of MuJoCo's lateral force at every step in contact."""
+    log, m = _run(noisy_task, thresholds, sensing=False, duration=30.0)
+    blind = m["whole_run"]["contacts"]
+    assert blind["max_force_n"] > 100.0 and blind["longest_contact_s"] > 1.0
+    assert m["sensing"]["enabled"] is False and m["sensing"]["detections"] == 0
+
+    log, m = _run(noisy_task, thresholds, duration=30.0)
+    s, contacts = m["sensing"], m["whole_run"]["contacts"]
+    assert s["detections"] == 1 and s["false_detections"] == 0
+    assert 0.0 <= s["detection_delay_s"] <= 0.02
+    assert contacts["max_force_n"] < 3.0 and contacts["longest_contact_s"] <= 0.05
+    assert s["force_estimate_within_bound"] == 1.0
+    assert s["reaction_state"] == "holding"
+    assert s["opening_moved_mm"] == pytest.approx(2.0, abs=0.3)
+    # holding: zero speeds to the drives from the first holding sample on
+    held = np.flatnonzero(log.reaction_state == "holding")
+    assert held.size and np.all(log.qdot_cmd[held] == 0.0)
+
+
+def test_sensing_without_a_contact_changes_nothing(noisy_task, thresholds):
+    """Detect-only sensing on a contact-free run: the same run, step for step."""
+    plain = build_loop(noisy_task, "cj", duration=2.0).run()
+    task = with_sensing(noisy_task)
+    task = dataclasses.replace(task, reaction=dataclasses.replace(task.reaction, mode="none"))
+    sensed = build_loop(task, "cj", duration=2.0, thresholds=thresholds).run()
+    assert np.array_equal(plain.q, sensed.q) and np.array_equal(plain.qdot_cmd, sensed.qdot_cmd)
+    assert sensed.sensing and not np.any(sensed.sensing_contact) and sensed.detections.size == 0
+
+
+def test_sensing_needs_physics(noisy_task, thresholds):
+    with pytest.raises(TaskFileError, match="physics"):
+        build_loop(with_sensing(noisy_task), "cj", mode="kinematic", thresholds=thresholds)
+    with pytest.raises(InvalidInputError, match="physics"):
+        calibrate_task(
+            dataclasses.replace(
+                noisy_task, sim=dataclasses.replace(noisy_task.sim, mode="kinematic")
+            )
+        )
+
+
+def test_wrong_thresholds_are_refused(noisy_task):
+    with pytest.raises(TaskFileError, match="thresholds"):
+        build_loop(with_sensing(noisy_task), "cj", thresholds=Thresholds([0.1], [0.05], [0.0]))
+    assert cjik.sensing.ContactSensing  # (the public name)
+
+
+def test_calibrate_contact_cli(tmp_path, capsys):
+    """``cjik calibrate-contact``: a thresholds file the loader reads, one line per joint;
+    the noise-free task's thresholds are the floor (0.05 N·m), its peaks round-off."""
+    from cjik.cli.main import main
+
+    out = tmp_path / "th.json"
+    assert main(["calibrate-contact", "paper_sine_x", "--duration", "2", "--out", str(out)]) == 0
+    th, about = load_thresholds(out)
+    assert np.all(th.on == 0.05) and np.all(th.peak < 1e-3) and about["task"] == "paper_sine_x"
+    printed = capsys.readouterr().out
+    assert printed.count("joint_") == 7 and str(out) in printed
+    assert main(["calibrate-contact", "no_such_task"]) == 1
