@@ -12,6 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from cjik.exceptions import InvalidInputError
 from cjik.ros import cdr  # [ros] extra
 from cjik.ros import messages as m
 
@@ -118,6 +119,25 @@ def test_the_status_encodes_as_cyclonedds_does(stamp, level, message, hardware, 
     assert cdr.encode_diagnostic_array(stamp, level, "cjik", message, hardware, values) == _padded(
         want
     )
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.floats(0, 2e9), st.text(max_size=20),
+    st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=6, max_size=6),
+)  # fmt: skip
+def test_the_contact_wrench_encodes_as_cyclonedds_does(stamp, frame, values):
+    want = m.WrenchStamped(
+        header=m.Header(stamp=m.to_time(stamp), frame_id=frame),
+        wrench=m.Wrench(force=m.Vector3(*values[:3]), torque=m.Vector3(*values[3:])),
+    )
+    got = cdr.encode_wrench_stamped(stamp, frame, values[:3], values[3:])
+    assert got == _padded(want)
+    assert cdr.encode_wrench_stamped(stamp, frame, values[:3]) == _padded(
+        m.WrenchStamped(header=want.header, wrench=m.Wrench(force=want.wrench.force))
+    )  # the torque zero by default
+    with pytest.raises(InvalidInputError):  # not six values
+        cdr.encode_wrench_stamped(stamp, frame, values[:2])
 
 
 def test_other_encodings_and_broken_bytes_are_cdr_errors():

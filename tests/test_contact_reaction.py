@@ -118,10 +118,23 @@ def test_reaction_holds_without_a_direction_or_control(engaged):
     assert not none.trigger(_force([5.0, 0.0, 0.0]), q) and none.following
 
 
+def test_reflex_yields_along_the_residual(engaged):
+    """θ̇_i = clip(K_R r_i, ±reflex_speed) on the measured joints, zero on the others."""
+    c, _ = engaged
+    reaction = ContactReaction(ReactionOptions(reflex=0.2, reflex_speed=0.05), c)
+    r = np.array([0.1, -0.5, 0.0, 1.0, -0.2, 0.0, 0.05])
+    index = np.arange(1, 8)  # joint_1 … joint_7 after flipper_height
+    qdot = reaction.reflex(r, index, 8)
+    assert qdot[0] == 0.0
+    assert np.allclose(qdot[1:], [0.02, -0.05, 0.0, 0.05, -0.04, 0.0, 0.01], atol=1e-15)
+    with pytest.raises(InvalidInputError):
+        reaction.reflex(r[:3], index, 8)
+
+
 @pytest.mark.parametrize(
     "kwargs",
     [dict(mode="back"), dict(backoff=0.0), dict(backoff=0.004, max_backoff=0.002),
-     dict(speed=float("nan")), dict(min_force=-1.0)],
+     dict(speed=float("nan")), dict(min_force=-1.0), dict(reflex=-0.1), dict(reflex_speed=0.0)],
 )  # fmt: skip
 def test_bad_reaction_options(kwargs):
     with pytest.raises(InvalidInputError):
@@ -213,14 +226,22 @@ def _run(task, thresholds, reaction="stop", sensing=True, duration=None):
 
 
 def test_a_touch_is_felt_and_left(noisy_task, thresholds):
-    """Opening 7 mm off: without sensing the link presses on the rim up to 126 N for 6.1 s
-    of contact; with it the touch is detected 10 ms after MuJoCo's first contact, the link
-    backs off 2 mm and holds: 1.4 N at most, 29 ms of contact, no false detection, the
-    force estimate within 20 % + 1 N of MuJoCo's lateral force at every step in contact."""
-    log, m = _run(noisy_task, thresholds, sensing=False, duration=30.0)
-    blind = m["whole_run"]["contacts"]
+    """Opening 7 mm off: detecting only, the link presses on the rim up to 126 N for 6.0 s
+    of contact; with the reaction the touch is detected 3 ms after MuJoCo's first contact,
+    the link backs off 2 mm and holds: 1.4 N at most, 30 ms of contact, no false
+    detection, the force estimate within 20 % + 1 N of MuJoCo's lateral force at every
+    step in contact."""
+    log, m = _run(noisy_task, thresholds, reaction="none", duration=30.0)  # detect only
+    blind, s = m["whole_run"]["contacts"], m["sensing"]
     assert blind["max_force_n"] > 100.0 and blind["longest_contact_s"] > 1.0
-    assert m["sensing"]["enabled"] is False and m["sensing"]["detections"] == 0
+    assert s["enabled"] and s["detections"] >= 1 and 0.0 <= s["detection_delay_s"] <= 0.02
+    # pressed on for 6 s, up to 76 N lateral: the estimate within 20 % + 1 N at every
+    # contact step (median 3.0 % off, the largest error 7.7 N)
+    assert s["peak_lateral_force_n"] > 60.0 and s["force_estimate_within_bound"] == 1.0
+    rows = log.force_samples[log.force_samples[:, 7] > 0.5]
+    true = np.linalg.norm(rows[:, 4:7], axis=1)
+    error = np.linalg.norm(rows[:, 1:4] - rows[:, 4:7], axis=1)
+    assert np.median(error[true > 5.0] / true[true > 5.0]) < 0.05
 
     log, m = _run(noisy_task, thresholds, duration=30.0)
     s, contacts = m["sensing"], m["whole_run"]["contacts"]
@@ -243,6 +264,22 @@ def test_sensing_without_a_contact_changes_nothing(noisy_task, thresholds):
     sensed = build_loop(task, "cj", duration=2.0, thresholds=thresholds).run()
     assert np.array_equal(plain.q, sensed.q) and np.array_equal(plain.qdot_cmd, sensed.qdot_cmd)
     assert sensed.sensing and not np.any(sensed.sensing_contact) and sensed.detections.size == 0
+
+
+def test_no_false_detection_with_offsets_and_drift():
+    """Sensor offsets up to 0.5 N·m (there at the calibration, which removes them) and a
+    drift of 5e-4 N·m/s after it (taken up by the detector's offset tracking, 30 s): no
+    detection on 20 s of the paper's task. (600 s of it: none either; README.)"""
+    task = load_task("paper_sine_x")
+    sensors = SensorOptions(
+        torque_noise=NOISE, torque_offset=(0.5, -0.4, 0.3, -0.5, 0.2, -0.1, 0.25),
+        torque_drift=5e-4, seed=11,
+    )  # fmt: skip
+    task = dataclasses.replace(task, sensors=sensors)
+    th, _ = calibrate_task(task, "cj", duration=20.0)
+    assert np.allclose(th.offset, -np.array(sensors.torque_offset), atol=0.02)
+    log = build_loop(with_sensing(task), "cj", duration=20.0, thresholds=th).run()
+    assert log.detections.size == 0 and not np.any(log.sensing_contact)
 
 
 def test_sensing_needs_physics(noisy_task, thresholds):
@@ -274,3 +311,24 @@ def test_calibrate_contact_cli(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert printed.count("joint_") == 7 and str(out) in printed
     assert main(["calibrate-contact", "no_such_task"]) == 1
+
+
+def test_the_readme_sensing_tables_load(tmp_path):
+    """The README's [sensors] / [sensing] example, appended to the paper's task, loads
+    with what it says (the commented options are the defaults)."""
+    from pathlib import Path
+
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    start = readme.index("```toml\n[sensors]")
+    block = readme[start + len("```toml\n") : readme.index("```", start + 7)]
+    task = load_task(_task_file(tmp_path, block))
+    assert task.sensing.enabled and task.reaction.mode == "stop"
+    assert task.sensors.torque_noise == NOISE
+    defaults = ReactionOptions()
+    assert task.reaction == dataclasses.replace(defaults, mode="stop")
+    for line in block.splitlines():  # every commented default is the code's
+        if line.startswith("# ") and "=" in line and "thresholds" not in line:
+            for pair in line[2:].split("  "):
+                key, value = (x.strip() for x in pair.split("="))
+                record = task.sensing if hasattr(task.sensing, key) else task.reaction
+                assert getattr(record, key) == float(value), key

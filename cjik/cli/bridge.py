@@ -14,9 +14,15 @@ The flipper goes on the wire as ROSI's four angles (``flipper_joints``, default
 ``cjik sim-robot`` publishes them), or with ``--flipper-height`` as the slide joint.
 
 ``--record FILE.mcap`` writes a ROS 2 bag (:mod:`cjik.ros.bag`): every message the bridge
-takes (joint states, twists, the deadman) and publishes (commands, status), the bytes as on
-the wire, and ``/tf`` at each Teleop cycle (the end effector, F_r, the opening); it is
-finished on ``--duration``, SIGINT and SIGTERM.
+takes (joint states, twists, the deadman) and publishes (commands, status, with contact
+sensing ``/cjik/contact_wrench``), the bytes as on the wire, and ``/tf`` at each Teleop cycle
+(the end effector, F_r, the opening); it is finished on ``--duration``, SIGINT and SIGTERM.
+
+Contact sensing: a ``[sensing]`` table in ``--config`` (:class:`cjik.ros.bridge.BridgeSensing`:
+``enabled``, ``thresholds`` — a ``cjik calibrate-contact --rate HZ`` file at the joint
+states' rate, required —, ``state_rate``, ``gain``, ``reaction`` and its options) feeds each
+joint state with effort to the controller's contact sensing (:mod:`cjik.ros.bridge`,
+**Contact**); the start line says it.
 
 Exit status 0, or :data:`cjik.cli.wire.WIRE_FAILED` (4) when the bridge never commanded the
 arm (no valid, fresh joint states came) or its final status is ERROR.
@@ -151,7 +157,7 @@ def execute(args: argparse.Namespace) -> int:
         f"domain {domain} ({where}); in {topics['joint_states']} "
         f"({flipper_text(config.flipper_joints)}), {topics['twist']}, {topics['spacenav']}, "
         f"{topics['enable']}; out {topics['command']} ({config.command_type}), "
-        f"{topics['status']}; {until}",
+        f"{topics['status']}{_sensing_text(config)}; {until}",
         flush=True,
     )
     with contextlib.ExitStack() as stack:
@@ -192,6 +198,18 @@ def execute(args: argparse.Namespace) -> int:
     if level == "ERROR":
         return failed(f"bridge: ended in ERROR: {bridge.message}")
     return 0
+
+
+def _sensing_text(config) -> str:  # type: ignore[no-untyped-def]
+    """The start line's part on contact sensing ("" without it)."""
+    sensing = config.sensing
+    if sensing is None or not sensing.enabled:
+        return ""
+    return (
+        f", {config.topics['contact_wrench']}; contact sensing on (thresholds "
+        f"{sensing.thresholds}, joint states at {1.0 / sensing.dt:g} Hz, K_O "
+        f"{sensing.observer_gain:g}/s, reaction {sensing.reaction.mode})"
+    )
 
 
 class _Report:

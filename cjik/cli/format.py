@@ -149,6 +149,25 @@ def supervisor_line(m: dict[str, Any]) -> str | None:
     return f"supervisor: {n} warning{'' if n == 1 else 's'}, {stop}"
 
 
+def sensing_line(m: dict[str, Any]) -> str | None:
+    """``contact sensing: 1 detection (first at 2.909 s, 1 ms after the first contact), 0
+    false, reaction holding, opening moved 2.00 mm``; None for a run without sensing."""
+    s = m.get("sensing") or {}
+    if not s.get("enabled"):
+        return None
+    n = s["detections"]
+    first = ""
+    if n:
+        delay = s["detection_delay_s"]
+        after = f", {1e3 * delay:.0f} ms after the first contact" if math.isfinite(delay) else ""
+        first = f" (first at {s['first_detection_s']:.3f} s{after})"
+    reaction = f", reaction {s['reaction_state']}" if s.get("reaction_state") else ""
+    return (
+        f"contact sensing: {n} detection{'' if n == 1 else 's'}{first}, "
+        f"{s['false_detections']} false{reaction}, opening moved {s['opening_moved_mm']:.2f} mm"
+    )
+
+
 def format_run(m: dict[str, Any]) -> str:
     """One run's metrics: after 2 s and whole run, with the paper's figures."""
     head = (
@@ -267,6 +286,7 @@ def format_teleop(m: dict[str, Any]) -> str:
         _table(("metric", "whole run", "operator's bar"), rows),
         _checks_line(m),
         supervisor_line(m),
+        sensing_line(m),
         f"teleop: {tel['readings']} readings, {len(tel['rejected_commands'])} rejected "
         f"command(s); steps: {steps}",
         f"the tool moved {_f(moved, 3)} mm of the {_f(commanded, 3)} mm commanded{share}",

@@ -6,7 +6,10 @@ The MuJoCo scene (physics, 1 kHz, paced to the wall clock) on the ROS 2 wire: it
 Each joint state carries ``effort``, one value per name: the arm joints' measured torques
 [N·m] (:class:`cjik.sim.torques.TorqueSensors`, gravity included, as ros2_kortex reports the
 Gen3's), NaN for the flipper joints (no sensor); ``--torque-noise SIGMA`` adds white noise
-σ [N·m] (seeded by ``--torque-seed``, default 0).
+σ [N·m] (seeded by ``--torque-seed``, default 0). ``--opening-error U,V`` [m] moves the real
+opening that far along the plate's axes from where the bridge, engaging at the first joint
+state, believes it is (:class:`cjik.sim.ros_robot.SimRobot`'s ``opening_error``): a push can
+then bring the arm onto the rim, for the bridge's contact sensing.
 The flipper goes on the wire as ROSI's four revolute flipper joints (angle α = arccos(h/l_f),
 α̇ = −ḣ/(l_f sin α)), named by ``--flipper-joints a,b,c,d`` (default: ``--config``'s
 ``flipper_joints``, else ``flipper_front_left, flipper_front_right, flipper_rear_left,
@@ -77,6 +80,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--torque-seed", type=int, default=0, help="seed of the torque noise (default 0)"
     )
     p.add_argument(
+        "--opening-error",
+        metavar="U,V",
+        help="move the real opening by U,V [m] along the plate's axes (default: none)",
+    )
+    p.add_argument(
         "--state-rate",
         type=float,
         default=None,
@@ -134,6 +142,7 @@ def execute(args: argparse.Namespace) -> int:
         raise InvalidInputError(f"--hold-after must be > 0 s, got {args.hold_after!r}")
     if not (math.isfinite(args.torque_noise) and args.torque_noise >= 0):
         raise InvalidInputError(f"--torque-noise must be >= 0 N·m, got {args.torque_noise!r}")
+    opening_error = _pair(args.opening_error)
     config = wire_config(args)
     # the states at least as often as the bridge cycles (it holds states older than three of
     # its periods as stale): a robot's own rate, e.g. ros2_kortex's 1 kHz, is the real case
@@ -171,6 +180,7 @@ def execute(args: argparse.Namespace) -> int:
             torque_noise=args.torque_noise,
             torque_seed=args.torque_seed,
             state_rate=state_rate,
+            opening_error=opening_error,
         )
         if recorder is not None:
             _Transforms(sim, recorder)
@@ -182,6 +192,12 @@ def execute(args: argparse.Namespace) -> int:
             f"NaN elsewhere); in {config.topics['command']} "
             f"({config.command_type}), held after {args.hold_after:g} s without a command; "
             f"for {args.duration:g} s"
+            + (
+                ""
+                if opening_error is None
+                else f"; the opening moved {1e3 * opening_error[0]:g}, "
+                f"{1e3 * opening_error[1]:g} mm along the plate's u, v"
+            )
             + ("" if recorder is None else f"; recording {recorder.path}"),
             flush=True,
         )
@@ -218,6 +234,23 @@ def execute(args: argparse.Namespace) -> int:
             f"({metrics['commands_received']} received, {metrics['commands_rejected']} rejected)"
         )
     return 0
+
+
+def _pair(text: str | None) -> tuple[float, float] | None:
+    """``--opening-error U,V`` as two finite numbers [m] (None: not given)."""
+    import math
+
+    from cjik.exceptions import InvalidInputError
+
+    if text is None:
+        return None
+    try:
+        values = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 2 or not all(math.isfinite(x) for x in values):
+        raise InvalidInputError(f"--opening-error must be two numbers U,V [m], got {text!r}")
+    return values[0], values[1]
 
 
 def _report(sim) -> None:  # type: ignore[no-untyped-def]

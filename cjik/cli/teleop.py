@@ -12,6 +12,11 @@ and the controller's options, replayed exactly), or with a ``.mcap`` path a ROS 
 run's samples on the wire's topics and ``/tf`` (:func:`cjik.ros.bag.record_run`), whose
 operator stream ``cjik replay`` plays again.
 
+A task with ``[sensing] enabled = true`` (and physics) gives the controller contact sensing
+and its reaction, fed every physics step from the scene's torque sensors (``[sensors]``):
+the thresholds are the file ``[sensing] thresholds`` names, else a calibration run of the
+task first (said on stderr); ``metrics.json`` then has its ``sensing`` block.
+
 While it runs, a status on stderr says what the controller does and why (:class:`LiveStatus`):
 on a terminal one line, redrawn, with the simulated time, the state, the speed scale and
 every limit that slows or stops the arm; otherwise (a log, a pipe) one line per change. The
@@ -50,6 +55,9 @@ states (the controller):
               over halt_time (0.15 s)
   idle        no operator motion: theta_dot = 0, the drives hold
   stopped     the supervisor stopped the arm (its ramp, then zero) until reset
+  contact     the joint torques felt the rim ([sensing] enabled): the operator is not
+              followed, the link backs off (or the opening is re-registered), then
+              theta_dot = 0 until reset
 solver statuses (each control step):
   ok                  tracked, the constraint's promise met, inside the bounds
   limited             a speed bound is active: tracking reduced, constraint and bounds kept
@@ -63,7 +71,7 @@ solver statuses (each control step):
                       supervisor's ramp)
 limits (what slowed or stopped the arm):
   range end, insertion depth, singularity, speed bound, acceleration, operator speed,
-  stale command, no command, deadman, supervisor stop, solver
+  stale command, no command, deadman, supervisor stop, solver, contact
 checks: ok (kept), FAIL (exit status 3 unless --no-check), n/a (no samples to judge)
 """
 
@@ -130,8 +138,9 @@ def execute(args: argparse.Namespace) -> int:
     device = _device(args.device, args.headless)
     task = load_task(args.task)
     loop = teleop_loop(
-        task, device, solver=args.solver, frame=args.frame, duration=args.duration, mode=args.mode
-    )
+        task, device, solver=args.solver, frame=args.frame, duration=args.duration,
+        mode=args.mode, thresholds=_thresholds(task, args),
+    )  # fmt: skip
     recorder = None
     if bag:
         from cjik.cli.wire import open_recorder
@@ -160,6 +169,26 @@ def execute(args: argparse.Namespace) -> int:
         Recording.of(loop, task).save(args.record)
     out = args.out or Path("runs") / task.name / "teleop"
     return report(args, task.name, loop, log, out, video_name="teleop.mp4")
+
+
+def _thresholds(task: Any, args: argparse.Namespace) -> Any:
+    """The contact thresholds of a task with ``[sensing] enabled`` and no thresholds file:
+    a calibration run (:func:`cjik.experiments.build.calibrate_task`), said on stderr;
+    None otherwise (the file's are read by the loop's builder, or there is no sensing)."""
+    if not task.sensing.enabled or task.sensing.thresholds is not None:
+        return None
+    if (args.mode or task.sim.mode) != "physics":
+        return None  # (the builder says that sensing needs physics)
+    from cjik.experiments.build import calibrate_task
+
+    print(
+        f"cjik teleop: {task.name}: [sensing] names no thresholds file: calibrating the "
+        "contact detector on the task's contact-free run (cjik calibrate-contact writes "
+        "one to name)",
+        file=sys.stderr,
+        flush=True,
+    )
+    return calibrate_task(task, args.solver)[0]
 
 
 def report(

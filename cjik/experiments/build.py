@@ -37,6 +37,7 @@ from cjik.sim.options import SimOptions
 from cjik.sim.scene import Scene, build_scene
 from cjik.sim.torques import TorqueLog
 from cjik.solvers import make_solver
+from cjik.validation import as_positive
 
 
 def build_loop(
@@ -223,11 +224,21 @@ def _supervisor_options(
 
 
 def calibrate_task(
-    task: Task, solver: str | None = None, *, duration: float | None = None
+    task: Task,
+    solver: str | None = None,
+    *,
+    duration: float | None = None,
+    rate: float | None = None,
 ) -> tuple[Thresholds, dict[str, Any]]:
     """The contact thresholds of ``task`` from its contact-free run;
     (thresholds, what they were calibrated on: task, solver, duration, noise, seed, gain,
-    margin, release, peak and rms of the residual per joint).
+    margin, release, rms of the residual per joint, and dt: the observer's sample period).
+
+    Thresholds are per sample rate: the observer's discrete gain and the residual's noise
+    depend on dt. ``rate`` [Hz] (default: the physics rate, 1 kHz) calibrates for torque
+    samples at that rate, as a robot publishing joint states at it gives them: every
+    (physics rate / rate)-th physics step's reading (a whole number of steps), the torque
+    of that step — what ``cjik sim-robot`` publishes at ``--state-rate``.
 
     The task runs as it is planned — its trajectory, its sensor noise, no faults, no
     supervisor, no contact — with the torque sensors on another noise seed than the runs
@@ -257,10 +268,13 @@ def calibrate_task(
             "contact-free"
         )
     rec = log.record()
-    observer = MomentumObserver(loop.robot, options.gain, loop.timestep, rule=options.rule)
-    observer.reset(rec.q[0], rec.qdot[0])
-    r = np.array([observer.update(rec.q[k], rec.qdot[k], rec.tau[k]) for k in range(1, len(rec.t))])
-    skip = int(math.ceil(5.0 / (options.gain * loop.timestep)))
+    every = _every(loop.timestep, rate)
+    dt = every * loop.timestep
+    q, qdot, tau = rec.q[::every], rec.qdot[::every], rec.tau[::every]
+    observer = MomentumObserver(loop.robot, options.gain, dt, rule=options.rule)
+    observer.reset(q[0], qdot[0])
+    r = np.array([observer.update(q[k], qdot[k], tau[k]) for k in range(1, len(q))])
+    skip = int(math.ceil(5.0 / (options.gain * dt)))
     thresholds = calibrate(r, options.margin, release=options.release, skip=skip,
                            floor=options.floor)  # fmt: skip
     centred = r[skip:] - thresholds.offset
@@ -268,9 +282,24 @@ def calibrate_task(
         task=task.name, solver=loop.solver.name, duration=float(run.t[-1]),
         joints=list(observer.joints), torque_noise=_listed(sensors_options.torque_noise),
         seed=sensors_options.seed + 1, gain=options.gain, margin=options.margin,
-        release=options.release, rms=np.sqrt(np.mean(centred**2, axis=0)).tolist(),
+        release=options.release, rms=np.sqrt(np.mean(centred**2, axis=0)).tolist(), dt=dt,
     )  # fmt: skip
     return thresholds, about
+
+
+def _every(timestep: float, rate: float | None) -> int:
+    """How many physics steps of ``timestep`` [s] a sample at ``rate`` [Hz] spans (None:
+    1); InvalidInputError when it is not a whole number >= 1."""
+    if rate is None:
+        return 1
+    rate = as_positive(rate, "calibration rate")
+    every = round(1.0 / (rate * timestep))
+    if every < 1 or abs(every * timestep * rate - 1.0) > 1e-6:
+        raise InvalidInputError(
+            f"a calibration rate of {rate:g} Hz is not a whole number of physics steps of "
+            f"{timestep:g} s"
+        )
+    return every
 
 
 def _listed(value: float | tuple[float, ...]) -> float | list[float]:

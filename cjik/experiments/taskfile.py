@@ -419,7 +419,8 @@ def _sensing(top: _Reader) -> tuple[SensingOptions, ReactionOptions]:
     """``[sensing]``: enabled (default false), gain K_O [1/s], margin, release, floor
     [N·m], offset_time [s] (0: off), rule, thresholds (a file of ``cjik
     calibrate-contact``, relative to the task file), and the reaction: reaction ("stop",
-    "reregister", "none"), backoff, max_backoff [m], speed [m/s], min_force [N]."""
+    "reregister", "none"), backoff, max_backoff [m], speed [m/s], min_force [N], reflex
+    [rad/(N·m·s)], reflex_speed [rad/s]."""
     r = top.sub("sensing")
     s, a = SensingOptions(), ReactionOptions()
     thresholds = r.get("thresholds", "string", None)
@@ -442,6 +443,8 @@ def _sensing(top: _Reader) -> tuple[SensingOptions, ReactionOptions]:
         max_backoff=r.positive("max_backoff", a.max_backoff),
         speed=r.positive("speed", a.speed),
         min_force=r.positive("min_force", a.min_force, allow_zero=True),
+        reflex=r.positive("reflex", a.reflex, allow_zero=True),
+        reflex_speed=r.positive("reflex_speed", a.reflex_speed),
     )
     r.done()
     return (

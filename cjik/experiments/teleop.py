@@ -38,6 +38,7 @@ from cjik.experiments.metrics import OUR_BAR
 from cjik.experiments.taskfile import Task, load_task
 from cjik.model.robot import data_dir
 from cjik.safety.supervisor import SupervisorOptions
+from cjik.sensing.detector import Thresholds
 from cjik.sim.teleop import TeleopLoop, row_reading
 from cjik.teleop.controller import FRAMES, Teleop, TeleopOptions
 from cjik.teleop.devices import Device, DeviceReading
@@ -61,14 +62,25 @@ def teleop_loop(
     duration: float | None = None,
     mode: str | None = None,
     options: TeleopOptions | None = None,
+    sensing: bool | None = None,
+    thresholds: Thresholds | None = None,
 ) -> TeleopLoop:
     """The task's scene under teleoperation by ``device`` (solver default: the task's;
     ``options``: the controller's, default :class:`TeleopOptions`). A task with a
     ``[clearance]`` table (or ``[supervisor] min_clearance``) gives the controller its
-    true-clearance model: Teleop's clearance slow-down then runs."""
+    true-clearance model: Teleop's clearance slow-down then runs.
+
+    Contact sensing (``sensing``: on or off, None: as ``[sensing] enabled`` says) gives the
+    controller the task's :class:`cjik.sensing.ContactSensing` and
+    :class:`cjik.sensing.ContactReaction` (:func:`cjik.experiments.build.build_loop`: on the
+    controller's clearance model) and the loop the scene's torque sensors; ``thresholds``
+    default: the file ``[sensing] thresholds`` names, else a calibration run
+    (:func:`cjik.experiments.build.calibrate_task`)."""
     if frame not in FRAMES:
         raise InvalidInputError(f"unknown frame {frame!r}; valid: {', '.join(FRAMES)}")
-    base = build_loop(task, solver, duration=duration, mode=mode)
+    base = build_loop(
+        task, solver, duration=duration, mode=mode, sensing=sensing, thresholds=thresholds
+    )
     asked = task.clearance_bodies is not None or (
         task.supervisor is not None and task.supervisor.min_clearance is not None
     )  # (the loop builds the model for its log whenever it can)
@@ -79,6 +91,8 @@ def teleop_loop(
         period=base.period,
         options=options,
         clearance=base.clearance if asked else None,
+        sensing=base.sensing,
+        reaction=base.reaction,
     )
     return TeleopLoop(
         base.robot,
@@ -93,6 +107,7 @@ def teleop_loop(
         q0=base.q0,
         task=task.name,
         faults=base.faults,
+        sensors=base.sensors,
     )
 
 

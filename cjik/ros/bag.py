@@ -588,7 +588,10 @@ def record_run(
     sends it), ``/cjik/status`` (the state, the solver status and the believed axis
     distance) and ``/tf``; and, for a teleoperation run, its device ``readings``
     (:attr:`cjik.sim.teleop.TeleopLoop.readings`) as ``/cjik/twist`` (TwistStamped in
-    ``frame``; a pose goal has no twist) and ``/cjik/enable`` (the deadman).
+    ``frame``; a pose goal has no twist) and ``/cjik/enable`` (the deadman); for a run with
+    contact sensing (``log.sensing``), ``/cjik/contact_wrench`` as the bridge publishes it:
+    the estimated force (``estimated_force``) at each sample where the detector saw a
+    contact (``sensing_contact``), zeros once at the sample it released, in ``world``.
 
     ``flipper_joints`` default :data:`cjik.ros.bridge.FLIPPER_JOINTS`; ``topics`` the
     bridge's roles (default :data:`cjik.ros.bridge.DEFAULT_TOPICS` and the trajectory
@@ -609,6 +612,10 @@ def record_run(
     state = np.asarray(log.controller_state, dtype=str)
     status = np.asarray(log.status, dtype=str)
     believed = np.asarray(log.believed_axis_distance, dtype=float)
+    sensed = bool(getattr(log, "sensing", False))
+    felt = np.asarray(getattr(log, "sensing_contact", ()), dtype=bool)
+    forces = np.asarray(getattr(log, "estimated_force", ()), dtype=float).reshape(-1, 3)
+    pressed = False  # the last wrench written was a contact's
     for k, t in enumerate(np.asarray(log.t, dtype=float)):
         ns, stamp = _ns(t), m.to_time(float(t))
         positions, speeds = _wire_values(robot, log.q[k], log.qdot[k], flippers)
@@ -649,6 +656,14 @@ def record_run(
             roles["status"], m.DiagnosticArray(header=m.Header(stamp=stamp), status=[diag]), ns
         )
         recorder.write(TF_TOPIC, source.message(log.q[k], float(t), opening, rotation), ns)
+        if sensed and k < len(felt) and (felt[k] or pressed):
+            force = forces[k] if felt[k] and np.all(np.isfinite(forces[k])) else np.zeros(3)
+            wrench = m.Wrench(force=m.Vector3(*(float(x) for x in force)))
+            header = m.Header(stamp=stamp, frame_id=WORLD_FRAME)
+            recorder.write(
+                roles["contact_wrench"], m.WrenchStamped(header=header, wrench=wrench), ns
+            )
+            pressed = bool(felt[k])
 
 
 # -- reading the operator's stream back ---------------------------------------------------------

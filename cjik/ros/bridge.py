@@ -15,6 +15,8 @@ out ``/joint_trajectory_controller/joint_trajectory``   trajectory_msgs/JointTra
     (or ``/forward_position_controller/commands``,      std_msgs/Float64MultiArray of positions
     ``/forward_velocity_controller/commands``)          or velocities (``command_type``)
 out ``/cjik/status`` (diagnostic_msgs/DiagnosticArray)  one DiagnosticStatus named "cjik"
+out ``/cjik/contact_wrench``                            the estimated contact force, with
+    (geometry_msgs/WrenchStamped)                       ``[sensing]`` (**Contact** below)
 ======================================================  ==========================================
 
 Frames of ``/cjik/twist``: ``"world"``, ``""``, the world frame's name in the model
@@ -49,11 +51,42 @@ joints (``joint_<k>``, :func:`cjik.sensing.joints.arm_joints`; the Gen3 reports 
 torques, gravity included), NaN for every other joint and where the robot gave NaN (a joint
 without a sensor). ROS allows ``effort`` to be empty or one value per name: an empty one
 means no torques (all NaN, contact sensing off); one of another length, or with an infinite
-value, is ignored (all NaN) and the positions are still used. Nothing reacts to the torques
-yet: the commands and the status level are those without them. When the effort situation
-changes (absent, ignored, present) the next status carries one more value, ``effort``
-(``absent: contact sensing off``, ``ignored: ...`` or ``present: N arm joints``), once;
-:attr:`Bridge.effort_status` keeps it.
+value, is ignored (all NaN) and the positions are still used. Without ``[sensing]`` nothing
+reacts to the torques: the commands and the status level are those without them. When the
+effort situation changes (absent, ignored, present) the next status carries one more value,
+``effort`` (``absent: contact sensing off``, ``ignored: ...`` or ``present: N arm joints``),
+once; :attr:`Bridge.effort_status` keeps it.
+
+**Contact** (a ``[sensing]`` table, :class:`BridgeSensing`: ``enabled``, ``thresholds`` — a
+``cjik calibrate-contact`` file, required —, ``state_rate``, ``gain``, ``reaction`` and its
+options). The bridge's Teleop gets :class:`cjik.sensing.ContactSensing` (on the arm's
+torque-sensed joints, the inserted link's radius, no clearance model) and
+:class:`cjik.sensing.ContactReaction`. After the engagement, each valid joint state whose
+effort has every sensed joint's torque and whose velocity has one value per name is one
+:meth:`cjik.Teleop.feel` sample at its header stamp; the observer's dt is the joint states'
+period, 1 / ``state_rate``. The thresholds and K_O are per rate (the observer's discrete
+gain and its noise depend on dt): a thresholds file that records its ``dt`` (``cjik
+calibrate-contact --rate HZ``) must match ``state_rate``, and its ``gain`` K_O. The stamps
+are checked against dt (:meth:`cjik.Teleop.feel`: irregular intervals are counted, a long
+gap restarts the sensing), and with sensing the joint-state reader keeps two cycles of
+states (``2 state_rate / rate``, at least its QoS's depth), so that none is dropped between
+two cycles. A detection starts the reaction (Teleop's state ``contact``: the link backs off
+the rim along the estimated force and holds, or the opening is re-registered), and:
+
+- ``/cjik/contact_wrench`` (geometry_msgs/WrenchStamped; frame_id ``base_frame``, else
+  ``world``: the robot's base frame, the one of the operator's world-frame twists and of the
+  bags' ``/tf``; header stamp the joint state's)
+  carries the estimated lateral force [N] (torque zero) at each joint state while the
+  detector sees the contact, and zeros once when it releases;
+- ``/cjik/status`` is WARN while in contact (``contact`` state, or a detection with the
+  reaction ``none``), and its values carry ``contact`` (``off`` while the states are not
+  felt, ``none``, ``detected``, ``released``), with a contact ``contact_force_n``,
+  ``contact_direction_deg`` (in the plate, from u towards v), ``contact_reaction`` and
+  ``opening_moved_mm``; when whether the states are felt changes, one more value
+  ``sensing`` once (``on: ...``, ``off: no velocity ...``, ``off: no torque for ...``).
+
+:meth:`Bridge.reset` is the operator's reset: Teleop resumes (the opening stays where the
+reaction moved it). Absent effort: sensing off, said once, the bridge as without it.
 
 "No command" is literal for ``"trajectory"`` and ``"position"`` (the controllers hold the
 last target); with ``"velocity"`` (a forward velocity controller keeps the last speed) zero
@@ -89,6 +122,7 @@ from typing import Any
 
 import numpy as np
 
+from cjik.constraints.clearance import arm_capsules
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.exceptions import (
     CjikError,
@@ -103,12 +137,17 @@ from cjik.model.limits import check_profile
 from cjik.model.robot import FLIPPER_JOINT, Robot
 from cjik.ros import cdr
 from cjik.ros import messages as m
-from cjik.ros.messages import DEFAULT_QOS, SENSOR_QOS, from_time, topic_name
+from cjik.ros.messages import DEFAULT_QOS, SENSOR_QOS, from_time, topic_name, with_depth
 from cjik.ros.transport import Participant, Security, _domain
+from cjik.sensing.contact import ContactSensing, SensingOptions, load_thresholds
+from cjik.sensing.detector import Thresholds
 from cjik.sensing.joints import arm_joints
+from cjik.sensing.observer import RULES
+from cjik.sensing.reaction import ContactReaction, ReactionOptions
 from cjik.solvers import Status
 from cjik.teleop.controller import State, Teleop, TeleopStep
 from cjik.teleop.reasons import why
+from cjik.validation import all_finite
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -116,6 +155,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 __all__ = [
+    "BridgeSensing",
     "COMMAND_LIMITS",
     "COMMAND_TOPICS",
     "COMMAND_TYPES",
@@ -139,6 +179,7 @@ DEFAULT_TOPICS: dict[str, str] = {
     "spacenav": "/spacenav/twist",
     "enable": "/cjik/enable",
     "status": "/cjik/status",
+    "contact_wrench": "/cjik/contact_wrench",
 }
 #: the command topic of each ``command_type``: ros2_control's controllers' defaults
 COMMAND_TOPICS: dict[str, str] = {
@@ -170,10 +211,151 @@ LEVELS = {
 }
 FLIPPER_MIN_SIN = 1e-3  #: the guard of α̇ = −ḣ / (l_f sin α) near α = 0
 _TAKE_ROUNDS = 64  # at most this many take() calls per topic and spin (bounded loops)
+#: the frame of /cjik/contact_wrench without a ``base_frame``: the world frame of the bags'
+#: /tf (:data:`cjik.ros.bag.WORLD_FRAME`)
+WORLD_FRAME = "world"
 
 
 class BridgeConfigError(InvalidInputError):
     """A bridge configuration (TOML file or keywords) with a bad or unknown entry."""
+
+
+#: the [sensing] keys of the bridge's TOML that are :class:`ReactionOptions` fields
+_REACTION_KEYS = tuple(f.name for f in fields(ReactionOptions) if f.name != "mode")
+
+
+@dataclass(frozen=True)
+class BridgeSensing:
+    """The bridge's contact sensing (a ``[sensing]`` table in its TOML; module docstring,
+    **Contact**).
+
+    Attributes:
+        enabled: sensing on: it runs on each valid joint state that carries effort and
+            velocity for the arm's torque-sensed joints.
+        thresholds: the detector's thresholds file (``cjik calibrate-contact``); required
+            when enabled (relative paths: from the TOML file's folder). It is read here.
+        state_rate: the joint states' rate [Hz]; the observer's dt = 1 / state_rate.
+            Thresholds are per rate (the observer's discrete gain and its noise depend on
+            dt): a file that records its ``dt`` must match it. None: the file's ``dt``.
+        gain: the observer's K_O [1/s]; None: the file's ``gain``, else 50. A file that
+            records its gain must match (its thresholds were found with it).
+        rule: the observer's integration rule; offset_time: the detector's offset
+            tracking [s] (a task file's default, 30 s; TOML 0 or None here: off).
+        reaction: :class:`cjik.sensing.ReactionOptions` (TOML: ``reaction = "stop"`` and
+            ``backoff``, ``max_backoff``, ``speed``, ``min_force``... at the table's top
+            level, as in a task file's ``[sensing]``). The bridge has no clearance model:
+            a back-off goes along the estimated force, a re-registration moves by
+            ``backoff``.
+
+    After validation (enabled): ``loaded`` (the :class:`cjik.sensing.Thresholds`),
+    ``dt`` [s] and ``observer_gain`` [1/s] are the values the bridge uses.
+    """
+
+    enabled: bool = False
+    thresholds: str | None = None
+    state_rate: float | None = None
+    gain: float | None = None
+    rule: str = "trapezoid"
+    offset_time: float | None = SensingOptions().offset_time
+    reaction: ReactionOptions = field(default_factory=ReactionOptions)
+    loaded: Thresholds | None = field(default=None, init=False, repr=False, compare=False)
+    dt: float = field(default=math.nan, init=False, repr=False, compare=False)
+    observer_gain: float = field(default=math.nan, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.enabled, bool):
+            raise BridgeConfigError(f"sensing.enabled must be true or false, got {self.enabled!r}")
+        if self.thresholds is not None and (
+            not isinstance(self.thresholds, str) or not self.thresholds
+        ):
+            raise BridgeConfigError(f"sensing.thresholds must be a path, got {self.thresholds!r}")
+        for name in ("state_rate", "gain", "offset_time"):
+            value = getattr(self, name)
+            if value is not None and (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value > 0)
+            ):
+                raise BridgeConfigError(f"sensing.{name} must be a number > 0, got {value!r}")
+        if not isinstance(self.reaction, ReactionOptions):
+            raise BridgeConfigError("sensing.reaction must be a cjik.sensing.ReactionOptions")
+        if self.rule not in RULES:
+            raise BridgeConfigError(
+                f"sensing.rule must be one of {', '.join(RULES)}, got {self.rule!r}"
+            )
+        if not self.enabled:
+            return
+        if self.thresholds is None:
+            raise BridgeConfigError(
+                "sensing.thresholds: a thresholds file is required when sensing is enabled "
+                "(cjik calibrate-contact TASK --rate HZ writes one)"
+            )
+        try:
+            loaded, about = load_thresholds(self.thresholds)
+        except InvalidInputError as exc:
+            raise BridgeConfigError(f"sensing.thresholds: {exc}") from None
+        dt = _recorded(about, "dt")
+        if self.state_rate is None and dt is None:
+            raise BridgeConfigError(
+                f"sensing.state_rate: {self.thresholds} does not say the sample rate its "
+                "thresholds are for: give the joint states' rate [Hz]"
+            )
+        if self.state_rate is not None:
+            period = 1.0 / float(self.state_rate)
+            if dt is not None and abs(period - dt) > 1e-6 * dt:
+                raise BridgeConfigError(
+                    f"sensing.state_rate: the thresholds in {self.thresholds} are for samples "
+                    f"every {1e3 * dt:g} ms, the joint states come every {1e3 * period:g} ms: "
+                    f"calibrate at the joint-state rate (cjik calibrate-contact TASK --rate "
+                    f"{float(self.state_rate):g})"
+                )
+            dt = period
+        gain = _recorded(about, "gain")
+        if self.gain is not None and gain is not None and abs(self.gain - gain) > 1e-9 * gain:
+            raise BridgeConfigError(
+                f"sensing.gain: the thresholds in {self.thresholds} were found with K_O = "
+                f"{gain:g}/s, not {self.gain:g}/s"
+            )
+        chosen = self.gain if self.gain is not None else (50.0 if gain is None else gain)
+        assert dt is not None
+        object.__setattr__(self, "loaded", loaded)
+        object.__setattr__(self, "dt", float(dt))
+        object.__setattr__(self, "observer_gain", float(chosen))
+
+    @classmethod
+    def from_dict(cls, table: Mapping[str, Any], base: str | Path = ".") -> BridgeSensing:
+        """From the TOML ``[sensing]`` table (unknown keys: BridgeConfigError); a relative
+        ``thresholds`` path is relative to ``base``."""
+        if not isinstance(table, Mapping):
+            raise BridgeConfigError(f"sensing must be a table, got {table!r}")
+        own = ("enabled", "thresholds", "state_rate", "gain", "rule", "offset_time", "reaction")
+        known = [*own, *_REACTION_KEYS]
+        for key in table:
+            if key not in known:
+                raise BridgeConfigError(
+                    f"unknown key sensing.{key}{did_you_mean(key, known)}; valid: "
+                    f"{', '.join(known)}"
+                )
+        doc = {k: v for k, v in table.items() if k in own and k != "reaction"}
+        if doc.get("offset_time") == 0:
+            doc["offset_time"] = None  # (as in a task file: 0 is off)
+        path = doc.get("thresholds")
+        if isinstance(path, str) and path and not Path(path).expanduser().is_absolute():
+            doc["thresholds"] = str((Path(base) / Path(path).expanduser()).resolve())
+        options = {k: v for k, v in table.items() if k in _REACTION_KEYS}
+        try:
+            reaction = ReactionOptions(mode=table.get("reaction", "stop"), **options)
+        except (InvalidInputError, TypeError) as exc:
+            raise BridgeConfigError(f"sensing: {exc}") from None
+        return cls(**doc, reaction=reaction)
+
+
+def _recorded(about: Mapping[str, Any], key: str) -> float | None:
+    """A positive number a thresholds file records (None: absent or not one)."""
+    value = about.get(key)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    return float(value) if math.isfinite(value) and value > 0 else None
 
 
 @dataclass(frozen=True)
@@ -205,6 +387,8 @@ class BridgeConfig:
             None: the profile of the controller ``command_type`` drives
             (:data:`COMMAND_LIMITS`: ``"ros2_kortex"``); :attr:`limit_profile` is the one used
             (``cjik bridge`` loads the robot with it).
+        sensing: contact sensing (:class:`BridgeSensing`; TOML: a ``[sensing]`` table), or
+            None: none.
     """
 
     topics: Mapping[str, str] = field(default_factory=dict)
@@ -219,6 +403,7 @@ class BridgeConfig:
     status_rate: float = 10.0
     security: Security | None = None
     limits: str | None = None
+    sensing: BridgeSensing | None = None
 
     def __post_init__(self) -> None:
         if self.command_type not in COMMAND_TYPES:
@@ -282,6 +467,13 @@ class BridgeConfig:
                 check_profile(self.limits)
             except UnknownNameError as exc:
                 raise BridgeConfigError(f"limits: {exc}") from None
+        if self.sensing is not None and not isinstance(self.sensing, BridgeSensing):
+            raise BridgeConfigError(f"sensing must be a BridgeSensing, got {self.sensing!r}")
+
+    @property
+    def sensing_on(self) -> bool:
+        """Contact sensing is configured and enabled."""
+        return self.sensing is not None and self.sensing.enabled
 
     @property
     def limit_profile(self) -> str:
@@ -297,7 +489,7 @@ class BridgeConfig:
     @classmethod
     def from_toml(cls, path: str | Path, **overrides: Any) -> BridgeConfig:
         """Read a TOML file: top-level keys are this class's fields; ``[topics]``, ``[qos]``,
-        ``[joint_names]`` and ``[security]`` are tables. ``overrides`` (fields) replace the
+        ``[joint_names]``, ``[security]`` and ``[sensing]`` are tables. ``overrides`` (fields) replace the
         file's entries before the defaults are filled in (a ``command_type`` override moves
         the command topic to its default unless the file names one). Raises a one-line
         :class:`BridgeConfigError`."""
@@ -320,7 +512,7 @@ class BridgeConfig:
     @classmethod
     def from_dict(cls, doc: Mapping[str, Any], base: str | Path = ".") -> BridgeConfig:
         """A config from a TOML-like table (unknown keys: BridgeConfigError); relative paths
-        in ``security`` are relative to ``base``."""
+        in ``security`` and ``sensing`` are relative to ``base``."""
         known = [f.name for f in fields(cls)]
         for key in doc:
             if key not in known:
@@ -339,6 +531,8 @@ class BridgeConfig:
                 doc["security"] = Security.from_dict(doc["security"], base)
             except InvalidInputError as exc:
                 raise BridgeConfigError(str(exc)) from None
+        if isinstance(doc.get("sensing"), Mapping):
+            doc["sensing"] = BridgeSensing.from_dict(doc["sensing"], base)
         return cls(**doc)
 
 
@@ -399,8 +593,9 @@ class Bridge:
             valid joint state).
         participant: the DDS :class:`cjik.ros.Participant` to publish and subscribe with.
         config: :class:`BridgeConfig`.
-        teleop: a :class:`cjik.Teleop` to use (its period should be 1/rate), or None to build
-            one with ``solver`` and ``teleop_options`` (TeleopOptions fields).
+        teleop: a :class:`cjik.Teleop` to use (its period should be 1/rate; its own contact
+            sensing, if any, is the one fed), or None to build one with ``solver`` and
+            ``teleop_options`` (TeleopOptions fields) and the config's ``sensing``.
 
     Attributes:
         teleop: the controller.
@@ -420,6 +615,10 @@ class Bridge:
         torque_joints: the indices of the joints whose effort is read (the arm's).
         effort_status: ``""`` before a joint state, else the effort situation (module
             docstring); ``efforts_ignored`` counts the efforts ignored.
+        sensing_status: with contact sensing, ``""`` before a joint state, else whether
+            the last one was felt (``on: ...``, ``off: ...``; module docstring,
+            **Contact**); samples_felt: how many were; wrenches_published: how many
+            ``/cjik/contact_wrench`` messages went out.
     """
 
     def __init__(
@@ -437,7 +636,11 @@ class Bridge:
         self.config = config = BridgeConfig() if config is None else config
         self.period = config.period
         if teleop is None:
-            teleop = Teleop(robot, constraint, solver, period=self.period, **teleop_options)
+            sensing, reaction = _sensing_parts(robot, constraint, config.sensing)
+            teleop = Teleop(
+                robot, constraint, solver, period=self.period, sensing=sensing,
+                reaction=reaction, **teleop_options,
+            )  # fmt: skip
         elif teleop_options:
             raise InvalidInputError("give either teleop= or Teleop options, not both")
         self.teleop = teleop
@@ -470,6 +673,10 @@ class Bridge:
         self._tool_frames = {"tool", robot.ee_site}
 
         topics, qos = config.topics, {r: _QOS[n] for r, n in config.qos.items()}
+        sensing = teleop.sensing
+        if sensing is not None:  # every joint state of a cycle is felt: none may be dropped
+            depth = max(5, math.ceil(2.0 / (sensing.dt * config.rate)))
+            qos["joint_states"] = with_depth(qos["joint_states"], depth)
         dds = participant
         self._states = dds.subscriber(topics["joint_states"], m.JointState, qos["joint_states"])
         self._twists = dds.subscriber(topics["twist"], m.TwistStamped, qos["twist"])
@@ -480,6 +687,12 @@ class Bridge:
         )
         self._command = dds.publisher(topics["command"], command_type, qos["command"])
         self._status = dds.publisher(topics["status"], m.DiagnosticArray, qos["status"])
+        self._wrench = (
+            None
+            if sensing is None
+            else dds.publisher(topics["contact_wrench"], m.WrenchStamped, qos["contact_wrench"])
+        )
+        self._wrench_frame = config.base_frame or WORLD_FRAME
 
         self._command_buffer = cdr.CommandBuffer(
             config.command_type, self.ros_joint_names, self.period
@@ -523,6 +736,12 @@ class Bridge:
         self.effort_status = ""
         self.efforts_ignored = 0
         self._effort_note: str | None = None  # said in the next status, once
+        self._sensed = () if sensing is None else tuple(int(i) for i in sensing.observer.index)
+        self.sensing_status = ""
+        self._sensing_note: str | None = None  # said in the next status, once
+        self.samples_felt = 0
+        self.wrenches_published = 0
+        self._wrench_on = False  # the last wrench published was a contact's (not zeros)
 
     # -- one cycle -------------------------------------------------------------------------
     def spin_once(self, now: float) -> TeleopStep | None:
@@ -665,7 +884,65 @@ class Bridge:
             self._measured = _Measured(q, stamp, now)
             self._state_fault = None
             self._read_effort(msg, stamp)
+            if self.teleop.sensing is not None and self._engaged:
+                self._feel(msg, q, stamp)
         return self._state_fault
+
+    def _feel(self, msg: cdr.JointStateData, q: np.ndarray, stamp: float) -> None:
+        """A valid joint state with the sensed joints' torques and every velocity → one
+        :meth:`cjik.Teleop.feel` sample at its stamp; while the detector sees a contact, the
+        estimate on ``/cjik/contact_wrench`` (stamped as the state), and zeros once when it
+        is released. A state without them is not felt: without effort the effort note
+        says it, otherwise :attr:`sensing_status` says why (once in the status)."""
+        sensing = self.teleop.sensing
+        assert sensing is not None
+        if not self.effort_status.startswith("present"):  # (the effort note says it)
+            self.sensing_status = ""
+            return
+        tau = self.torques[list(self._sensed)]
+        qdot = self._qdot_of(msg, q)
+        if qdot is None:
+            situation = "off: no velocity for every joint in the joint states"
+        elif not all(math.isfinite(x) for x in tau.tolist()):
+            missing = [sensing.joints[k] for k in np.flatnonzero(~np.isfinite(tau))]
+            situation = f"off: no torque for {', '.join(missing)}"
+        else:
+            rate = 1.0 / sensing.dt
+            situation = f"on: {len(sensing.joints)} joints, states at {rate:g} Hz"
+        if situation != self.sensing_status:
+            self.sensing_status = self._sensing_note = situation
+        if qdot is None or not situation.startswith("on"):
+            return
+        self.teleop.feel(q, qdot, tau, stamp)
+        self.samples_felt += 1
+        if sensing.contact:
+            self._publish_wrench(stamp, sensing.estimate(q).force)
+            self._wrench_on = True
+        elif self._wrench_on:
+            self._publish_wrench(stamp, np.zeros(3))
+            self._wrench_on = False
+
+    def _qdot_of(self, msg: cdr.JointStateData, q: np.ndarray) -> np.ndarray | None:
+        """The measured speeds in robot order (the flipper's ḣ = −l_f sin α ᾱ̇ from its four
+        angle speeds, α at the measured height, eq. 5); None when the joint state's
+        velocity is not one finite value per name."""
+        velocity, mapping = msg.velocity, self._map
+        if len(velocity) != len(msg.name):
+            return None
+        values = [velocity[k] for k in mapping.position_at]
+        if mapping.flipper_at:
+            flipper, fi = self._flipper, self.robot.flipper_index
+            assert flipper is not None and fi is not None
+            rates = [velocity[k] for k in mapping.flipper_at]
+            alpha = flipper.alpha(min(max(float(q[fi]), 0.0), flipper.length))
+            values[fi] = -flipper.length * math.sin(alpha) * sum(rates) / len(rates)
+        qdot = np.array(values, dtype=float)
+        return qdot if all_finite(qdot) else None
+
+    def _publish_wrench(self, stamp: float, force: np.ndarray) -> None:
+        assert self._wrench is not None
+        self._wrench.write_cdr(cdr.encode_wrench_stamped(stamp, self._wrench_frame, force))
+        self.wrenches_published += 1
 
     def _read_effort(self, msg: cdr.JointStateData, stamp: float) -> None:
         """The effort of a valid joint state → :attr:`torques` (module docstring)."""
@@ -860,6 +1137,7 @@ class Bridge:
             (level, state) == self._status_key
             and now - self._status_time < self._status_every
             and self._effort_note is None
+            and self._sensing_note is None
             and now >= self._status_time
         ):
             return
@@ -868,6 +1146,9 @@ class Bridge:
         if self._effort_note is not None:
             values.append(("effort", self._effort_note))
             self._effort_note = None
+        if self._sensing_note is not None:
+            values.append(("sensing", self._sensing_note))
+            self._sensing_note = None
         self._status.write_cdr(
             cdr.encode_diagnostic_array(now, level, "cjik", message, self.robot.name, values)
         )
@@ -889,6 +1170,8 @@ class Bridge:
                 "scale": f"{step.scale:.6g}",
                 "reason": why(step.limits, step.message),
             })  # fmt: skip
+        if self.teleop.sensing is not None:
+            values.update(_contact_values(self.sensing_status, step))
         if self.latency:
             values.update({f"latency_{k}_ms": f"{1e3 * v:.3f}" for k, v in self.latency.items()})
         return values
@@ -925,15 +1208,45 @@ def describe_status(level: int, message: str, values: Mapping[str, str]) -> str:
             parts.append(f"axis distance {float(values['axis_distance_mm']):.4f} mm")
         except ValueError:
             parts.append(f"axis distance {values['axis_distance_mm']}")
+    if values.get("contact") in ("detected", "released"):
+        try:
+            force = float(values["contact_force_n"])
+            direction = float(values["contact_direction_deg"])
+            parts.append(f"contact {values['contact']}: {force:.2f} N at {direction:.0f}°")
+        except (KeyError, ValueError):
+            parts.append(f"contact {values['contact']}")
     text = ", ".join(parts)
     return f"{text}: {message}" if message and message != state else text
 
 
+def _contact_values(sensing_status: str, step: TeleopStep | None) -> dict[str, str]:
+    """The status values of contact sensing: ``contact`` ("off" while the joint states are
+    not felt, "none", "detected", or "released" while a reaction goes on after the
+    detector released) and, with a contact, ``contact_force_n`` (the estimated lateral
+    force [N]), ``contact_direction_deg`` (its direction in the plate [deg]),
+    ``contact_reaction`` (the reaction's state) and ``opening_moved_mm``."""
+    contact = None if step is None else step.contact
+    if contact is None:
+        return {"contact": "none" if sensing_status.startswith("on") else "off"}
+    return {
+        "contact": "detected" if contact.detected else "released",
+        "contact_force_n": f"{contact.magnitude:.6g}",
+        "contact_direction_deg": f"{math.degrees(contact.direction):.6g}",
+        "contact_reaction": contact.reaction,
+        "opening_moved_mm": f"{1e3 * contact.opening_moved:.6f}",
+    }
+
+
 def _level(step: TeleopStep) -> tuple[int, str]:
-    """The diagnostic level and message of a Teleop step."""
+    """The diagnostic level and message of a Teleop step (a contact: WARN)."""
     bad = (Status.CONSTRAINT_VIOLATED, Status.INFEASIBLE, Status.FAILED)
     if step.state is State.STOPPED or step.status in bad:
         return m.DiagnosticStatus.ERROR, step.message or "stopped"
+    contact = step.contact
+    if step.state is State.CONTACT or (contact is not None and contact.detected):
+        return m.DiagnosticStatus.WARN, step.message or (
+            contact.describe() if contact is not None else "contact"
+        )
     warn = step.state is State.HALTING or step.status in (Status.SINGULAR, Status.LIMITS_EXCEEDED)
     if warn or (step.state is State.FOLLOWING and step.scale < 1.0):
         return m.DiagnosticStatus.WARN, step.message or step.state.value
@@ -941,6 +1254,30 @@ def _level(step: TeleopStep) -> tuple[int, str]:
 
 
 _ABSENT = "absent: contact sensing off"
+
+
+def _sensing_parts(
+    robot: Robot, constraint: InsertionConstraint, options: BridgeSensing | None
+) -> tuple[ContactSensing | None, ContactReaction | None]:
+    """The bridge's contact sensing and reaction (``[sensing]``, enabled), on the robot's
+    arm joints, the inserted link's radius (its largest colliding capsule), no clearance
+    model; (None, None) without it."""
+    if options is None or not options.enabled:
+        return None, None
+    assert options.loaded is not None
+    try:
+        capsules = arm_capsules(robot, (constraint.body,))
+    except CjikError:
+        capsules = []
+    radius = max((c.radius for c in capsules), default=0.0)
+    try:
+        sensing = ContactSensing(
+            robot, constraint, options.loaded, options.dt, gain=options.observer_gain,
+            rule=options.rule, offset_time=options.offset_time, radius=radius,
+        )  # fmt: skip
+    except CjikError as exc:
+        raise BridgeConfigError(f"sensing: {exc}") from None
+    return sensing, ContactReaction(options.reaction, constraint)
 
 
 def _state_of(level: int, step: TeleopStep | None) -> str:

@@ -16,7 +16,8 @@ elements. cyclonedds' Python serialiser walks the message field by field in Pyth
   :func:`decode_bool`: the incoming messages as plain tuples and arrays; the names of a
   JointState, which do not change from one message to the next, are decoded once and reused
   while their bytes repeat;
-- :func:`encode_diagnostic_array`: the bridge's status.
+- :func:`encode_diagnostic_array`: the bridge's status;
+- :func:`encode_wrench_stamped`: the contact force (``/cjik/contact_wrench``).
 
 Every function is checked against cyclonedds' own serialiser in the tests (the same bytes
 out, the same fields in); anything that is not CDR_LE (big-endian, XCDR2) or does not parse
@@ -302,4 +303,20 @@ def encode_diagnostic_array(
     for key, value in values:
         w.string(key)
         w.string(value)
+    return w.message()
+
+
+def encode_wrench_stamped(
+    stamp: float, frame_id: str, force: Sequence[float], torque: Sequence[float] = (0.0,) * 3
+) -> bytes:
+    """geometry_msgs/WrenchStamped {Header header; Wrench {Vector3 force, torque}} as
+    CDR_LE: the stamp and the frame, then the six float64 aligned to 8."""
+    values = [float(x) for x in force] + [float(x) for x in torque]
+    if len(values) != 6:
+        raise InvalidInputError(f"a wrench needs 3 force and 3 torque values, got {values}")
+    w = CdrWriter()
+    w.time(*_time_parts(stamp))
+    w.string(frame_id)
+    w.align(8)
+    w.buf += _TWIST.pack(*values)
     return w.message()

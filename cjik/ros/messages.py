@@ -61,6 +61,8 @@ __all__ = [
     "Twist",
     "TwistStamped",
     "Vector3",
+    "Wrench",
+    "WrenchStamped",
     "from_duration",
     "from_time",
     "ros_type_name",
@@ -68,6 +70,7 @@ __all__ = [
     "to_duration",
     "to_time",
     "topic_name",
+    "with_depth",
 ]
 
 # --- builtin_interfaces ---------------------------------------------------------------
@@ -183,6 +186,24 @@ class TwistStamped(IdlStruct, typename="geometry_msgs.msg.dds_.TwistStamped_"):
 
     header: Header = field(default_factory=Header)
     twist: Twist = field(default_factory=Twist)
+
+
+@final
+@dataclass
+class Wrench(IdlStruct, typename="geometry_msgs.msg.dds_.Wrench_"):
+    """geometry_msgs/Wrench: force [N] and torque [N·m]."""
+
+    force: Vector3 = field(default_factory=Vector3)
+    torque: Vector3 = field(default_factory=Vector3)
+
+
+@final
+@dataclass
+class WrenchStamped(IdlStruct, typename="geometry_msgs.msg.dds_.WrenchStamped_"):
+    """geometry_msgs/WrenchStamped: a wrench with its time and frame."""
+
+    header: Header = field(default_factory=Header)
+    wrench: Wrench = field(default_factory=Wrench)
 
 
 @final
@@ -305,6 +326,8 @@ MESSAGE_TYPES: tuple[type[IdlStruct], ...] = (
     Vector3,
     Twist,
     TwistStamped,
+    Wrench,
+    WrenchStamped,
     Quaternion,
     Transform,
     TransformStamped,
@@ -410,3 +433,8 @@ SENSOR_QOS = Qos(
     Policy.History.KeepLast(5),
 )
 """ROS's sensor-data QoS (``qos_profile_sensor_data``): best effort, volatile, keep-last 5."""
+
+
+def with_depth(qos: Qos, depth: int) -> Qos:
+    """``qos`` with a keep-last history of ``depth`` samples (its other policies kept)."""
+    return qos + Qos(Policy.History.KeepLast(int(depth)))

@@ -143,6 +143,9 @@ class ContactSensing:
             thresholds, offset_time=offset_time, dt=None if offset_time is None else self.dt
         )
         self.radius = as_positive(radius, "link radius", allow_zero=True)
+        #: samples after a reset that the detector leaves out: 5 / K_O (the observer's start
+        #: transient; the calibration leaves the same out)
+        self.settle = int(math.ceil(5.0 / (float(np.min(self.observer.gain)) * self.dt)))
         self.clearance = clearance
         self.capsules = () if clearance is None else tuple(clearance.capsules)
         self._estimators: list[LateralForceEstimator] | None = None
@@ -192,14 +195,18 @@ class ContactSensing:
         """One torque sample: τ (the measured joints', N·m) held over the interval that
         ends at (q, q̇) at time t [s]; True while a contact is detected.
 
-        The first sample after :meth:`reset` starts the observer (r = 0) and detects
-        nothing. Raises InvalidInputError for non-finite or wrongly shaped inputs."""
+        The first sample after :meth:`reset` starts the observer (at the calibrated
+        offset) and the next :attr:`settle` samples (5 / K_O) detect nothing. Raises InvalidInputError for non-finite or wrongly shaped inputs."""
         if not self._started:
-            self.observer.reset(q, qdot)
+            # from the free-motion offset, not from 0: an offset of a few tenths of N·m
+            # would otherwise be a detection while r settles
+            self.observer.reset(q, qdot, residual=self.detector.offset)
             self._started = True
             self.rising = False
             return self.contact
         r = self.observer.update(q, qdot, tau)
+        if self.observer.samples < self.settle:  # the start transient of the observer
+            return self.contact
         before = self.contact
         self.contact = self.detector.update(r)
         self.rising = self.contact and not before

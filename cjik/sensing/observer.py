@@ -147,10 +147,14 @@ class MomentumObserver:
         return M[S] @ qdot, C[:, S].T @ qdot - g[S]
 
     # -- the observer ----------------------------------------------------------------------
-    def reset(self, q: npt.ArrayLike, qdot: npt.ArrayLike) -> None:
-        """Start at (q, q̇) with r = 0 (p(0) = M(q) q̇: the arm may be moving)."""
+    def reset(
+        self, q: npt.ArrayLike, qdot: npt.ArrayLike, residual: npt.ArrayLike | None = None
+    ) -> None:
+        """Start at (q, q̇) with r = 0 (p(0) = M(q) q̇: the arm may be moving), or with
+        r = ``residual`` (a known free-motion offset: no start transient towards it)."""
         self._p, self._beta = self.terms(q, qdot)
-        self._r = np.zeros(len(self.joints))
+        m = len(self.joints)
+        self._r = np.zeros(m) if residual is None else as_vector(residual, m, "residual").copy()
         self.samples = 0
 
     def update(self, q: npt.ArrayLike, qdot: npt.ArrayLike, tau: npt.ArrayLike) -> np.ndarray:

@@ -62,6 +62,8 @@ class ReactionOptions:
             is still felt [m].
         speed: the speed of the opening's centre during a reaction [m/s].
         min_force: the smallest force whose direction is trusted [N].
+        reflex: K_R [rad/(N·m·s)] of the reflex while holding in contact (0: off).
+        reflex_speed: the reflex's largest joint speed [rad/s].
     """
 
     mode: str = "stop"
@@ -69,6 +71,8 @@ class ReactionOptions:
     max_backoff: float = 0.005
     speed: float = 0.01
     min_force: float = 0.1
+    reflex: float = 0.2
+    reflex_speed: float = 0.05
 
     def __post_init__(self) -> None:
         if self.mode not in REACTIONS:
@@ -83,6 +87,8 @@ class ReactionOptions:
             )
         as_positive(self.speed, "sensing speed")
         as_positive(self.min_force, "sensing min_force", allow_zero=True)
+        as_positive(self.reflex, "sensing reflex", allow_zero=True)
+        as_positive(self.reflex_speed, "sensing reflex_speed")
 
 
 class ContactReaction:
@@ -225,6 +231,20 @@ class ContactReaction:
         if model is not None and getattr(model, "placed", False):
             _, axes = model.plate  # type: ignore[attr-defined]
             model.place(centre, axes)  # type: ignore[attr-defined]
+
+    def reflex(self, residual: npt.ArrayLike, index: npt.ArrayLike, nv: int) -> np.ndarray:
+        """Joint speeds that yield to the contact while the arm holds in it:
+        θ̇_i = clip(K_R r_i, ±reflex_speed) on the measured joints i (``index``: their
+        velocity indices), zero elsewhere — each joint gives way along the external torque
+        it feels, so the rim pushes the arm off itself (the reflex reaction of the
+        collision-handling literature, De Luca et al. 2006). A rim the arm only rests on
+        gives a residual under the release threshold: the detector then releases and the
+        arm stands still."""
+        r = as_vector(residual, len(np.atleast_1d(index)), "residual")
+        out = np.zeros(int(nv))
+        limit = self.options.reflex_speed
+        out[np.asarray(index, dtype=int)] = np.clip(self.options.reflex * r, -limit, limit)
+        return out
 
     def resume(self) -> None:
         """The operator's reset: back to following (the opening stays where it moved)."""

@@ -45,6 +45,17 @@ Solution) and may replace the command with a controlled stop; its events go to t
 log (``events``, ``supervisor``, ``stop_rule``, ``stop_time``). With a supervisor, a
 non-finite measurement is not given to the solver (it would raise): the supervisor
 stops the arm instead.
+
+Contact sensing (optional: ``sensing``, ``sensors``, ``reaction``; physics only). After
+every physics step the loop reads the simulated joint torque sensors
+(:class:`cjik.sim.torques.TorqueSensors`) and gives them, with what the encoders read (the
+true position plus the period's reading error), to :class:`cjik.sensing.ContactSensing` on
+the controller's model — the Gen3 reports its torques at 1 kHz. A new detection starts the
+reaction (:class:`cjik.sensing.reaction.ContactReaction`) and stops the drives at once: the
+held command is zero for the rest of the period and the position servos hold the measured
+position. From the next control step the reference's clock stands still while the reaction
+moves the believed opening (the link backs off, or the opening is re-registered), and a
+holding reaction sends zero speeds, or the reflex while the contact is still felt.
 """
 
 from __future__ import annotations
@@ -105,7 +116,7 @@ class ClosedLoop:
             constraint at the start of a run (the plate is placed at the engagement).
         sensing: contact sensing on the controller's model
             (:class:`cjik.sensing.ContactSensing`), fed every physics step by ``sensors``
-            (physics mode only; module docstring, "Contact sensing").
+            (physics mode only; module docstring).
         sensors: the simulated joint torque sensors (:class:`cjik.sim.torques.TorqueSensors`).
         reaction: what a detection does (:class:`cjik.sensing.reaction.ContactReaction`;
             None: detect and log only).
@@ -257,8 +268,6 @@ class ClosedLoop:
                     drive = d.command(k, drive, q_true)
                 log["q"][k], log["qdot"][k], log["q_measured"][k] = q_true, data.qvel[idx], q_meas
                 log["qdot_cmd"][k], log["qdot_drive"][k] = cmd, drive
-                if self._pressed():  # holding against the rim: the servos stop pushing
-                    q_ref[:] = q_true
                 if k < n - 1:  # the last sample is logged, its command not executed
                     log["contact_steps"][k] = self._advance(data, idx, drive, q_ref)
                     log["contact_force"][k] = self._period_force
@@ -371,7 +380,8 @@ class ClosedLoop:
         else:
             cmd, state = supervisor.step(k, t, q_meas, log["believed_axis_distance"][k], sol)
         if self.reaction is not None and self.reaction.state == "holding":
-            cmd = np.zeros(robot.nv)  # the drives hold still: no correction presses on
+            # no correction presses on: the drives hold still, or yield to a contact still felt
+            cmd = self._holding_command()
         if self._previous is not None:
             self._previous = np.array(cmd) if np.all(np.isfinite(cmd)) else np.zeros(robot.nv)
         return cmd, status, state
@@ -411,8 +421,9 @@ class ClosedLoop:
         """One torque sample after a physics step: the observer and the detector; on a
         new detection, the reaction starts and the drives stop at once: the held command
         is zero until the next control step and the position servos hold the measured
-        position (not the reference the command had integrated, which the rim held back). While MuJoCo or the detector sees a contact,
-        the estimated and the true lateral force are kept for the metrics."""
+        position (not the reference the command had integrated, which the rim held back).
+        While MuJoCo or the detector sees a contact, the estimated and the true lateral
+        force are kept for the metrics."""
         sensing, sensors = self.sensing, self.sensors
         assert sensing is not None and sensors is not None
         # what the encoders read: the true position plus the error of the period's reading
@@ -420,26 +431,24 @@ class ClosedLoop:
         q, qdot = data.qpos[idx] + self._reading_error, data.qvel[idx]
         t = float(data.time)
         contact = sensing.update(q, qdot, sensors.read(data), t)
-        engaged = self.constraint.engaged
-        if sensing.rising and engaged and self.reaction is not None:
-            if self.reaction.trigger(sensing.estimate(q), q, sensing.away):
+        if not self.constraint.engaged or not (touching or contact or sensing.rising):
+            return
+        estimate = sensing.estimate(q)
+        if sensing.rising and self.reaction is not None:
+            if self.reaction.trigger(estimate, q, sensing.away):
                 self._halted = True
-        if (touching or contact) and engaged:
-            estimate = sensing.estimate(q).force
-            true = self.scene.monitor.force(data)
-            n = np.asarray(self.scene.plate_axes)[:, 2]
-            lateral = true - (true @ n) * n
-            self._force_rows.append((t, *estimate, *lateral, float(touching)))
+        true = self.scene.monitor.force(data)
+        n = np.asarray(self.scene.plate_axes)[:, 2]
+        lateral = true - (true @ n) * n
+        self._force_rows.append((t, *estimate.force, *lateral, float(touching)))
 
-    def _pressed(self) -> bool:
-        """The reaction holds while the contact is still felt: the position servos are
-        then re-based on the measured position each period, so the drives hold the arm
-        where the rim leaves it instead of pressing towards the reference it had reached."""
-        reaction, sensing = self.reaction, self.sensing
-        return (
-            reaction is not None and sensing is not None and reaction.state == "holding"
-            and sensing.contact
-        )  # fmt: skip
+    def _holding_command(self) -> np.ndarray:
+        """The command while the reaction holds: zero, or the reflex while in contact."""
+        sensing, reaction = self.sensing, self.reaction
+        assert sensing is not None and reaction is not None
+        if not sensing.contact or reaction.options.reflex == 0.0:
+            return np.zeros(self.robot.nv)
+        return reaction.reflex(sensing.residual, sensing.observer.index, self.robot.nv)
 
     def _log_sensing(self, k: int, q: np.ndarray, log: dict[str, np.ndarray]) -> None:
         sensing, reaction = self.sensing, self.reaction

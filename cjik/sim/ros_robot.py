@@ -47,6 +47,12 @@ r"""The simulated conveyor scene as a robot on the ROS 2 wire (Cyclone DDS, no R
 - the robot-side watchdog: no command for ``hold_after`` (0.1 s) → θ̇ = 0 (positions: the ramp
   stops where q_ref is), the servos hold q_ref (the position reached).
 
+An opening that is not where the bridge believes it is: ``opening_error`` (u, v) [m] moves
+the scene's plate by that much along its own axes (on a copy of the scene's model) from where
+the scene places it, on the link axis at q0 — the bridge, which engages its constraint at
+the first joint state with the opening where the link is, then holds the link that far off
+the real centre, and an operator's push can bring the arm onto the rim.
+
 Physics runs at the MJCF's timestep (1 ms) in simulated time paced to the wall clock: the
 loop steps MuJoCo until the simulated time has caught up with the wall clock, then sleeps.
 Commands are taken every physics step.
@@ -63,6 +69,7 @@ joints) the smallest and largest flipper angle published.
 
 from __future__ import annotations
 
+import copy
 import math
 import threading
 import time
@@ -87,8 +94,9 @@ from cjik.ros.bridge import (
 )
 from cjik.ros.messages import DEFAULT_QOS, SENSOR_QOS, to_time
 from cjik.ros.transport import Participant
-from cjik.sim.scene import Scene
+from cjik.sim.scene import PLATE_BODY, Scene
 from cjik.sim.torques import TorqueSensors
+from cjik.validation import as_vector
 
 __all__ = ["COMMAND_TOPIC", "FLIPPER_JOINTS", "STATE_TOPIC", "SimRobot"]
 
@@ -111,6 +119,26 @@ def servos(robot: Robot, model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]
     return np.array(pos), np.array(vel)
 
 
+def _moved_plate(
+    scene: Scene, opening_error: npt.ArrayLike | None
+) -> tuple[mujoco.MjModel, np.ndarray]:
+    """(the model, the real opening's centre) with the plate moved by ``opening_error``
+    (u, v) [m] along its axes: a copy of the scene's model (the scene's stays as it is);
+    the scene's own model and centre for none."""
+    centre = np.array(scene.opening_centre, dtype=float)
+    if opening_error is None:
+        return scene.model, centre
+    offset = np.asarray(scene.plate_axes)[:, :2] @ as_vector(opening_error, 2, "opening_error")
+    if not np.any(offset):
+        return scene.model, centre
+    model = copy.deepcopy(scene.model)
+    plate = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, PLATE_BODY)
+    if plate < 0:
+        raise ModelError(f"the scene has no body {PLATE_BODY!r} to move (opening_error)")
+    model.body_pos[plate] += offset  # (its parent, the structure, sits at the world origin)
+    return model, centre + offset
+
+
 class SimRobot:
     """The MuJoCo scene published as a robot on DDS (module docstring).
 
@@ -131,10 +159,14 @@ class SimRobot:
         state_qos, command_qos: the QoS of the two topics (ROS's sensor-data and default).
         torque_noise: the torque sensors' white noise σ [N·m] (≥ 0) on the published effort.
         torque_seed: the seed of that noise (restarted by every :meth:`run`).
+        opening_error: the real opening's offset (u, v) [m] in the plate's axes from the
+            scene's (module docstring); None or zeros: none.
 
     Attributes:
         sensors: the :class:`cjik.sim.torques.TorqueSensors` of the arm joints.
         effort: the effort last published, wire order [N·m] (NaN: no sensor).
+        opening_centre: the real opening's centre (world [m]): the scene's, moved by
+            ``opening_error``.
     """
 
     def __init__(
@@ -157,6 +189,7 @@ class SimRobot:
         command_qos: Qos = DEFAULT_QOS,
         torque_noise: float = 0.0,
         torque_seed: int = 0,
+        opening_error: npt.ArrayLike | None = None,
     ) -> None:
         if command_type not in COMMAND_TYPES:
             raise InvalidInputError(
@@ -165,7 +198,7 @@ class SimRobot:
         self.command_type = command_type
         self.robot, self.scene, self.constraint = robot, scene, constraint
         self.q0 = robot.check_q(q0, "q0")
-        self.model = scene.model
+        self.model, self.opening_centre = _moved_plate(scene, opening_error)
         self.timestep = float(self.model.opt.timestep)
         every = round(1.0 / (float(state_rate) * self.timestep))
         if every < 1:
@@ -245,7 +278,7 @@ class SimRobot:
         self.q_cmd: np.ndarray | None = None  # position commands: the latest setpoint
         self.command_interval = math.nan  # position commands: the smoothed interval [s]
         self.constraint.reset()
-        self.constraint.engage(self.q0, opening=np.array(self.scene.opening_centre))
+        self.constraint.engage(self.q0, opening=self.opening_centre)
         self.steps = 0
         self.contact_steps = 0
         self.max_axis_distance = self.constraint.axis_distance(self.q0)
@@ -539,5 +572,5 @@ class SimRobot:
             "q0": [float(x) for x in self.q0],
             "q": [float(x) for x in q],
             "q_hold": None if self.q_hold is None else [float(x) for x in self.q_hold],
-            "opening_centre": [float(x) for x in self.scene.opening_centre],
+            "opening_centre": [float(x) for x in self.opening_centre],
         }

@@ -10,12 +10,21 @@ run. ``history`` (:class:`cjik.teleop.reasons.LimitHistory`) gathers every step'
 :attr:`cjik.teleop.TeleopStep.limits` into episodes (what slowed or stopped the arm, from
 when, for how long), and ``observer(t, step)``, if set, sees each step as it is made (a live
 status line).
+
+Contact sensing: a controller with ``sensing`` (:class:`cjik.Teleop`'s) is fed every physics
+step from the scene's torque sensors (``sensors``, :class:`cjik.sim.torques.TorqueSensors`:
+what the encoders read — the true position plus the period's reading error — with the
+sensors' torque), through :meth:`cjik.Teleop.feel`; on a detection that starts the reaction
+the drives stop at once, as :class:`cjik.sim.loop.ClosedLoop` stops them (the held command
+zero until the next control step, the position servos on the measured position). The run
+log's sensing fields are filled as ClosedLoop fills them.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
+import mujoco
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
@@ -28,6 +37,7 @@ from cjik.sim.disturbances import Disturbance
 from cjik.sim.loop import ClosedLoop
 from cjik.sim.options import SimOptions
 from cjik.sim.scene import Scene
+from cjik.sim.torques import TorqueSensors
 from cjik.teleop.controller import State, Teleop, TeleopStep
 from cjik.teleop.devices import Device, DeviceReading
 from cjik.teleop.reasons import LimitHistory
@@ -62,6 +72,8 @@ class TeleopLoop(ClosedLoop):
         device: what the operator commands (:mod:`cjik.teleop.devices`).
         frame: the frame of the device's twists ("world", "tool", "insertion").
         rate, duration, options, disturbances, q0, task, faults: as :class:`ClosedLoop`.
+        sensors: the scene's joint torque sensors, needed when ``teleop`` has contact
+            sensing (physics mode only).
     """
 
     def __init__(
@@ -79,6 +91,7 @@ class TeleopLoop(ClosedLoop):
         q0: npt.ArrayLike | None = None,
         task: str = "",
         faults: str = "",
+        sensors: TorqueSensors | None = None,
     ) -> None:
         super().__init__(
             robot,
@@ -93,6 +106,9 @@ class TeleopLoop(ClosedLoop):
             q0=q0,
             task=task,
             faults=faults,
+            sensing=teleop.sensing,
+            sensors=sensors,
+            reaction=teleop.reaction,
         )
         if abs(1.0 / rate - teleop.period) > 1e-12:
             raise InvalidInputError(
@@ -123,6 +139,37 @@ class TeleopLoop(ClosedLoop):
         self.readings, self.rejected = [], []
         self.history = LimitHistory(self.period)
         self._started = False
+        self._halted = False  # a detection stopped the drives until the next command
+        self._force_rows = []
+        if self.sensors is not None:
+            self.sensors.reset()  # (the controller's reset at t = 0 restarts the sensing)
+        for clearance in {id(c): c for c in self._clearances()}.values():
+            clearance.reset()  # placed again at this run's engagement
+
+    def _clearances(self) -> list:
+        """The controller's clearance models (Teleop's, the sensing's): their plates."""
+        tel = self.teleop
+        models = [tel.clearance, None if tel.sensing is None else tel.sensing.clearance]
+        return [c for c in models if c is not None]
+
+    def _sense(self, data: mujoco.MjData, idx: np.ndarray, touching: bool) -> None:
+        """One torque sample after a physics step, to :meth:`cjik.Teleop.feel`: what the
+        encoders read (the true position plus the period's reading error) and the sensors'
+        torque; a sample that starts a reaction stops the drives at once (ClosedLoop's
+        ``_halted``). While MuJoCo or the detector sees a contact, the estimated and the
+        true lateral force are kept for the metrics, as ClosedLoop keeps them."""
+        sensing, sensors = self.sensing, self.sensors
+        assert sensing is not None and sensors is not None
+        q, qdot = data.qpos[idx] + self._reading_error, data.qvel[idx]
+        t = float(data.time)
+        if self.teleop.feel(q, qdot, sensors.read(data), t):
+            self._halted = True
+        if (touching or sensing.contact) and self.constraint.engaged:
+            estimate = sensing.estimate(q).force
+            true = self.scene.monitor.force(data)
+            n = np.asarray(self.scene.plate_axes)[:, 2]
+            lateral = true - (true @ n) * n
+            self._force_rows.append((t, *estimate, *lateral, float(touching)))
 
     def _control(
         self, k: int, t: float, q_meas: np.ndarray, log: dict[str, np.ndarray]

@@ -1,7 +1,7 @@
 """Teleoperation: one streaming controller (:class:`Teleop`) that every front end uses — the
 MuJoCo viewer, devices and recorded files, the ROS 2 bridge — with servo-grade safety."""
 
-from cjik.teleop.controller import State, Teleop, TeleopOptions, TeleopStep
+from cjik.teleop.controller import Contact, State, Teleop, TeleopOptions, TeleopStep
 from cjik.teleop.reasons import Limit
 
-__all__ = ["Limit", "State", "Teleop", "TeleopOptions", "TeleopStep"]
+__all__ = ["Contact", "Limit", "State", "Teleop", "TeleopOptions", "TeleopStep"]

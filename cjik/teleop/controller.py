@@ -51,6 +51,25 @@ in each step), and the solver keeps the insertion constraint at every speed. Eac
 that slowed or stopped a step — and which joint or bound, how close — is named in
 :attr:`TeleopStep.limits` (:class:`cjik.teleop.reasons.Limit`).
 
+**Contact** (``sensing=`` a :class:`cjik.sensing.ContactSensing`, ``reaction=`` a
+:class:`cjik.sensing.ContactReaction`). :meth:`Teleop.feel` takes each joint-torque sample
+at the sensor's rate (1 kHz in the simulation; each joint state on the wire) and runs the
+momentum observer and the detector. A detection that begins while a reaction is configured
+(the constraint engaged, the supervisor not stopped) starts the reaction with the estimated
+force, and the controller enters ``contact``: it stops following the operator (the
+reference stops where the arm is, the operator's twists are kept but not used, the
+command is zero until the next :meth:`update`); each :meth:`update` then advances the
+reaction (the believed opening moves: the link backs off the rim, or the opening is
+re-registered) and solves with a zero twist towards the held reference, and sends zero
+speeds while the reaction holds (once the link has reached the moved opening, within
+0.1 mm: it follows the moving opening about a millimetre behind; a re-registration returns
+to following once it has). During a reaction the
+supervisor's axis-distance rule measures the link axis against the opening's path (where
+it was when the reaction began to where it is). :meth:`reset` (the operator's) resumes: back to ``idle``,
+the opening where the reaction moved it. A re-registration that is over returns to
+following by itself. Every step reports the contact (:attr:`TeleopStep.contact`) and, in
+``contact``, names it in its limits. Without sensing nothing of this runs.
+
 **Timing.** :meth:`Teleop.update` may be called at irregular intervals: the controller
 measures the time between calls and integrates the reference with it; the solver plans for
 the nominal ``period`` (its discrete-time form predicts q + θ̇ T), and the position-level
@@ -75,6 +94,9 @@ from cjik.exceptions import ConstraintDefinitionError, InvalidInputError
 from cjik.limits import can_stop, step_bounds
 from cjik.model.robot import Robot
 from cjik.safety.supervisor import Supervisor, SupervisorOptions
+from cjik.sensing.contact import ContactSensing
+from cjik.sensing.force import LateralForce
+from cjik.sensing.reaction import ContactReaction
 from cjik.solvers import Solution, Solver, Status, make_solver
 from cjik.teleop import cycle
 from cjik.teleop.cycle import CompiledCycle
@@ -82,6 +104,12 @@ from cjik.teleop.reasons import Limit
 from cjik.validation import all_finite, as_finite, as_positive, as_vector
 
 FRAMES = ("world", "tool", "insertion")
+#: a torque sample more than this many sensor periods after the last restarts the sensing
+RESTART_GAP = 10
+#: a holding reaction's link is on the moved opening within this axis distance [m] ...
+SETTLE_DISTANCE = 1e-4
+#: ... or after this long [s] (Teleop._settled)
+SETTLE_TIME = 1.0
 
 
 class State(str, Enum):
@@ -91,6 +119,7 @@ class State(str, Enum):
     FOLLOWING = "following"  #: following the operator
     HALTING = "halting"  #: ramping the operator's motion to zero (stale stream, deadman off)
     STOPPED = "stopped"  #: the supervisor stopped the arm: nothing moves until reset()
+    CONTACT = "contact"  #: a contact was felt: the reaction backs off, then holds until reset()
 
 
 @dataclass(frozen=True)
@@ -168,6 +197,39 @@ class TeleopOptions:
             raise InvalidInputError(f"deadband must be < 1, got {self.deadband!r}")
 
 
+@dataclass(frozen=True)
+class Contact:
+    """A contact the joint torques feel, as :attr:`TeleopStep.contact` reports it.
+
+    Attributes:
+        force: the estimated lateral force of the rim on the arm, in the plate's plane
+            (3,) [N, world axes] (:meth:`cjik.sensing.ContactSensing.estimate`): the latest
+            estimate while the detector sees the contact, the one that began the reaction
+            once the detector has released.
+        magnitude: the force's size [N]; direction: its angle in the plate from u towards v [rad].
+        detected: the detector sees the contact at this cycle.
+        reaction: the reaction's state (:data:`cjik.sensing.reaction.STATES`; "" without
+            a reaction).
+        opening_moved: how far the reaction has moved the believed opening [m].
+    """
+
+    force: np.ndarray
+    magnitude: float
+    direction: float
+    detected: bool
+    reaction: str
+    opening_moved: float
+
+    def describe(self) -> str:
+        """One line: "3.21 N at 45° in the plate (backing_off, the opening moved 1.20 mm)"."""
+        what = "felt" if self.detected else "released"
+        reaction = f"{self.reaction}, " if self.reaction else ""
+        return (
+            f"contact {what}: {self.magnitude:.2f} N at {math.degrees(self.direction):.0f}° in "
+            f"the plate ({reaction}the opening moved {1e3 * self.opening_moved:.2f} mm)"
+        )
+
+
 @dataclass
 class TeleopStep:
     """The controller's output for one cycle.
@@ -185,6 +247,8 @@ class TeleopStep:
         limits: every cause that slowed or stopped the operator's motion this cycle
             (:class:`cjik.teleop.reasons.Limit`: which joint or bound, how close); a report
             of numbers the controller computed, () when following freely.
+        contact: the contact the joint torques feel (:class:`Contact`), None when none is
+            detected and no reaction is in progress (always None without sensing).
     """
 
     qdot: np.ndarray
@@ -197,6 +261,7 @@ class TeleopStep:
     solution: Solution | None = None
     axis_distance: float = float("nan")
     limits: tuple[Limit, ...] = ()
+    contact: Contact | None = None
 
 
 class Teleop:
@@ -219,6 +284,16 @@ class Teleop:
             law and the slow-downs' numbers: None (default) where it covers the controller,
             False for the readable path only, True to require it (InvalidInputError where
             it does not cover the controller).
+        sensing: contact sensing on this controller's robot and constraint
+            (:class:`cjik.sensing.ContactSensing`), fed by :meth:`feel`; None (default):
+            no sensing, the controller as without it.
+        reaction: what a detection does (:class:`cjik.sensing.ContactReaction`, on this
+            controller's constraint; needs ``sensing``); None: detect and report only.
+
+    Attributes:
+        sensing_irregular, sensing_restarts: how many torque samples came at an interval
+            outside [0.5, 1.5] × the sensor's period, and how many after a gap that
+            restarted the sensing (:meth:`feel`).
     """
 
     def __init__(
@@ -232,6 +307,8 @@ class Teleop:
         solver_options: dict | None = None,
         clearance: Clearance | None = None,
         compiled: bool | None = None,
+        sensing: ContactSensing | None = None,
+        reaction: ContactReaction | None = None,
         **option_fields: object,
     ) -> None:
         if options is None:
@@ -269,6 +346,11 @@ class Teleop:
         self.clearance = clearance
         if self.supervisor is not None and clearance is not None:
             self.supervisor.attach_clearance(clearance)
+        self.sensing, self.reaction = _sensing_parts(constraint, sensing, reaction)
+        self._force: LateralForce | None = None  # the latest estimate (Contact.force)
+        self._felt: float | None = None  # the last torque sample's time [s]
+        self.sensing_irregular = self.sensing_restarts = 0
+        self._settling = 0.0  # [s] the reaction has held (_settled)
         self._segment = _segment(robot, constraint)  # (start, end) in the body frame, or None
         self._segment_length = (
             math.nan
@@ -329,10 +411,32 @@ class Teleop:
 
     def reset(self, q: npt.ArrayLike, opening: npt.ArrayLike | None = None) -> None:
         """Engage the constraint at q (the opening at ``opening``, default where the link
-        is), anchor the reference there, forget every command; state ``idle``."""
+        is), anchor the reference there, forget every command; state ``idle``.
+
+        With a contact reaction: after a reaction moved the opening, ``reset(q)`` (the
+        operator's reset, no ``opening``) keeps the engagement — the opening where the
+        reaction moved it, the plate — and the reaction resumes (following); the sensing
+        runs on. ``reset(q, opening)`` is a new registration: the reaction and the sensing
+        start afresh (nothing moved, no detections)."""
         q = self.robot.check_q(q)
-        self.constraint.reset()
-        self.constraint.engage(q, opening=opening)
+        reaction = self.reaction
+        moved = (
+            reaction is not None
+            and opening is None
+            and self.constraint.engaged
+            and bool(np.any(reaction.moved))
+        )
+        if not moved:
+            self.constraint.reset()
+            self.constraint.engage(q, opening=opening)
+        if reaction is not None:
+            if opening is None:
+                reaction.resume()
+            else:
+                reaction.reset()
+        if self.sensing is not None and opening is not None:
+            self.sensing.reset()
+            self._felt, self._force = None, None
         reset = getattr(self.solver, "reset", None)
         if callable(reset):
             reset()
@@ -422,13 +526,90 @@ class Teleop:
         return True
 
     def _press(self, deadman: bool) -> None:
-        if deadman and not self._deadman and self.state is not State.STOPPED:
+        if deadman and not self._deadman and self.state not in (State.STOPPED, State.CONTACT):
             self._anchor_here()  # re-pressed: start from where the arm is, no jump
         self._deadman = deadman
+
+    # -- contact: the joint torques ---------------------------------------------------------
+    def feel(self, q: npt.ArrayLike, qdot: npt.ArrayLike, tau: npt.ArrayLike, t: float) -> bool:
+        """One joint-torque sample at the sensor's rate: the measured q, q̇ (nv,) and the
+        measured joints' torques τ [N·m] (``sensing.joints``' order) held over the interval
+        that ends at time t [s]. Returns True when this sample began a contact reaction:
+        the caller stops the drives at once (the held command zero, a position reference on
+        the measured position); the next :meth:`update` goes on with it.
+
+        Rules: the sample goes to :meth:`cjik.sensing.ContactSensing.update` (the observer
+        and the detector), whose discrete form assumes the sensor's period ``sensing.dt``
+        between samples. A sample whose interval from the last one is outside [0.5, 1.5] ×
+        dt (a lost, late or repeated sample) is taken as it is and counted
+        (:attr:`sensing_irregular`): the error it brings is the momentum's change over the
+        missing part, small at rest and at steady speeds. After a gap of more than
+        :data:`RESTART_GAP` × dt (the stream paused) the sensing starts again at this
+        sample (:meth:`cjik.sensing.ContactSensing.reset`: the observer restarts, the
+        detector releases; :attr:`sensing_restarts`). A detection that begins with a
+        reaction configured, the constraint engaged and the supervisor not stopped: the
+        force is estimated, :meth:`cjik.sensing.ContactReaction.trigger` (with the
+        clearance model's gap-opening direction, ``sensing.away``), and if the reaction
+        starts the state becomes ``contact``, the reference stops where the arm is (the
+        measured pose of this sample: the lead it had is dropped, so the pose law does not
+        push on) and the previous command is taken as zero (the drives stopped).
+
+        Raises:
+            InvalidInputError: no sensing, not reset, non-finite or wrongly shaped q, q̇,
+                τ or t, or a sample older than the last one.
+        """
+        self._check_reset()
+        sensing = self.sensing
+        if sensing is None:
+            raise InvalidInputError("this Teleop has no contact sensing (give sensing=)")
+        nv = self.robot.nv
+        q = _vector(q, nv, "q")
+        qdot = _vector(qdot, nv, "qdot")
+        tau = _vector(tau, len(sensing.joints), "tau (the measured joints' torques)")
+        if type(t) is not float or not math.isfinite(t):
+            t = as_finite(t, "t")
+        last = self._felt
+        if last is not None and t < last:
+            raise InvalidInputError(
+                f"torque sample at t = {t!r} s is older than the last one ({last!r} s)"
+            )
+        self._felt = t
+        if last is not None:
+            interval = t - last
+            if interval > RESTART_GAP * sensing.dt:  # the stream paused: start again
+                sensing.reset()
+                self.sensing_restarts += 1
+            elif not 0.5 * sensing.dt <= interval <= 1.5 * sensing.dt:
+                self.sensing_irregular += 1
+        sensing.update(q, qdot, tau, t)
+        reaction = self.reaction
+        if (
+            not sensing.rising
+            or reaction is None
+            or not self.constraint.engaged
+            or self.state is State.STOPPED
+        ):
+            return False
+        force = sensing.estimate(q)
+        if not reaction.trigger(force, q, sensing.away):
+            return False
+        self._force = force
+        self._settling = 0.0
+        self.state = State.CONTACT
+        self._q = q
+        self._anchor_here()
+        self._qdot = np.zeros(nv)
+        return True
 
     # -- one control cycle --------------------------------------------------------------------
     def update(self, q_measured: npt.ArrayLike, now: float) -> TeleopStep:
         """Joint speeds for the measured q at time ``now`` [s] (module docstring)."""
+        step = self._update(q_measured, now)
+        if self.sensing is not None and step.contact is None:
+            step.contact = self._contact_now(step.state, np.asarray(q_measured, dtype=float))
+        return step
+
+    def _update(self, q_measured: npt.ArrayLike, now: float) -> TeleopStep:
         self._check_reset()
         if type(now) is not float or not math.isfinite(now):
             now = as_finite(now, "now")
@@ -446,6 +627,10 @@ class Teleop:
             return self._stopped(q)
         if not all_finite(q):
             return self._supervise(q, None, np.zeros(6), 1.0, "measured q is not finite")
+        if self.state is State.CONTACT:
+            step = self._react(q, dt)
+            if step is not None:
+                return step
 
         stale = self._received is None or now - self._received > self.options.command_timeout
         active = self._deadman and not stale
@@ -471,6 +656,98 @@ class Teleop:
             self._anchor_here()
             return self._hold(q, "no command" if stale else "")
         return self._follow(q, twist_in, dt, why)
+
+    def _react(self, q: np.ndarray, dt: float) -> TeleopStep | None:
+        """A cycle in ``contact``: the reaction advances by dt (the opening moves), then a
+        zero twist towards the held reference is solved (the link follows the opening;
+        the supervisor watches the axis against the opening's path) — zero speeds while
+        the reaction holds, once the link has settled on the opening (:meth:`_settled`).
+        None when the reaction is over and the link settled (a re-registration: following
+        again), the state then ``idle`` with the reference at the measured pose: the cycle
+        goes on as the operator commands."""
+        reaction, sensing = self.reaction, self.sensing
+        assert reaction is not None and sensing is not None
+        reaction.step(dt, sensing.contact)
+        moving = reaction.state in ("backing_off", "reregistering")
+        settled = not moving and self._settled(q, dt)
+        if reaction.following and settled:
+            self.state = State.IDLE
+            self._anchor_here()
+            return None
+        if self._cycle is not None:
+            self._cycle.sync_opening(self.constraint)  # (the reaction moved it)
+        contact = self._contact_now(State.CONTACT, q)
+        assert contact is not None
+        text = contact.describe()
+        self._limits.append(Limit("contact", margin=contact.magnitude, scale=0.0, text=text))
+        if settled:  # (holding)
+            step = self._hold(q, text)
+        else:
+            u, distance, _, _ = self._lead(q, np.zeros(6), dt)
+            solution = self.solver.solve(q, u, self.period, previous=self._qdot)
+            watched = self._path_distance(q)
+            step = self._supervise(q, solution, u, 0.0, text, distance, watched=watched)
+        step.contact = contact
+        return step
+
+    def _settled(self, q: np.ndarray, dt: float) -> bool:
+        """Once the reaction's opening has stopped moving (holding, or a re-registration
+        done): the link has reached it (its axis distance within :data:`SETTLE_DISTANCE`),
+        or at once while the contact is still felt or when the opening did not move, and
+        after :data:`SETTLE_TIME` at most. The link follows the moving opening with a lag of
+        about a millimetre; the rest of that planned move, away from the rim, is finished
+        first (the zero twist solved as while it moved), then the arm holds with zero
+        speeds, or follows the operator again after a re-registration — with the opening
+        on the link axis, so that the supervisor's axis-distance rule is kept."""
+        reaction, sensing = self.reaction, self.sensing
+        assert reaction is not None and sensing is not None
+        self._settling += dt
+        if sensing.contact or reaction.shift == 0.0 or self._settling > SETTLE_TIME:
+            return True
+        return _axis_distance(self.constraint, q) <= SETTLE_DISTANCE
+
+    def _path_distance(self, q: np.ndarray) -> float:
+        """The link axis's distance from the reaction's path: the segment from where the
+        opening was when the reaction began to where it is now [m]. The link follows the
+        moving opening with a lag (about the opening's speed over the solver's drift gain,
+        ~1 mm at 10 mm/s); along the path that lag is the plan, so the supervisor's
+        axis-distance rule watches this distance during a reaction (off the path it is
+        still a fault)."""
+        reaction, c = self.reaction, self.constraint
+        assert reaction is not None and c.opening is not None
+        if not all_finite(q):
+            return math.nan
+        b = np.asarray(c.opening, dtype=float)
+        a = b - reaction.shift * np.asarray(reaction.direction, dtype=float)
+        pose = c.pose(q)
+        z = np.asarray(pose.rotation)[:, 2]
+        p = np.asarray(pose.translation)
+        x, y = p - a, a - b
+        x, y = x - (x @ z) * z, y - (y @ z) * z  # perpendicular to the axis
+        yy = float(y @ y)
+        s = 0.0 if yy == 0.0 else min(max(-float(x @ y) / yy, 0.0), 1.0)
+        return float(np.linalg.norm(x + s * y))
+
+    def _contact_now(self, state: State, q: np.ndarray) -> Contact | None:
+        """The contact report of this cycle (:class:`Contact`): None when the detector sees
+        none and no reaction is in progress; the force re-estimated at q while it sees one."""
+        sensing, reaction = self.sensing, self.reaction
+        assert sensing is not None
+        if not sensing.contact and state is not State.CONTACT:
+            return None
+        if sensing.contact and self.constraint.engaged and all_finite(q):
+            self._force = sensing.estimate(q)
+        force = self._force
+        if force is None:
+            return None
+        return Contact(
+            force=np.array(force.force, dtype=float),
+            magnitude=float(force.magnitude),
+            direction=float(force.direction),
+            detected=bool(sensing.contact),
+            reaction="" if reaction is None else reaction.state,
+            opening_moved=0.0 if reaction is None else float(np.linalg.norm(reaction.moved)),
+        )
 
     def _follow(self, q: np.ndarray, twist_in: np.ndarray, dt: float, why: str) -> TeleopStep:
         """The reference moved by the last cycle's twist over dt, the pose law, the
@@ -803,12 +1080,16 @@ class Teleop:
         scale: float,
         message: str,
         distance: float | None = None,
+        watched: float | None = None,
     ) -> TeleopStep:
+        """The step of a solve, through the supervisor; ``watched``: the axis distance
+        the supervisor's rule sees instead of ``distance`` (a reaction's path)."""
         qdot = np.zeros(self.robot.nv) if solution is None else solution.qdot
         if distance is None:
             distance = _axis_distance(self.constraint, q)
         if self.supervisor is not None:
-            qdot, state = self.supervisor.step(self._k, self._now or 0.0, q, distance, solution)
+            seen = distance if watched is None else watched
+            qdot, state = self.supervisor.step(self._k, self._now or 0.0, q, seen, solution)
             if state == "stop":
                 self.state = State.STOPPED
                 event = self.supervisor.stop_event
@@ -891,6 +1172,41 @@ class Teleop:
 
 
 # -- helpers ----------------------------------------------------------------------------------
+def _vector(value: npt.ArrayLike, size: int, name: str) -> np.ndarray:
+    """``value`` as a finite float vector of ``size`` (:func:`cjik.validation.as_vector`),
+    a float64 array of that shape checked without a copy (the sensor's rate)."""
+    if (
+        type(value) is np.ndarray
+        and value.dtype == np.float64
+        and value.shape == (size,)
+        and all_finite(value)
+    ):
+        return value
+    return as_vector(value, size, name)
+
+
+def _sensing_parts(
+    constraint: InsertionConstraint,
+    sensing: ContactSensing | None,
+    reaction: ContactReaction | None,
+) -> tuple[ContactSensing | None, ContactReaction | None]:
+    """``sensing`` and ``reaction`` checked: the right types, on the controller's
+    constraint, a reaction only with sensing (InvalidInputError otherwise)."""
+    if sensing is not None and not isinstance(sensing, ContactSensing):
+        raise InvalidInputError(f"sensing must be a cjik.sensing.ContactSensing, got {sensing!r}")
+    if reaction is not None and not isinstance(reaction, ContactReaction):
+        raise InvalidInputError(
+            f"reaction must be a cjik.sensing.ContactReaction, got {reaction!r}"
+        )
+    if reaction is not None and sensing is None:
+        raise InvalidInputError("a contact reaction needs contact sensing (give sensing=)")
+    if sensing is not None and sensing.constraint is not constraint:
+        raise InvalidInputError("the contact sensing was built for another constraint")
+    if reaction is not None and reaction.constraint is not constraint:
+        raise InvalidInputError("the contact reaction was built for another constraint")
+    return sensing, reaction
+
+
 def _between(a: pin.SE3, b: pin.SE3, s: float) -> pin.SE3:
     """The pose a fraction s of the way from a to b (s = 0: a, s = 1: b)."""
     rotation = pin.exp3(s * pin.log3(b.rotation @ a.rotation.T)) @ a.rotation

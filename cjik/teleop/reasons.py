@@ -41,6 +41,9 @@ KINDS: dict[str, str] = {
     "supervisor_stop": "the supervisor stopped the arm (its rule and detail in the text): "
     "stopped until reset",
     "solver": "the solver failed or found the constraint infeasible here: zero output",
+    "contact": "the joint torques felt a contact with the rim (cjik.ContactSensing): the "
+    "operator is not followed, the reaction backs the link off (or re-registers the "
+    "opening), then holds until reset (margin: the estimated lateral force [N])",
 }
 
 #: kinds whose margin is smaller when closer to the limit (the episode keeps the closest)
