@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import signal
 import textwrap
 
@@ -12,18 +13,24 @@ import pytest
 
 import cjik
 from cjik.cli.main import main
+from cjik.experiments import stress
 from cjik.experiments.jsonio import json_ready
 from cjik.experiments.stress import (
     COLUMNS,
+    Calibration,
     SolverSpec,
+    calibrations,
     load_grid,
     markdown,
     parse_solver,
     run_stress,
     sample_cases,
 )
+from cjik.experiments.taskfile import load_task
+from cjik.sim.torques import SensorOptions
 
 COMBINED = "noise 0.1 mrad + delay 1 + drops 5 %"
+NOISE = (0.1, 0.1, 0.1, 0.1, 0.05, 0.05, 0.05)  # [N·m]: the shipped grid's torque sensors
 
 
 def _grid(tmp_path, text, name="grid.toml"):
@@ -41,6 +48,68 @@ def test_shipped_grid():
     stall = next(c for c in cases if c.name == "joint_3 stalls at 5 s").faults.stall
     assert stall is not None and stall.joint == "joint_3" and stall.time == 5.0
     assert solvers == ("cj", "cj-paper", "qp")
+    # the faults that end on the rim, each without and with sensing (reaction "stop")
+    sensed = [c for c in cases if c.sensing]
+    assert len(sensed) == 5
+    for case in sensed:
+        twin = next(c for c in cases if c.name == case.name.removesuffix(" + sensing"))
+        assert not twin.sensing and twin.faults == case.faults and twin.sim == case.sim
+        assert twin.supervisor == case.supervisor and case.reaction == "stop"
+        assert case.sensors == SensorOptions(torque_noise=NOISE)
+    unsupervised = {c.name.partition(",")[0] for c in cases if not c.supervisor}
+    assert unsupervised == {"opening off 6 mm", "opening off 7 mm", "joint_3 stalls at 5 s"}
+
+
+def test_sensing_supervisor_and_sensors_keys(tmp_path):
+    path = _grid(
+        tmp_path,
+        """
+        [sensors]
+        torque_noise = [0.1, 0.1, 0.1, 0.1, 0.05, 0.05, 0.05]
+        seed = 7
+        [[case]]
+        name = "felt"
+        slip = 0.5
+        sensing = true
+        [[case]]
+        name = "re-registered, no supervisor"
+        sensing = true
+        reaction = "reregister"
+        supervisor = false
+        [[case]]
+        name = "blind"
+        [grid]
+        sensing = [false, true]
+        """,
+    )
+    cases, _ = load_grid(path)
+    felt, rereg, blind, off, on = cases
+    sensors = SensorOptions(torque_noise=NOISE, seed=7)
+    assert felt.sensing and felt.reaction == "stop" and felt.supervisor
+    assert felt.sensors == sensors and felt.faults.slip == 0.5
+    assert rereg.reaction == "reregister" and not rereg.supervisor and rereg.sensors == sensors
+    assert not blind.sensing and blind.supervisor and blind.sensors is None  # not sensing
+    assert (off.name, off.sensing, on.name, on.sensing) == (
+        "sensing=False",
+        False,
+        "sensing=True",
+        True,
+    )
+    assert on.settings == {"sensing": True} and rereg.settings["reaction"] == "reregister"
+    # without [sensors] the sensing cases keep the task's
+    plain, _ = load_grid(_grid(tmp_path, "[[case]]\nsensing = true\n", "plain.toml"))
+    assert plain[0].sensing and plain[0].sensors is None
+
+
+def test_one_calibration_per_solver_name():
+    """A calibration per (solver name, sensors) of the sensing cases: solvers that differ
+    only in options share one; a grid without sensing needs none."""
+    cases, _ = load_grid("faults")
+    solvers = [parse_solver("cj"), parse_solver("cj:on_limit=report"), parse_solver("qp")]
+    needed = calibrations("t.toml", cases, solvers, duration=2.0, mode=None)
+    assert [c.solver for c in needed] == ["cj", "qp"]
+    assert needed[0] == Calibration("t.toml", "cj", SensorOptions(torque_noise=NOISE), 2.0, None)
+    assert calibrations("t.toml", [c for c in cases if not c.sensing], solvers) == []
 
 
 def test_grid_product_and_sampling(tmp_path):
@@ -76,6 +145,26 @@ def test_grid_product_and_sampling(tmp_path):
         ("description = 'nothing'\n", "no cases"),
         ("case = 3\n", "case: must be an array of tables"),
         ("[[case]\n", "not a valid TOML file"),
+        ("[[case]]\nsensing = 'yes'\n", "case[0].sensing: must be true or false, got string 'yes'"),
+        (
+            "[[case]]\nsensign = true\n",
+            "case[0].sensign: unknown key 'sensign' — did you mean 'sensing'?",
+        ),
+        (
+            "[[case]]\nsensing = true\nreaction = 'stpo'\n",
+            "case[0].reaction: must be one of stop, reregister, none, got 'stpo' — did you mean 'stop'?",
+        ),
+        ("[[case]]\nreaction = 'stop'\n", "case[0].reaction: needs sensing = true"),
+        ("[[case]]\nsupervisor = 0\n", "case[0].supervisor: must be true or false"),
+        ("[[case]]\nsupervsior = false\n", "did you mean 'supervisor'?"),
+        ("[grid]\nsensing = [true]\nreaction = ['halt']\n", "grid.reaction: must be one of"),
+        (
+            "[sensor]\ntorque_noise = 0.1\n[[case]]\n",
+            "sensor: unknown key 'sensor' — did you mean 'sensors'?",
+        ),
+        ("[sensors]\ntorque_noise = -0.1\n[[case]]\n", "sensors.torque_noise: must be >= 0"),
+        ("[sensors]\ntorque_nosie = 0.1\n[[case]]\n", "did you mean 'torque_noise'?"),
+        ("sensors = 0.1\n[[case]]\n", "sensors: must be a table"),
     ],
 )
 def test_malformed_grids(tmp_path, text, problem):
@@ -175,6 +264,154 @@ def test_a_case_the_loop_rejects_fails_before_anything_runs(tmp_path, capsys):
     assert main(["stress", "paper_sine_x", "--grid", str(grid), "--out", str(tmp_path)]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "case 'case[0]': stall joint 'joint_9' is not a joint" in err
+
+
+@pytest.mark.parametrize(
+    "grid, flags, problem",
+    [
+        ("[[case]]\nname = 'felt'\nsensing = true\n", ["--mode", "kinematic"],
+         "case 'felt': sensing needs the physics mode (torques), not 'kinematic'"),
+        ("[sensors]\ntorque_noise = [0.1, 0.1]\n[[case]]\nname = 'felt'\nsensing = true\n", [],
+         "case 'felt': sensors.torque_noise needs 1 or 7 values (one per joint), got 2"),
+    ],
+)  # fmt: skip
+def test_a_sensing_case_the_loop_rejects_fails_before_any_calibration(
+    tmp_path, capsys, grid, flags, problem
+):
+    path = _grid(tmp_path, grid)
+    args = ["stress", "paper_sine_x", "--grid", str(path), *flags, "--out", str(tmp_path)]
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and problem in err
+
+
+#: paper_sine_x with a quicker path that goes the other way first: 5 cm along -x and back
+#: in 6 s (the sine's 40 s take the link to the rim at 27.8 s; this one at 2.5 s)
+_EARLY = {
+    'name = "paper_sine_x"': 'name = "early_touch"',
+    'type = "sine"': 'type = "bump"',
+    "period = 40.0": "period = 6.0",
+    "axis = [1.0, 0.0, 0.0]": "axis = [-1.0, 0.0, 0.0]",
+}
+
+_TOUCH = """
+[sensors]
+torque_noise = [0.1, 0.1, 0.1, 0.1, 0.05, 0.05, 0.05]
+[[case]]
+name = "off 7 mm"
+opening_error = [0.007, 0.0, 0.0]
+opening_frame = "plate"
+supervisor = false
+[[case]]
+name = "off 7 mm + sensing"
+opening_error = [0.007, 0.0, 0.0]
+opening_frame = "plate"
+supervisor = false
+sensing = true
+[[case]]
+name = "off 7 mm + detect only"
+opening_error = [0.007, 0.0, 0.0]
+opening_frame = "plate"
+supervisor = false
+sensing = true
+reaction = "none"
+"""
+
+
+def test_a_sensing_row_against_its_twin(tmp_path, monkeypatch):
+    """The opening registered 7 mm off, no supervisor, on a path that reaches the rim at
+    2.5 s: without sensing the link presses on it (130 N, 0.97 s); with sensing ("stop")
+    the touch is detected within a physics step and left (12 N, 50 ms); detect-only
+    ("none") sees it as well and changes nothing (130 N, 0.97 s). One calibration for
+    the two sensing cases, in this process before the runs, passed to both."""
+    text = load_task("paper_sine_x").path.read_text()
+    for old, new in _EARLY.items():
+        assert old in text
+        text = text.replace(old, new)
+    task = tmp_path / "early.toml"
+    task.write_text(text)
+    grid = _grid(tmp_path, _TOUCH)
+    calls = []
+
+    def counted(*args, **kwargs):
+        calls.append(args[1])
+        return calibrate(*args, **kwargs)
+
+    calibrate = stress.calibrate_task
+    monkeypatch.setattr(stress, "calibrate_task", counted)
+    seen = []
+    rows = run_stress(
+        task,
+        load_grid(grid)[0],
+        [parse_solver("cj")],
+        duration=3.5,
+        workers=1,
+        on_calibrated=lambda done, total, about: seen.append((done, total, about["solver"])),
+    )
+    assert calls == ["cj"] and seen == [(1, 1, "cj")]
+    blind, felt, detect = rows
+    assert blind["contacts"] and felt["contacts"] and detect["contacts"]
+    assert not blind["sensing"] and felt["sensing"] and felt["reaction"] == "stop"
+    assert detect["reaction"] == "none" and not felt["supervisor"]
+    assert felt["calibration"] == detect["calibration"] and felt["calibration"]["seed"] == 1
+    assert blind["calibration"] is None and math.isnan(blind["detection_delay_s"])
+    assert 0.0 <= felt["detection_delay_s"] <= 0.01
+    assert felt["sensing_metrics"]["false_detections"] == 0
+    assert felt["peak_contact_force_n"] < 0.25 * blind["peak_contact_force_n"]  # 12 / 130 N
+    assert felt["longest_contact_s"] < 0.25 * blind["longest_contact_s"]  # 0.05 / 0.97 s
+    assert detect["sensing_metrics"]["detections"] >= 1
+    for key in ("peak_contact_force_n", "longest_contact_s", "final_axis_distance_mm"):
+        assert detect[key] == pytest.approx(blind[key], rel=1e-9)  # detect only: the same run
+    names = [name for name, _ in COLUMNS]
+    cells = [
+        [c.strip() for c in line.strip("|").split("|")] for line in markdown(rows).splitlines()[2:]
+    ]
+    delays = [line[names.index("detection delay [ms]")] for line in cells]
+    assert delays[0] == "–" and delays[1] == f"{1e3 * felt['detection_delay_s']:.3g}"
+    assert {line[names.index("safe stop")] for line in cells} == {"off"}
+
+
+def _row(**changes):
+    """A table row as :func:`cjik.experiments.stress.row` gives it (a synthetic run)."""
+    row = {
+        "case": "c", "solver": "cj", "axis_distance_mm": 1.0,
+        "believed_axis_distance_mm": 0.5, "tracking_error_mm": 0.2, "speed_use_max": 0.5,
+        "samples_over_limit": 0, "left_range": False, "contacts": 30,
+        "min_clearance_mm": -0.01, "stopped": False, "stop_rule": "", "stop_time_s": math.nan,
+        "warnings": 0, "supervisor": True, "sensing": True, "peak_contact_force_n": 1.4392,
+        "longest_contact_s": 0.03, "detection_delay_s": 0.003, "final_axis_distance_mm": 4.08,
+        "sensing_metrics": {"detections": 1, "false_detections": 0}, "verdict": "CONTACT",
+    }  # fmt: skip
+    row.update(changes)
+    return row
+
+
+@pytest.mark.parametrize(
+    "changes, cells",
+    [
+        ({}, ("1.44", "0.03", "3", "4.08", "–")),
+        ({"sensing": False, "detection_delay_s": math.nan}, ("1.44", "0.03", "–", "4.08", "–")),
+        ({"contacts": 0, "peak_contact_force_n": 0.0, "longest_contact_s": 0.0,
+          "detection_delay_s": math.nan, "sensing_metrics": {"detections": 0, "false_detections": 0}},
+         ("0", "0", "–", "4.08", "–")),
+        ({"sensing_metrics": {"detections": 0, "false_detections": 0}, "detection_delay_s": math.nan},
+         ("1.44", "0.03", "missed", "4.08", "–")),
+        ({"sensing_metrics": {"detections": 3, "false_detections": 2}}, ("1.44", "0.03", "3 (2 false)", "4.08", "–")),
+        ({"supervisor": False}, ("1.44", "0.03", "3", "4.08", "off")),
+        ({"stopped": True, "stop_rule": "axis_distance", "stop_time_s": 28.9},
+         ("1.44", "0.03", "3", "4.08", "axis_distance @ 28.9 s")),
+    ],
+)  # fmt: skip
+def test_contact_columns(changes, cells):
+    """Peak force [N], longest contact [s], detection delay [ms] ("–" without sensing or
+    without contact, "missed", false detections), final true axis distance [mm]; the
+    safe-stop column says "off" for a run without the supervisor."""
+    names = [name for name, _ in COLUMNS]
+    read = dict(COLUMNS)
+    columns = ("peak contact force [N]", "longest contact [s]", "detection delay [ms]",
+               "final axis dist. [mm]", "safe stop")  # fmt: skip
+    assert set(columns) <= set(names) and names[-1] == "verdict"
+    assert tuple(read[c](_row(**changes)) for c in columns) == cells
 
 
 @contextlib.contextmanager

@@ -94,6 +94,16 @@ def execute(args: argparse.Namespace) -> int:
     if not solvers:
         raise InvalidInputError("--solvers names no solver")
 
+    def calibrated(done: int, total: int, about: dict[str, Any]) -> None:
+        if not args.no_progress:
+            on = about["on"]
+            print(
+                f"[calibration {done}/{total}] {about['solver']}: contact thresholds "
+                f"{min(on):.3g}–{max(on):.3g} N·m",
+                file=sys.stderr,
+                flush=True,
+            )
+
     def progress(done: int, total: int, r: dict[str, Any]) -> None:
         if not args.no_progress:
             print(
@@ -112,6 +122,7 @@ def execute(args: argparse.Namespace) -> int:
         workers=args.workers,
         supervisor=not args.no_supervisor,
         on_result=progress,
+        on_calibrated=calibrated,
         backend=args.backend,
         address=args.address,
     )

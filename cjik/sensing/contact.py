@@ -151,6 +151,9 @@ class ContactSensing:
         self._estimators: list[LateralForceEstimator] | None = None
         self._data = robot.model.createData()
         self._near: tuple = ()
+        #: how much farther from the rim than the nearest capsule (in the controller's
+        #: clearance model) a capsule may be and still be a candidate place [m] (estimate)
+        self.candidate_margin = 0.005
         #: after :meth:`estimate` with a clearance model: the direction in the plate that
         #: opens the gap at the chosen place (world, unit), or None
         self.away: np.ndarray | None = None
@@ -230,16 +233,24 @@ class ContactSensing:
 
         Where the force acts is not measured. With ``capsules`` (the controller's clearance
         model's), each capsule's surface point nearest the rim
-        (:meth:`cjik.constraints.clearance.Clearance.closest_each`) is a candidate; the fit that explains the residual best
-        (the least ‖r − A a‖) is the estimate. Without capsules: the inserted link's axis
-        point in the plate, on a link of radius ``radius``. The rim touches the link that
-        sits in the opening, or its parent where that comes down to the plate when the arm
-        tilts — whose joints differ, so the right one fits and the others do not."""
+        (:meth:`cjik.constraints.clearance.Clearance.closest_each`) is a candidate place;
+        the rim touches first where the model puts the arm nearest it, give or take the
+        model's error, so the candidates are the capsules whose model clearance is within
+        :attr:`candidate_margin` of the smallest, and of those the fit that explains the
+        residual best (the least ‖r − A a‖) is the estimate. (By the fit alone, a residual
+        barely above the noise — the first sample of a detection — can be explained as well
+        at a place far from the rim: on the paper's task the inserted link, 13 mm from the
+        rim in the model, against the forearm's 3.4 mm.) Without capsules: the inserted
+        link's axis point in the plate, on a link of radius ``radius``."""
         q = self.robot.check_q(q)
         r = self.observer.residual
         best: LateralForce | None = None
         self.away = None
-        for k, (estimator, point) in enumerate(self._candidates(q)):
+        candidates = self._candidates(q)
+        nearest = min((near.distance for near in self._near), default=math.inf)
+        for k, (estimator, point) in enumerate(candidates):
+            if self._near and self._near[k].distance > nearest + self.candidate_margin:
+                continue
             e = estimator.estimate(q, r, point=point)
             if best is None or e.fit_error < best.fit_error:
                 best = e

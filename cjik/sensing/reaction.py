@@ -150,10 +150,9 @@ class ContactReaction:
         mode "none", or while one is in progress). True if one started.
 
         ``away``: the direction in the plate that opens the gap where the contact is (from
-        the controller's clearance model: :attr:`cjik.sensing.ContactSensing.away`); it
-        replaces f̂ when f̂ points less than 90° from it — or when f̂ is poorly observed
-        (the measured joints barely feel a force along some direction of the plate where
-        the contact is on a link above the wrist)."""
+        the controller's clearance model: :attr:`cjik.sensing.ContactSensing.away`); when
+        given it is used instead of f̂, which the measured joints observe poorly along some
+        directions of the plate where the contact is on a link above the wrist."""
         mode = self.options.mode
         if mode == "none" or not self.following:
             return False
