@@ -507,6 +507,7 @@ def test_the_three_terminals_recorded(tmp_path, robot):
         "/cjik/twist": "geometry_msgs/msg/TwistStamped",
         "/spacenav/twist": "geometry_msgs/msg/Twist",
         "/cjik/enable": "std_msgs/msg/Bool",
+        "/cjik/reset": "std_msgs/msg/Bool",
         command: "trajectory_msgs/msg/JointTrajectory",
         "/cjik/status": "diagnostic_msgs/msg/DiagnosticArray",
         "/tf": "tf2_msgs/msg/TFMessage",

@@ -103,6 +103,7 @@ class Wire:
         self.statuses = dds.subscriber("/cjik/status", m.DiagnosticArray, deep)
         self.twist = dds.publisher("/cjik/twist", m.TwistStamped)
         self.enable = dds.publisher("/cjik/enable", m.Bool)
+        self.reset = dds.publisher("/cjik/reset", m.Bool)
         self.dds, self.config, self.physics = dds, config, physics
 
     def start(self) -> Bridge:
@@ -207,6 +208,24 @@ def test_a_push_onto_the_rim_is_published_as_the_contact_wrench(physics, dds, th
         count = sum(1 for _, c, _ in reader.iter_messages(topics=["/cjik/contact_wrench"]))
     assert schemas["/cjik/contact_wrench"] == "geometry_msgs/msg/WrenchStamped"
     assert count == bridge.wrenches_published
+
+    # the operator's reset on the wire: following again (pulling back), the opening kept
+    until(lambda: wire.reset.matched() >= 1)
+    moved = np.array(bridge.teleop.constraint.opening)
+    wire.reset.write(m.Bool(False))  # (a False is no reset)
+    assert wire.cycle(push=-0.02).state.value == "contact" and bridge.resets == 0
+    wire.reset.write(m.Bool(True))
+    after = [wire.cycle(push=-0.02) for _ in range(8)]
+    assert bridge.resets == 1 and after[-1].state.value == "following"
+    assert np.array_equal(np.array(bridge.teleop.constraint.opening), moved)
+    assert len(sensing.detections) == 1  # pulling away: no new touch
+    wire.statuses.take()
+    wire.reset.write(m.Bool(True))  # not holding after a contact: ignored, with a warning
+    wire.cycle(push=-0.02)
+    assert bridge.resets == 1
+    late: list = []
+    until(lambda: late.extend(wire.statuses.take()) or any(
+        "reset ignored" in s.status[0].message for s in late))  # fmt: skip
 
 
 def test_without_effort_the_bridge_is_as_without_sensing(robot, dds, thresholds_file):

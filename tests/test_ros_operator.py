@@ -120,6 +120,24 @@ def test_stop_drops_everything_and_quit_is_seen():
     assert kb.quit and not kb.read(0.3).deadman
 
 
+def test_z_publishes_one_reset(dds):
+    """Z on the keyboard: one True on the bridge's reset topic at the next spin (the bridge
+    resets a contact hold with it); nothing without it."""
+    resets = dds.subscriber("/cjik/reset", m.Bool)
+    kb = TerminalKeyboard()
+    op = Operator(dds, kb, rate=40.0)
+    _until(lambda: resets.matched() >= 1 and op._reset.matched() >= 1)
+    op.spin_once(0.0)
+    kb.key("z", 0.05)
+    op.spin_once(0.05)
+    op.spin_once(0.1)  # (asked once: one message)
+    got: list = []
+    _until(lambda: got.extend(resets.take()) or got)
+    time.sleep(0.2)
+    got.extend(resets.take())
+    assert [msg.data for msg in got] == [True] and op.resets == 1
+
+
 @pytest.mark.parametrize(
     "options",
     [{"first_gap": 0.0}, {"repeat_gap": -1.0}, {"latch_timeout": float("nan")},

@@ -10,6 +10,8 @@ in  ``/cjik/twist`` (geometry_msgs/TwistStamped)        the operator: ``header.f
 in  ``/spacenav/twist`` (geometry_msgs/Twist)           a SpaceMouse (spacenav_node), world
                                                         frame, stamped on receipt
 in  ``/cjik/enable`` (std_msgs/Bool)                    the deadman (released until a True)
+in  ``/cjik/reset`` (std_msgs/Bool)                     the operator's reset of a contact hold
+                                                        (a True; **Contact** below)
 out ``/joint_trajectory_controller/joint_trajectory``   trajectory_msgs/JointTrajectory, one point:
                                                         q + θ̇T, θ̇, time_from_start T
     (or ``/forward_position_controller/commands``,      std_msgs/Float64MultiArray of positions
@@ -85,8 +87,10 @@ the rim along the estimated force and holds, or the opening is re-registered), a
   ``opening_moved_mm``; when whether the states are felt changes, one more value
   ``sensing`` once (``on: ...``, ``off: no velocity ...``, ``off: no torque for ...``).
 
-:meth:`Bridge.reset` is the operator's reset: Teleop resumes (the opening stays where the
-reaction moved it). Absent effort: sensing off, said once, the bridge as without it.
+The operator's reset after a contact: a True on ``/cjik/reset`` while Teleop holds in
+``contact`` (or :meth:`Bridge.reset` from the API): Teleop follows again, the opening where
+the reaction moved it (``resets`` counts them). A reset anywhere else is ignored with a
+warning: a supervisor's stop is not reset from the wire. Absent effort: sensing off, said once, the bridge as without it.
 
 "No command" is literal for ``"trajectory"`` and ``"position"`` (the controllers hold the
 last target); with ``"velocity"`` (a forward velocity controller keeps the last speed) zero
@@ -178,6 +182,7 @@ DEFAULT_TOPICS: dict[str, str] = {
     "twist": "/cjik/twist",
     "spacenav": "/spacenav/twist",
     "enable": "/cjik/enable",
+    "reset": "/cjik/reset",
     "status": "/cjik/status",
     "contact_wrench": "/cjik/contact_wrench",
 }
@@ -682,6 +687,7 @@ class Bridge:
         self._twists = dds.subscriber(topics["twist"], m.TwistStamped, qos["twist"])
         self._spacenav = dds.subscriber(topics["spacenav"], m.Twist, qos["spacenav"])
         self._enable = dds.subscriber(topics["enable"], m.Bool, qos["enable"])
+        self._reset = dds.subscriber(topics["reset"], m.Bool, qos["reset"])
         command_type = (
             m.JointTrajectory if config.command_type == "trajectory" else m.Float64MultiArray
         )
@@ -735,6 +741,7 @@ class Bridge:
         self.torque_stamp = math.nan
         self.effort_status = ""
         self.efforts_ignored = 0
+        self.resets = 0  # contact holds reset from the wire (/cjik/reset)
         self._effort_note: str | None = None  # said in the next status, once
         self._sensed = () if sensing is None else tuple(int(i) for i in sensing.observer.index)
         self.sensing_status = ""
@@ -1064,6 +1071,7 @@ class Bridge:
                 warning = "twist dropped: not a Twist"
             elif latest is None or now >= latest[0]:
                 latest = (now, msg.twist, "world")
+        warning = self._read_reset() or warning
         self._new_twist = math.nan
         if not self._engaged:  # Teleop not reset yet: keep the enable state only
             self._enabled = enabled
@@ -1085,6 +1093,25 @@ class Bridge:
             self.teleop.command(np.zeros(6), self._operator_stamp, self._frame, deadman=False)
         self._enabled = enabled
         return warning
+
+    def _read_reset(self) -> str:
+        """Take the reset stream: a True while Teleop holds after a contact is the
+        operator's reset (:meth:`cjik.Teleop.reset` at the measured q: following again,
+        the opening where the reaction moved it). Anywhere else it is ignored with a
+        warning: a supervisor's stop is not reset from the wire (restart the bridge)."""
+        asked = False
+        for data in _take_all(self._reset):
+            try:
+                asked = cdr.decode_bool(data) or asked
+            except cdr.CdrError:
+                asked = bool(m.Bool.deserialize(data).data) or asked
+        if not asked:
+            return ""
+        if self._engaged and self._measured is not None and self.teleop.state is State.CONTACT:
+            self.teleop.reset(self._measured.q)
+            self.resets += 1
+            return ""
+        return f"reset ignored: not holding after a contact (state {self.teleop.state.value})"
 
     def _frame_of(self, frame_id: str) -> str | None:
         if frame_id in self._world_frames:

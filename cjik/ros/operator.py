@@ -32,7 +32,8 @@ the last key pressed (one motion at a time). The hold rule:
 - the deadman is on while a motion key counts as held, or while the latch is on: the space
   bar toggles it, and it drops by itself ``latch_timeout`` (3 s) after the last key event
   (a forgotten latch does not leave the arm enabled); X drops every key and the latch at
-  once; Q quits (so does Ctrl-C);
+  once; Z asks the bridge to reset a contact hold (a True on its reset topic); Q quits (so
+  does Ctrl-C);
 - latency: a held key's motion ends ``repeat_gap`` (≤ 0.1 s) after its release, plus
   the key poll (one period, 25 ms at 40 Hz) and the bridge's 0.15 s halting ramp; a single
   tap moves the arm for ``first_gap`` (0.5 s), its start limited by the bridge's
@@ -81,7 +82,7 @@ KEY_AXES: dict[str, tuple[int, float]] = {
     "r": (2, 1.0), "f": (2, -1.0), "i": (3, 1.0), "k": (3, -1.0),
     "j": (4, 1.0), "l": (4, -1.0), "u": (5, 1.0), "o": (5, -1.0),
 }  # fmt: skip
-LATCH_KEY, STOP_KEY, QUIT_KEY = " ", "x", "q"
+LATCH_KEY, STOP_KEY, QUIT_KEY, RESET_KEY = " ", "x", "q", "z"
 _ESCAPE = re.compile(r"\x1b(\[[0-9;?]*[ -/]*[@-~]|O.|.)?", re.DOTALL)  # CSI, SS3, or ESC x
 
 
@@ -143,6 +144,7 @@ class TerminalKeyboard:
         self.rule = KeyHoldRule() if rule is None else rule
         self.terminal = terminal
         self.quit = False
+        self.reset_asked = False  # Z pressed: the operator publishes a reset (once)
         self.reset()
 
     def reset(self) -> None:
@@ -166,6 +168,8 @@ class TerminalKeyboard:
         elif c == STOP_KEY:
             self._until.clear()
             self.latched = False
+        elif c == RESET_KEY:
+            self.reset_asked = True
         elif c == QUIT_KEY:
             self.quit = True
             self._until.clear()
@@ -342,6 +346,8 @@ class Operator:
         topics, qos = config.topics, config.qos
         self._enable = participant.publisher(topics["enable"], m.Bool, _QOS[qos["enable"]])
         self._twist = participant.publisher(topics["twist"], m.TwistStamped, _QOS[qos["twist"]])
+        self._reset = participant.publisher(topics["reset"], m.Bool, _QOS[qos["reset"]])
+        self.resets = 0
         self._status = participant.subscriber(
             topics["status"], m.DiagnosticArray, _QOS[qos["status"]]
         )
@@ -394,6 +400,10 @@ class Operator:
         any (a reading that is not finite is dropped: silence). Returns the reading."""
         self.listen()
         reading = self.device.read(now)
+        if getattr(self.device, "reset_asked", False):  # a keyboard's Z
+            self.device.reset_asked = False  # type: ignore[attr-defined]
+            self._reset.write(m.Bool(True))
+            self.resets += 1
         if reading is None or reading.pose is not None:
             return None
         if not np.all(np.isfinite(reading.twist)):
