@@ -137,10 +137,16 @@ COMMAND = "rt/joint_trajectory_controller/joint_trajectory"
 GRANTS = {
     "bridge": (
         [COMMAND, "rt/cjik/status"],
-        ["rt/joint_states", "rt/cjik/twist", "rt/spacenav/twist", "rt/cjik/enable"],
+        [
+            "rt/joint_states",
+            "rt/cjik/twist",
+            "rt/spacenav/twist",
+            "rt/cjik/enable",
+            "rt/cjik/reset",
+        ],
     ),
     "robot": (["rt/joint_states"], [COMMAND, "rt/cjik/status"]),
-    "operator": (["rt/cjik/twist", "rt/cjik/enable"], ["rt/cjik/status"]),
+    "operator": (["rt/cjik/twist", "rt/cjik/enable", "rt/cjik/reset"], ["rt/cjik/status"]),
 }
 
 
