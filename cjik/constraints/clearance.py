@@ -199,6 +199,16 @@ def arm_capsules(robot: Robot, bodies: tuple[str, ...] | list[str]) -> tuple[Cap
     return tuple(capsules)
 
 
+def link_radius(robot: Robot, body: str) -> float:
+    """The inserted link's radius at the opening [m]: its largest colliding capsule's (0
+    when it has none)."""
+    try:
+        capsules = arm_capsules(robot, (body,))
+    except (ModelError, UnknownNameError):
+        return 0.0
+    return max((c.radius for c in capsules), default=0.0)
+
+
 @dataclass(frozen=True)
 class ClearanceResult:
     """The closest pair of the arm and the rim at one q (world coordinates [m]).

@@ -11,7 +11,6 @@ one-line ``<file>: <key>: <problem>`` :class:`cjik.TaskFileError`.
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 import numpy as np
@@ -28,7 +27,7 @@ from cjik.experiments.taskfile import Task, _one_line, duration_problem
 from cjik.experiments.taskhead import start_posture
 from cjik.model.robot import Robot, load_robot
 from cjik.safety.supervisor import Supervisor, SupervisorOptions
-from cjik.sensing.contact import load_thresholds
+from cjik.sensing.contact import load_thresholds, settle_samples
 from cjik.sensing.detector import Thresholds, calibrate
 from cjik.sensing.observer import MomentumObserver
 from cjik.sim.faults import Faults, describe_sim
@@ -274,7 +273,7 @@ def calibrate_task(
     observer = MomentumObserver(loop.robot, options.gain, dt, rule=options.rule)
     observer.reset(q[0], qdot[0])
     r = np.array([observer.update(q[k], qdot[k], tau[k]) for k in range(1, len(q))])
-    skip = int(math.ceil(5.0 / (options.gain * dt)))
+    skip = settle_samples(options.gain, dt)
     thresholds = calibrate(r, options.margin, release=options.release, skip=skip,
                            floor=options.floor)  # fmt: skip
     centred = r[skip:] - thresholds.offset

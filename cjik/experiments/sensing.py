@@ -8,9 +8,9 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from cjik.constraints.clearance import Clearance, arm_capsules
+from cjik.constraints.clearance import Clearance, link_radius
 from cjik.constraints.insertion import InsertionConstraint
-from cjik.exceptions import CjikError, InvalidInputError, TaskFileError
+from cjik.exceptions import CjikError, TaskFileError
 from cjik.experiments.taskfile import Task, _one_line
 from cjik.model.robot import Robot
 from cjik.sensing.contact import ContactSensing
@@ -18,16 +18,6 @@ from cjik.sensing.detector import Thresholds
 from cjik.sensing.reaction import ContactReaction
 from cjik.sim.scene import Scene
 from cjik.sim.torques import TorqueSensors
-
-
-def link_radius(robot: Robot, body: str) -> float:
-    """The inserted link's radius at the opening [m]: its largest colliding capsule's (0
-    when it has none)."""
-    try:
-        capsules = arm_capsules(robot, (body,))
-    except CjikError:
-        return 0.0
-    return max((c.radius for c in capsules), default=0.0)
 
 
 def sensing_parts(
@@ -56,11 +46,6 @@ def sensing_parts(
             radius=link_radius(robot, constraint.body),
             clearance=clearance,
         )  # fmt: skip
-        if tuple(sensors.joints) != tuple(sensing.joints):
-            raise InvalidInputError(
-                f"the scene's sensed joints {list(sensors.joints)} are not the model's "
-                f"{list(sensing.joints)}"
-            )
     except CjikError as exc:
         raise TaskFileError(f"{task.path}: sensing: {_one_line(exc)}") from exc
     return sensing, sensors, ContactReaction(task.reaction, constraint, clearance)

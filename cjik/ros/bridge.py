@@ -126,7 +126,7 @@ from typing import Any
 
 import numpy as np
 
-from cjik.constraints.clearance import arm_capsules
+from cjik.constraints.clearance import link_radius
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.exceptions import (
     CjikError,
@@ -1292,11 +1292,7 @@ def _sensing_parts(
     if options is None or not options.enabled:
         return None, None
     assert options.loaded is not None
-    try:
-        capsules = arm_capsules(robot, (constraint.body,))
-    except CjikError:
-        capsules = []
-    radius = max((c.radius for c in capsules), default=0.0)
+    radius = link_radius(robot, constraint.body)
     try:
         sensing = ContactSensing(
             robot, constraint, options.loaded, options.dt, gain=options.observer_gain,

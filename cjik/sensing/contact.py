@@ -145,7 +145,7 @@ class ContactSensing:
         self.radius = as_positive(radius, "link radius", allow_zero=True)
         #: samples after a reset that the detector leaves out: 5 / K_O (the observer's start
         #: transient; the calibration leaves the same out)
-        self.settle = int(math.ceil(5.0 / (float(np.min(self.observer.gain)) * self.dt)))
+        self.settle = settle_samples(float(np.min(self.observer.gain)), self.dt)
         self.clearance = clearance
         self.capsules = () if clearance is None else tuple(clearance.capsules)
         self._estimators: list[LateralForceEstimator] | None = None
@@ -317,6 +317,12 @@ class ContactSensing:
             raise InvalidInputError("the link axis is parallel to the plate: no crossing")
         s = float(n @ (np.asarray(c.opening) - np.asarray(pose.translation))) / along
         return np.asarray(c.point) + s * np.asarray(c.rotation)[:, 2]
+
+
+def settle_samples(gain: float, dt: float) -> int:
+    """The samples of the observer's start transient, 5 / K_O (r reaches 99.3 % of a step
+    of τ_ext): what a detector and a calibration leave out after a reset."""
+    return int(math.ceil(5.0 / (gain * dt)))
 
 
 def save_thresholds(path: str | Path, thresholds: Thresholds, **about: Any) -> Path:

@@ -137,6 +137,12 @@ class ContactReaction:
         return self.state == "following"
 
     @property
+    def start(self) -> np.ndarray | None:
+        """Where the believed opening was when the reaction in progress (or the last one)
+        began (world [m]; None before one): its path runs from there along ``direction``."""
+        return None if self._start is None else self._start.copy()
+
+    @property
     def moved(self) -> np.ndarray:
         o = self.constraint.opening
         if self._origin is None or o is None:

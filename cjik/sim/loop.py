@@ -78,6 +78,7 @@ from cjik.exceptions import InvalidInputError, ModelError
 from cjik.model.robot import Robot
 from cjik.safety.supervisor import Supervisor
 from cjik.sensing.contact import ContactSensing
+from cjik.sensing.force import LateralForce
 from cjik.sensing.reaction import ContactReaction
 from cjik.sim.disturbances import Disturbance
 from cjik.sim.log import RunLog
@@ -363,7 +364,8 @@ class ClosedLoop:
             self._reference = self._engage(q_meas)
             self._point0, self._rotation0 = c.point.copy(), c.rotation.copy()  # F_r at t = 0
         if usable and self._reference is not None:
-            target, twist_des = self._reference(self._reference_time(t))
+            self._step_reaction()
+            target, twist_des = self._reference(t - self._paused)
             u = self.law(robot.ee_pose(q_meas), target, twist_des[:3], twist_des[3:])
             if self._previous is None:
                 sol = self.solver.solve(q_meas, u, self.solver_dt)
@@ -404,43 +406,56 @@ class ClosedLoop:
         for name, value in values.items():
             log[name][k] = value
 
-    def _reference_time(self, t: float) -> float:
-        """The reference's time at control time t: it stands still while a contact
-        reaction is in progress or holds (the last pose asked before it, twist 0), and goes
-        on from there when the operator is followed again."""
+    def _step_reaction(self) -> None:
+        """A contact reaction advances one period (it moves the believed opening); while
+        it is in progress or holds, the reference's clock stands still (``_paused``): the
+        last pose asked before it, twist 0, and from there on when the operator is
+        followed again."""
         reaction = self.reaction
-        if reaction is not None:
-            assert self.sensing is not None
-            reaction.step(self.period, self.sensing.contact)
-            if not reaction.following:
-                self._paused += self.period
-                return t - self._paused
-        return t - self._paused
+        if reaction is None:
+            return
+        assert self.sensing is not None
+        reaction.step(self.period, self.sensing.contact)
+        if not reaction.following:
+            self._paused += self.period
 
     def _sense(self, data: mujoco.MjData, idx: np.ndarray, touching: bool) -> None:
-        """One torque sample after a physics step: the observer and the detector; on a
-        new detection, the reaction starts and the drives stop at once: the held command
-        is zero until the next control step and the position servos hold the measured
-        position (not the reference the command had integrated, which the rim held back).
-        While MuJoCo or the detector sees a contact, the estimated and the true lateral
-        force are kept for the metrics."""
+        """One torque sample after a physics step (:meth:`_feel`): what the encoders read
+        — the true position plus the error of the period's reading (a fault the controller
+        cannot see, such as the unobserved flipper slip, is there) — and the sensors'
+        torque. While MuJoCo or the detector sees a contact, the estimated and the true
+        lateral force are kept for the metrics."""
         sensing, sensors = self.sensing, self.sensors
         assert sensing is not None and sensors is not None
-        # what the encoders read: the true position plus the error of the period's reading
-        # (a fault the controller cannot see, such as the unobserved flipper slip, is there)
         q, qdot = data.qpos[idx] + self._reading_error, data.qvel[idx]
         t = float(data.time)
-        contact = sensing.update(q, qdot, sensors.read(data), t)
-        if not self.constraint.engaged or not (touching or contact or sensing.rising):
+        estimate = self._feel(q, qdot, sensors.read(data), t)
+        if not self.constraint.engaged or not (touching or sensing.contact):
             return
-        estimate = sensing.estimate(q)
-        if sensing.rising and self.reaction is not None:
-            if self.reaction.trigger(estimate, q, sensing.away):
-                self._halted = True
+        if estimate is None:
+            estimate = sensing.estimate(q)
         true = self.scene.monitor.force(data)
         n = np.asarray(self.scene.plate_axes)[:, 2]
         lateral = true - (true @ n) * n
         self._force_rows.append((t, *estimate.force, *lateral, float(touching)))
+
+    def _feel(
+        self, q: np.ndarray, qdot: np.ndarray, tau: np.ndarray, t: float
+    ) -> LateralForce | None:
+        """The observer and the detector on one sample; on a new detection the reaction
+        starts and the drives stop at once (``_halted``): the held command is zero until
+        the next control step and the position servos hold the measured position (not the
+        reference the command had integrated, which the rim held back). Returns the
+        estimate it made (None: none)."""
+        sensing, reaction = self.sensing, self.reaction
+        assert sensing is not None
+        sensing.update(q, qdot, tau, t)
+        if not sensing.rising or not self.constraint.engaged or reaction is None:
+            return None
+        estimate = sensing.estimate(q)
+        if reaction.trigger(estimate, q, sensing.away):
+            self._halted = True
+        return estimate
 
     def _holding_command(self) -> np.ndarray:
         """The command while the reaction holds: zero, or the reflex while in contact."""

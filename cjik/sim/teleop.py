@@ -24,7 +24,6 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-import mujoco
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
@@ -33,6 +32,7 @@ from cjik.control.trajectories import Hold
 from cjik.exceptions import InvalidInputError
 from cjik.model.robot import Robot
 from cjik.safety.supervisor import Supervisor
+from cjik.sensing.force import LateralForce
 from cjik.sim.disturbances import Disturbance
 from cjik.sim.loop import ClosedLoop
 from cjik.sim.options import SimOptions
@@ -152,24 +152,14 @@ class TeleopLoop(ClosedLoop):
         models = [tel.clearance, None if tel.sensing is None else tel.sensing.clearance]
         return [c for c in models if c is not None]
 
-    def _sense(self, data: mujoco.MjData, idx: np.ndarray, touching: bool) -> None:
-        """One torque sample after a physics step, to :meth:`cjik.Teleop.feel`: what the
-        encoders read (the true position plus the period's reading error) and the sensors'
-        torque; a sample that starts a reaction stops the drives at once (ClosedLoop's
-        ``_halted``). While MuJoCo or the detector sees a contact, the estimated and the
-        true lateral force are kept for the metrics, as ClosedLoop keeps them."""
-        sensing, sensors = self.sensing, self.sensors
-        assert sensing is not None and sensors is not None
-        q, qdot = data.qpos[idx] + self._reading_error, data.qvel[idx]
-        t = float(data.time)
-        if self.teleop.feel(q, qdot, sensors.read(data), t):
+    def _feel(
+        self, q: np.ndarray, qdot: np.ndarray, tau: np.ndarray, t: float
+    ) -> LateralForce | None:
+        """One torque sample to :meth:`cjik.Teleop.feel`; a sample that starts a reaction
+        stops the drives at once (ClosedLoop's ``_halted``)."""
+        if self.teleop.feel(q, qdot, tau, t):
             self._halted = True
-        if (touching or sensing.contact) and self.constraint.engaged:
-            estimate = sensing.estimate(q).force
-            true = self.scene.monitor.force(data)
-            n = np.asarray(self.scene.plate_axes)[:, 2]
-            lateral = true - (true @ n) * n
-            self._force_rows.append((t, *estimate, *lateral, float(touching)))
+        return None
 
     def _control(
         self, k: int, t: float, q_meas: np.ndarray, log: dict[str, np.ndarray]

@@ -484,13 +484,7 @@ class Teleop:
                 previous command stays in place).
         """
         self._check_reset()
-        if (  # (a float64 vector of six, as the bridge gives: checked without copies)
-            type(twist) is not np.ndarray
-            or twist.dtype != np.float64
-            or twist.shape != (6,)
-            or not all_finite(twist)
-        ):
-            twist = as_vector(twist, 6, "twist")
+        twist = _vector(twist, 6, "twist")  # (the bridge's float64 six: no copy)
         if type(stamp) is not float or not math.isfinite(stamp):
             stamp = as_finite(stamp, "stamp")
         if frame not in FRAMES:
@@ -718,7 +712,7 @@ class Teleop:
         if not all_finite(q):
             return math.nan
         b = np.asarray(c.opening, dtype=float)
-        a = b - reaction.shift * np.asarray(reaction.direction, dtype=float)
+        a = b if reaction.start is None else reaction.start
         pose = c.pose(q)
         z = np.asarray(pose.rotation)[:, 2]
         p = np.asarray(pose.translation)
