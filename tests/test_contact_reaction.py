@@ -76,30 +76,111 @@ def test_stop_backs_off_along_the_force_then_holds(engaged):
     assert reaction.following
 
 
-def test_reregister_moves_by_the_model_clearance_and_follows(engaged):
-    class Model:  # the clearance the controller's model sees at the contact: 6.5 mm
-        placed = True
-        plate = (np.zeros(3), np.eye(3))
+class _RoundHole:
+    """An analytic clearance model for the reaction: the link is a point at q (world, 3)
+    of radius ρ in a round hole of radius R in the plane z = 0, centred where the plate is
+    placed: δ(q) = R − ρ − |q − P| (in the plane)."""
 
-        def distance(self, q):
-            return 0.0065
+    class geometry:
+        inradius = 0.02
 
-        def place(self, centre, axes):
-            self.plate = (np.array(centre), np.array(axes))
+    placed = True
 
-    c, q = engaged
-    o0 = np.array(c.opening)
-    model = Model()
-    reaction = ContactReaction(ReactionOptions(mode="reregister", speed=0.02), c, model)
-    reaction.trigger(_force([1.0, 0.0, 0.0]), q)
-    assert reaction.state == "reregistering"
-    steps = 0
-    while not reaction.following:
-        reaction.step(0.025, contact=False)
-        steps += 1
-    assert steps == math.ceil(0.0065 / (0.02 * 0.025))
-    assert np.allclose(c.opening, o0 + [0.0065, 0.0, 0.0], atol=1e-12)
-    assert np.allclose(model.plate[0], c.opening)  # the model's plate moved with it
+    def __init__(self, centre, clearance=0.004):
+        self.plate = (np.array(centre, dtype=float), np.eye(3))
+        self.gap = clearance  # R − ρ
+
+    def distance(self, q):
+        d = np.asarray(q, dtype=float)[:2] - self.plate[0][:2]
+        return self.gap - float(np.hypot(*d))
+
+    def place(self, centre, axes):
+        self.plate = (np.array(centre, dtype=float), np.array(axes, dtype=float))
+
+
+class _Axis:
+    """The constraint as the reaction sees it: the believed opening o, held by the link's
+    axis (the touch comes from the posture, d below, not from the axis leaving o)."""
+
+    def __init__(self, o):
+        self.opening = np.array(o, dtype=float)
+
+    def move_opening(self, o):
+        self.opening = np.array(o, dtype=float)
+
+    def axis_distance(self, q):
+        return 0.0
+
+
+def _reregister(error, push, options, dt=0.001, seconds=20.0):
+    """The link sits at o + d, d growing at ``push`` [m/s] until a touch (the operator's
+    motion; frozen from then on); the true hole is off the believed one by ``error``
+    (less than the 4 mm clearance: the run starts free). Each step [1 ms]: the reaction advances, and a touch of the true rim is a detection
+    (its rising edge a trigger, with the model's gap-opening direction). Returns the
+    reaction, the constraint, the true centre and the touches (o at each)."""
+    o0 = np.zeros(3)
+    true_centre = o0 + np.array([*error, 0.0])
+    model, c = _RoundHole(o0), _Axis(o0)
+    truth = _RoundHole(true_centre)
+    reaction = ContactReaction(options, c, model)
+    d, touching, touches = np.zeros(3), False, []
+    assert truth.distance(o0) > 0.0
+    for _ in range(int(seconds / dt)):
+        if not touches:  # the operator pushes until the first touch, then stands
+            d = d + np.array([*push, 0.0]) * dt
+        q = c.opening + d
+        now = truth.distance(q) <= 0.0
+        if now and not touching:
+            away = model.plate[0] - q
+            away = away / np.linalg.norm(away) if np.linalg.norm(away) > 0 else None
+            f = true_centre - q
+            if reaction.trigger(_force(f / np.linalg.norm(f)), q, away):
+                touches.append(c.opening.copy())
+        touching = now
+        reaction.step(dt, touching)
+        if reaction.following and touches and not touching:
+            break
+    return reaction, c, true_centre, touches
+
+
+@pytest.mark.parametrize(
+    "error, push",
+    [((-0.003, 0.0), (0.002, 0.0)),          # the error along the push: one touch says it
+     ((-0.002, 0.0022), (0.002, 0.0)),       # partly across it: the probe measures the rest
+     ((0.0015, -0.0025), (-0.0015, 0.0012))],
+)  # fmt: skip
+def test_reregister_finds_the_true_centre_from_two_touches(error, push):
+    """In a round hole (an analytic model), the believed opening ends on the true centre
+    within 5 µm (the probe's step at 3 mm/s and 1 ms), after two touches, whatever the
+    error's direction against the first touch's."""
+    options = ReactionOptions(mode="reregister", speed=0.01, probe_speed=0.003)
+    reaction, c, true_centre, touches = _reregister(error, push, options)
+    assert reaction.following and len(touches) == 2, reaction.outcome
+    assert reaction.outcome.startswith("re-registered") and "from 2 touches" in reaction.outcome
+    assert np.linalg.norm(c.opening - true_centre) < 5e-6
+    # the model's plate moved with the opening
+    assert np.allclose(reaction.clearance.plate[0], c.opening)
+
+
+def test_reregister_declines_a_shift_beyond_max_shift():
+    """An error the model explains only with more than max_shift: back off and hold."""
+    options = ReactionOptions(mode="reregister", max_shift=0.002)
+    reaction, c, _, touches = _reregister((-0.003, 0.0), (0.002, 0.0), options, seconds=2.0)
+    assert len(touches) == 1 and reaction.state == "holding"
+    assert reaction.outcome.startswith("not re-registered: the touch needs a 3.0 mm shift")
+    assert np.linalg.norm(reaction.moved) == pytest.approx(options.backoff, abs=1e-9)
+
+
+def test_reregister_without_a_probe_is_one_touch():
+    """probe = false: the least correction that explains the first touch (along a_1)."""
+    options = ReactionOptions(mode="reregister", probe=False)
+    reaction, c, true_centre, touches = _reregister((-0.002, 0.0022), (0.002, 0.0), options)
+    assert len(touches) == 1 and reaction.following
+    # the link touched the true rim at d = (d_x, 0), d_x = e_x + √(gap² − e_y²); the model's
+    # rim is moved along a_1 = −x̂ onto that touch (by gap − d_x): across it nothing is known
+    d_x = -0.002 + math.sqrt(0.004**2 - 0.0022**2)
+    assert np.allclose(c.opening, [-(0.004 - d_x), 0.0, 0.0], atol=2e-6)
+    assert np.linalg.norm(c.opening - true_centre) > 0.002
 
 
 def test_reaction_holds_without_a_direction_or_control(engaged):
@@ -134,7 +215,8 @@ def test_reflex_yields_along_the_residual(engaged):
 @pytest.mark.parametrize(
     "kwargs",
     [dict(mode="back"), dict(backoff=0.0), dict(backoff=0.004, max_backoff=0.002),
-     dict(speed=float("nan")), dict(min_force=-1.0), dict(reflex=-0.1), dict(reflex_speed=0.0)],
+     dict(speed=float("nan")), dict(min_force=-1.0), dict(reflex=-0.1), dict(reflex_speed=0.0),
+     dict(probe="yes"), dict(probe_speed=0.0), dict(max_shift=-0.01)],
 )  # fmt: skip
 def test_bad_reaction_options(kwargs):
     with pytest.raises(InvalidInputError):
@@ -256,6 +338,28 @@ def test_a_touch_is_felt_and_left(noisy_task, thresholds):
     assert held.size and np.all(log.qdot_cmd[held] == 0.0)
 
 
+def test_reregister_puts_the_opening_where_the_rim_is(noisy_task, thresholds):
+    """Opening 7 mm off, reaction "reregister": the first touch (27.8 s) moves the opening
+    6.94 mm along the model's gap direction, the probe across touches the rim again
+    (32.7 s), the fit of both touches moves it to the true centre and the task goes on:
+    the run ends with the link axis 0.012 mm from the true opening, no contact after the
+    fit; 4.3 N at most (the probe's touch), 30 ms of contact at most, two detections and
+    no false one."""
+    log, m = _run(noisy_task, thresholds, reaction="reregister")
+    s, whole = m["sensing"], m["whole_run"]
+    contacts = whole["contacts"]
+    assert s["detections"] == 2 and s["false_detections"] == 0
+    assert 0.0 <= s["detection_delay_s"] <= 0.02
+    assert contacts["max_force_n"] < 6.0 and contacts["longest_contact_s"] <= 0.05
+    assert whole["axis_distance_mm"]["final"] < 0.05
+    states = list(log.reaction_state)
+    assert "probing" in states and states[-1] == "following"
+    done = len(states) - states[::-1].index("reregistering")  # the fit's leg is over
+    assert np.all(log.contact_force[done:] == 0.0)
+    # the opening moved by the fault: 7 mm along the plate's u axis, back (within 0.1 mm)
+    assert s["opening_moved_mm"] == pytest.approx(7.0, abs=0.1)
+
+
 def test_sensing_without_a_contact_changes_nothing(noisy_task, thresholds):
     """Detect-only sensing on a contact-free run: the same run, step for step."""
     plain = build_loop(noisy_task, "cj", duration=2.0).run()
@@ -331,4 +435,5 @@ def test_the_readme_sensing_tables_load(tmp_path):
             for pair in line[2:].split("  "):
                 key, value = (x.strip() for x in pair.split("="))
                 record = task.sensing if hasattr(task.sensing, key) else task.reaction
-                assert getattr(record, key) == float(value), key
+                expected = {"true": True, "false": False}.get(value)
+                assert getattr(record, key) == (float(value) if expected is None else expected), key

@@ -337,3 +337,51 @@ def test_cjik_teleop_builds_sensing_from_the_task(noisy_task, tmp_path, capsys):
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["sensing"]["enabled"] is True and metrics["sensing"]["detections"] == 0
     assert metrics["teleop"]["states"].get("contact", 0) == 0
+
+
+class LetGo:
+    """Pushes along +x at 5 cm/s until the controller feels the rim, then commands zero."""
+
+    def __init__(self) -> None:
+        self.loop, self.felt = None, False
+
+    def reset(self) -> None:
+        self.felt = False
+
+    def read(self, now: float) -> DeviceReading:
+        if self.loop is not None and self.loop.teleop.state is State.CONTACT:
+            self.felt = True
+        v = 0.0 if self.felt else PUSH
+        return DeviceReading(np.array([v, 0.0, 0.0, 0.0, 0.0, 0.0]), True, float(now))
+
+
+def test_reregister_in_teleop_ends_on_the_true_opening(noisy_task, thresholds):
+    """Opening 7 mm off, reaction "reregister", the operator letting go at the touch: the
+    opening is re-registered (6.99 mm; the probe across feels no rim within the 37 mm it
+    searches and comes back), Teleop follows again by itself, and the link axis ends
+    0.006 mm from the true opening; 3.6 N at most, one detection."""
+    from cjik.experiments.metrics import compute, series
+    from cjik.experiments.sensing import with_sensing
+    from cjik.experiments.teleop import teleop_loop
+    from cjik.sim.faults import Faults
+
+    task = dataclasses.replace(
+        with_sensing(noisy_task),
+        faults=Faults(opening_error=(0.007, 0.0, 0.0), opening_frame="plate"),
+        reaction=dataclasses.replace(noisy_task.reaction, mode="reregister"),
+    )
+    device = LetGo()
+    loop = teleop_loop(task, device, solver="cj", duration=20.0, sensing=True,
+                       thresholds=thresholds, options=TeleopOptions(supervisor=False))  # fmt: skip
+    device.loop = loop
+    log = loop.run()
+    m, _ = compute(log, loop.scene.model)
+    axis = series(log, loop.scene.model).axis_distance_mm
+    s, contacts = m["sensing"], m["whole_run"]["contacts"]
+    assert s["detections"] >= 1 and s["false_detections"] == 0
+    assert contacts["max_force_n"] < 10.0 and contacts["longest_contact_s"] < 0.1
+    assert "probing" in set(log.reaction_state)
+    assert str(log.controller_state[-1]) == "following" and loop.teleop.reaction.following
+    assert loop.teleop.reaction.outcome.startswith("re-registered")
+    assert s["opening_moved_mm"] == pytest.approx(7.0, abs=0.1)
+    assert axis[-1] < 0.05

@@ -420,7 +420,7 @@ def _sensing(top: _Reader) -> tuple[SensingOptions, ReactionOptions]:
     [N·m], offset_time [s] (0: off), rule, thresholds (a file of ``cjik
     calibrate-contact``, relative to the task file), and the reaction: reaction ("stop",
     "reregister", "none"), backoff, max_backoff [m], speed [m/s], min_force [N], reflex
-    [rad/(N·m·s)], reflex_speed [rad/s]."""
+    [rad/(N·m·s)], reflex_speed [rad/s], probe (bool), probe_speed [m/s], max_shift [m]."""
     r = top.sub("sensing")
     s, a = SensingOptions(), ReactionOptions()
     thresholds = r.get("thresholds", "string", None)
@@ -445,6 +445,9 @@ def _sensing(top: _Reader) -> tuple[SensingOptions, ReactionOptions]:
         min_force=r.positive("min_force", a.min_force, allow_zero=True),
         reflex=r.positive("reflex", a.reflex, allow_zero=True),
         reflex_speed=r.positive("reflex_speed", a.reflex_speed),
+        probe=r.get("probe", "bool", a.probe),
+        probe_speed=r.positive("probe_speed", a.probe_speed),
+        max_shift=r.positive("max_shift", a.max_shift),
     )
     r.done()
     return (

@@ -15,14 +15,37 @@ Modes (``mode``):
 - ``"stop"``: o moves along f̂ until it has moved ``backoff`` [m] and the detector has
   released (|r − o| below the release thresholds), at most ``max_backoff`` [m]; then the
   arm holds (state ``holding``) until :meth:`ContactReaction.resume` (the operator's reset).
-- ``"reregister"``: the believed opening was wrong by about the clearance the controller's
-  model sees at the moment of contact — the model says the rim is d_model away, and the
-  link touches it, so the true centre is o + d_model f̂ (a link nearly normal to the
-  plate; d_model from :class:`cjik.constraints.clearance.Clearance`, or ``backoff`` without
-  a model). o moves there at ``speed``, the clearance model's plate moves with it, and the
-  operator's command is followed again (state ``following``) — the opening is where the
-  rim said it is, along the one direction a touch measures: the least correction that
-  explains it. A touch elsewhere on the rim later corrects the rest.
+- ``"reregister"``: the believed opening is off its true place by an unknown shift e of
+  the plate (in its plane). A touch at q_1, with the believed centre o_1, says the true
+  clearance there is zero while the controller's model says δ(q_1; o_1) = d_1: to first
+  order a_1ᵀ e = d_1, with a_1 the model's gap-opening direction at the touch — one
+  equation for the two components of e. So the re-registration runs in three legs:
+
+  1. o moves along a_1 by x_1, the shift of the model's plate along a_1 that puts the
+     touching arm on the model's rim, δ(q_1; o_1 + x_1 a_1) = 0 (state ``reregistering``;
+     x_1 ≈ d_1 / |∂δ/∂e| — twice d_1 where the forearm comes over the rim's corner at a
+     slant, as on the paper's task): along a_1 the link is now where the rim says the
+     centre is. A touch that needs more than ``max_shift`` is not re-registered: the arm
+     backs off and holds as with ``"stop"`` (:attr:`ContactReaction.outcome` says so);
+  2. with ``probe`` (and a clearance model), o moves across, along t = n × a_1 in the
+     plate (state ``probing``; the sign along which the model puts the rim nearer), at
+     ``speed`` and, from where the rim may be, at ``probe_speed``, until the rim is felt
+     again — the second touch, at q_2 and o_2 — or until it has gone past the model's rim
+     by the first leg's move plus ``max_backoff`` (no rim felt: o goes back and leg 1's
+     answer stands);
+  3. the true centre c is the plate's place at which the model's clearance is zero at
+     both touches, δ(q_1; c) = δ(q_2; c) = 0 (two equations, two unknowns in the plate;
+     Gauss–Newton from leg 1's answer on the model's own distance, so the polygon and the
+     link's tilt count), and o moves there (state ``reregistering``); then the operator's
+     command is followed again (``following``). A fit beyond ``max_shift`` goes back to
+     leg 1's answer and holds.
+
+  Without ``probe`` or without a model, leg 1 alone: the least correction that explains
+  one touch (``backoff`` without a model). The clearance model's plate moves with o. The
+  fault must be a fixed shift in the plate: one that keeps moving the opening after the
+  touch (an unobserved drift of the platform's height, an error in its kinematics) needs
+  more than max_shift on the paper's task and is declined; a shift along the plate's
+  normal is felt at a corner as an in-plane one (module's limits: :meth:`_fit`).
 - ``"none"``: detect and report only.
 
 The direction: the controller's clearance model knows where each link comes nearest the
@@ -35,6 +58,7 @@ saturated joint), whose planned move would not be executed as planned.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,7 +72,9 @@ from cjik.validation import as_positive, as_vector
 #: the reaction modes (module docstring)
 REACTIONS = ("stop", "reregister", "none")
 #: the reaction's states (``ContactReaction.state``)
-STATES = ("following", "backing_off", "holding", "reregistering")
+STATES = ("following", "backing_off", "holding", "reregistering", "probing")
+#: the states in which the reaction moves the believed opening
+MOVING = ("backing_off", "reregistering", "probing")
 
 
 @dataclass(frozen=True)
@@ -64,6 +90,11 @@ class ReactionOptions:
         min_force: the smallest force whose direction is trusted [N].
         reflex: K_R [rad/(N·m·s)] of the reflex while holding in contact (0: off).
         reflex_speed: the reflex's largest joint speed [rad/s].
+        probe: ``"reregister"`` probes across the first touch for a second one, to fix
+            both components of the opening's error (module docstring).
+        probe_speed: the probe's speed where the rim may be [m/s] (a slower touch).
+        max_shift: the largest re-registration [m]: a touch that an in-plane shift of the
+            opening explains only with more is backed off and held as ``"stop"`` does.
     """
 
     mode: str = "stop"
@@ -73,6 +104,9 @@ class ReactionOptions:
     min_force: float = 0.1
     reflex: float = 0.2
     reflex_speed: float = 0.05
+    probe: bool = True
+    probe_speed: float = 0.003
+    max_shift: float = 0.01
 
     def __post_init__(self) -> None:
         if self.mode not in REACTIONS:
@@ -86,9 +120,13 @@ class ReactionOptions:
                 f"sensing max_backoff ({most} m) must be >= backoff ({backoff} m)"
             )
         as_positive(self.speed, "sensing speed")
+        as_positive(self.probe_speed, "sensing probe_speed")
+        as_positive(self.max_shift, "sensing max_shift")
         as_positive(self.min_force, "sensing min_force", allow_zero=True)
         as_positive(self.reflex, "sensing reflex", allow_zero=True)
         as_positive(self.reflex_speed, "sensing reflex_speed")
+        if not isinstance(self.probe, bool):
+            raise InvalidInputError(f"sensing probe must be true or false, got {self.probe!r}")
 
 
 class ContactReaction:
@@ -130,6 +168,13 @@ class ContactReaction:
         self.reactions = 0
         self._start: np.ndarray | None = None
         self._origin: np.ndarray | None = None
+        # a re-registration's touches (q, the believed centre, the model's distance, a) and
+        # its leg: "first" (along a_1), "final" (to the fitted centre), "" otherwise
+        self._touches: list[tuple[np.ndarray, np.ndarray, float, np.ndarray]] = []
+        self._leg = ""
+        self._slow_from = 0.0  # [m] the probe's shift from which it goes at probe_speed
+        self._plan: list[str] = []  # the probes still to make ("across")
+        self.outcome = ""  # how the last re-registration ended (a phrase; "" before one)
 
     @property
     def following(self) -> bool:
@@ -160,6 +205,8 @@ class ContactReaction:
         given it is used instead of f̂, which the measured joints observe poorly along some
         directions of the plate where the contact is on a link above the wrist."""
         mode = self.options.mode
+        if self.state == "probing":
+            return self._second_touch(force, q, away)
         if mode == "none" or not self.following:
             return False
         o = self.constraint.opening
@@ -194,16 +241,192 @@ class ContactReaction:
             self.planned = self.options.backoff
             self.state = "backing_off"
         else:
-            self.planned = self._clearance(q)
+            q1, o1 = np.array(q, dtype=float), self._start.copy()
+            shift = self._to_rim(q1, o1, self.direction)
+            self.outcome = ""
+            if shift > self.options.max_shift:
+                self._decline(shift)
+                return True
+            self.planned = shift
             self.state = "reregistering"
+            self._leg = "first"
+            self._touches = [(q1, o1, self.planned, self.direction)] if self._can_probe() else []
+            self._plan = ["across"] if self._touches else []
         return True
 
-    def _clearance(self, q: npt.ArrayLike) -> float:
+    def _decline(self, shift: float) -> None:
+        """A touch no in-plane shift up to max_shift explains (an error along the plate's
+        normal, or one that keeps growing: the platform's height, say): back off and hold
+        as ``"stop"`` does, and say why."""
+        need = (
+            "no shift in the hole's size" if math.isinf(shift) else f"a {1e3 * shift:.1f} mm shift"
+        )
+        self.outcome = (
+            f"not re-registered: the touch needs {need} "
+            f"(max_shift {1e3 * self.options.max_shift:.1f} mm)"
+        )
+        self.planned, self.state, self._leg = self.options.backoff, "backing_off", ""
+
+    def _can_probe(self) -> bool:
+        model = self.clearance
+        return self.options.probe and model is not None and bool(getattr(model, "placed", False))
+
+    def _begin_leg(self, direction: np.ndarray, planned: float, state: str) -> None:
+        o = self.constraint.opening
+        assert o is not None
+        self._start = np.array(o, dtype=float)
+        self.direction, self.planned, self.shift, self.state = direction, planned, 0.0, state
+
+    def _distance(self, q: np.ndarray, centre: np.ndarray) -> float:
+        """The model's clearance δ(q; c) at q with the plate's centre at c (its axes kept;
+        the plate put back where it was)."""
+        model = self.clearance
+        o, axes = model.plate  # type: ignore[attr-defined]
+        model.place(centre, axes)  # type: ignore[attr-defined]
+        try:
+            return float(model.distance(q))  # type: ignore[attr-defined]
+        finally:
+            model.place(o, axes)  # type: ignore[attr-defined]
+
+    def _root(self, q: np.ndarray, centre: np.ndarray, w: np.ndarray, reach: float) -> float:
+        """The least x in [0, reach] with δ(q; centre + x w) ≤ 0 — how far the plate must
+        move along w for the model to put the arm at q on its rim [m] (a scan in 0.5 mm
+        steps, then bisection to 1 µm); NaN if none within reach."""
+        lo, step = 0.0, 5e-4
+        if not self._distance(q, centre) > 0.0:
+            return 0.0
+        while lo < reach:
+            hi = min(lo + step, reach)
+            if not self._distance(q, centre + hi * w) > 0.0:
+                while hi - lo > 1e-6:
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (mid, hi) if self._distance(q, centre + mid * w) > 0.0 else (lo, mid)
+                return hi
+            lo = hi
+        return math.nan
+
+    def _reach(self) -> float:
+        """How far a plate move is searched: the hole's inradius (the model's own size)."""
+        return float(self.clearance.geometry.inradius)  # type: ignore[attr-defined]
+
+    def _to_rim(self, q: np.ndarray, o: np.ndarray, a: np.ndarray) -> float:
+        """Leg 1's move [m]: the true plate is where the model puts the touching arm on the
+        rim — the plate moved from o along a (the gap-opening direction: the rim lies the
+        other way from the link, so the plate moved along a closes the gap) until the
+        model's clearance at q vanishes; infinite when that takes more than max_shift (or
+        the model's clearance does not vanish that way), ``backoff`` without a model."""
         model = self.clearance
         if model is None or not getattr(model, "placed", False):
             return self.options.backoff
-        distance = float(model.distance(q))  # type: ignore[attr-defined]
-        return distance if np.isfinite(distance) and distance > 0 else self.options.backoff
+        x = self._root(q, o, a, self.options.max_shift + 1e-4)
+        if np.isfinite(x):
+            return x
+        x = self._root(q, o, a, self._reach())  # (for the message: how much it would take)
+        return x if np.isfinite(x) else math.inf
+
+    def _begin_probe(self) -> None:
+        """The probe across the first touch, along ±t = ±n × a_1 in the plate — the sign
+        along which the model puts the rim nearer — as far as that rim and a spread past it
+        (the first leg's move plus max_backoff: the error across is unknown), at
+        ``probe_speed`` within the spread of the model's rim."""
+        _, axes = self.clearance.plate  # type: ignore[attr-defined]
+        q1, o1, x1, a1 = self._touches[0]
+        kind = self._plan.pop(0)
+        t = np.cross(axes[:, 2], a1)
+        t /= max(float(np.linalg.norm(t)), 1e-12)
+        directions, spread = (t, -t), x1 + self.options.max_backoff
+        # the link sits on the centre found so far as it sat on o1 at the first touch:
+        # moving it by s along p is the plate at o1 moving by −s p
+        best: tuple[float, np.ndarray] | None = None
+        for p in directions:
+            s = self._root(q1, o1, -p, self._reach())
+            if np.isfinite(s) and (best is None or s < best[0]):
+                best = (s, p)
+        if best is None:  # the model has no rim that way within the hole's size
+            self._finish_probes(f"no rim {kind} in the model")
+            return
+        self._slow_from = max(best[0] - spread, 0.0)
+        self._begin_leg(best[1], best[0] + spread, "probing")
+
+    def _finish_probes(self, why: str) -> None:
+        """No further probe: the centre found so far stands, the operator is followed."""
+        self._plan = []
+        n = len(self._touches)
+        moved = float(np.linalg.norm(np.asarray(self.constraint.opening) - self._touches[0][1]))
+        self.outcome = (
+            f"re-registered by {1e3 * moved:.2f} mm from {n} touch{'es' * (n > 1)} ({why})"
+        )
+        self.state, self._leg = "following", ""
+
+    def _second_touch(
+        self, force: LateralForce, q: npt.ArrayLike, away: npt.ArrayLike | None
+    ) -> bool:
+        """A probe felt the rim at q: fit the true centre to all touches so far, move there;
+        then the next probe, or follow."""
+        o_k = np.array(self.constraint.opening, dtype=float)
+        self._touches.append((np.array(q, dtype=float), o_k, 0.0, np.zeros(3)))
+        self.force = force
+        self.reactions += 1
+        centre, fitted = self._fit()
+        n = len(self._touches)
+        total = float(np.linalg.norm(centre - self._touches[0][1]))
+        how = f"{n} touches" if fitted else "the touches one by one (the fit did not close)"
+        self.outcome = f"re-registered by {1e3 * total:.2f} mm from {how}"
+        self._leg = "fit"
+        if total > self.options.max_shift:  # back to the first leg's centre, then hold
+            q1, o1, x1, a1 = self._touches[0]
+            centre = o1 + x1 * a1
+            self._decline(total)
+            self._leg, self._plan = "declined", []
+        step = centre - o_k
+        size = float(np.linalg.norm(step))
+        self._begin_leg(step / max(size, 1e-12), size, "reregistering")
+        return True
+
+    def _fit(self) -> tuple[np.ndarray, bool]:
+        """The plate centre c with δ(q_k; c) = 0 at every touch k (module docstring, leg 3):
+        Gauss–Newton (least squares, damped) over the plate's (u, v), from the first leg's
+        answer c_1 = o_1 + x_1 a_1, which meets the first equation, on finite differences
+        of the model's distance. (c, True) when every clearance ends within 0.05 mm of
+        zero; else (c_1 moved along the probe by its touch's own root, False).
+
+        Only the plate's in-plane shift is fitted. A shift along its normal (the plate
+        deeper along the link than believed) moves the rim's corners, and a touch near a
+        corner feels it as an in-plane error: a third probe, to the opposite side, with the
+        normal as a third unknown, was tried and ends farther off (0.6–0.9 mm instead of
+        0.01 mm for a purely in-plane error): the capsules' conservative ends make each
+        equation good to a fraction of a millimetre, and the normal is poorly conditioned."""
+        _, axes = self.clearance.plate  # type: ignore[attr-defined]
+        touches = self._touches
+        B = axes[:, :2]  # world ← plate (u, v)
+        q1, o1, x1, a1 = touches[0]
+        c1 = o1 + x1 * a1
+
+        def residual(x: np.ndarray) -> np.ndarray:
+            c = c1 + B @ x
+            return np.array([self._distance(qk, c) for qk, *_ in touches])
+
+        x = np.zeros(B.shape[1])
+        f, h = residual(x), 1e-5
+        for _ in range(12):
+            if float(np.max(np.abs(f))) < 1e-6:
+                break
+            J = np.column_stack([(residual(x + h * e) - f) / h for e in np.eye(len(x))])
+            dx = np.linalg.lstsq(J, -f, rcond=1e-3)[0]
+            for _halve in range(6):  # a damped step: |f| must shrink
+                trial = residual(x + dx)
+                if np.all(np.isfinite(trial)) and np.linalg.norm(trial) < np.linalg.norm(f):
+                    break
+                dx = 0.5 * dx
+            else:
+                break
+            x, f = x + dx, trial
+        if float(np.max(np.abs(f))) <= 5e-5:
+            return c1 + B @ x, True
+        # the fit did not close: take the last probe's touch alone along its direction
+        qk = touches[-1][0]
+        s = self._root(qk, c1, self.direction, self._reach())
+        return (c1 + s * self.direction if np.isfinite(s) else c1), False
 
     def step(self, dt: float, contact: bool) -> None:
         """Advance a reaction in progress by dt [s]; ``contact``: the detector still sees
@@ -217,9 +440,22 @@ class ContactReaction:
             and self.shift < self.options.max_backoff - 1e-12
         ):
             self.state = "backing_off"
-        if self.state not in ("backing_off", "reregistering"):
+        if self.state not in MOVING:
             return
         assert self._start is not None
+        if self.state == "probing":  # until the rim is felt (trigger) or as far as it reaches
+            # at ``speed`` up to where the rim may be, then at ``probe_speed`` (a gentle touch)
+            fast = self.shift < self._slow_from
+            speed = self.options.speed if fast else self.options.probe_speed
+            self.shift = min(self.shift + speed * dt, self.planned)
+            if fast:
+                self.shift = min(self.shift, self._slow_from)
+            self._move(self._start + self.shift * self.direction)
+            if self.shift >= self.planned - 1e-12:  # no rim felt: back to where it began
+                self._plan = []
+                self._leg = f"no rim felt within {1e3 * self.shift:.1f} mm"
+                self._begin_leg(-self.direction, self.shift, "reregistering")
+            return
         # stop: at most max_backoff in all; reregister: the planned move (a contact still
         # felt after it is a new touch, with its own estimate, once the detector releases)
         limit = self.options.max_backoff if self.state == "backing_off" else self.planned
@@ -228,7 +464,16 @@ class ContactReaction:
         self._move(self._start + self.shift * self.direction)
         reached = self.shift >= self.planned - 1e-12
         if (reached and not contact) or self.shift >= limit - 1e-12:
-            self.state = "holding" if self.state == "backing_off" else "following"
+            if self.state == "backing_off":
+                self.state = "holding"
+            elif self._leg == "declined":
+                self.state, self._leg = "holding", ""
+            elif self._leg in ("first", "fit") and self._plan and not contact:
+                self._begin_probe()  # the next probe (module docstring)
+            elif self._leg.startswith("no rim"):
+                self._finish_probes(self._leg)
+            else:
+                self.state, self._leg = "following", ""
 
     def _move(self, centre: np.ndarray) -> None:
         self.constraint.move_opening(centre)
@@ -253,5 +498,5 @@ class ContactReaction:
 
     def resume(self) -> None:
         """The operator's reset: back to following (the opening stays where it moved)."""
-        if self.state in ("holding", "backing_off", "reregistering"):
-            self.state = "following"
+        if self.state != "following":
+            self.state, self._leg = "following", ""

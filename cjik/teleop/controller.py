@@ -96,7 +96,7 @@ from cjik.model.robot import Robot
 from cjik.safety.supervisor import Supervisor, SupervisorOptions
 from cjik.sensing.contact import ContactSensing
 from cjik.sensing.force import LateralForce
-from cjik.sensing.reaction import ContactReaction
+from cjik.sensing.reaction import MOVING, ContactReaction
 from cjik.solvers import Solution, Solver, Status, make_solver
 from cjik.teleop import cycle
 from cjik.teleop.cycle import CompiledCycle
@@ -662,7 +662,7 @@ class Teleop:
         reaction, sensing = self.reaction, self.sensing
         assert reaction is not None and sensing is not None
         reaction.step(dt, sensing.contact)
-        moving = reaction.state in ("backing_off", "reregistering")
+        moving = reaction.state in MOVING
         settled = not moving and self._settled(q, dt)
         if reaction.following and settled:
             self.state = State.IDLE
