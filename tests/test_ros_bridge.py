@@ -313,6 +313,7 @@ def test_run_halts_on_sigterm(robot, dds):
     rig = Rig(robot, dds)
     q = robot.q_home.copy()
     rig.publish_state(q, time.time())
+    before = signal.getsignal(signal.SIGTERM)  # (an earlier test in this process may own it)
     timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGTERM))
     start = time.monotonic()
     timer.start()
@@ -327,7 +328,7 @@ def test_run_halts_on_sigterm(robot, dds):
     halt = got[-1].points[0]
     assert not np.any(halt.velocities)
     assert np.asarray(halt.positions) == pytest.approx(q, abs=1e-12)
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # restored
+    assert signal.getsignal(signal.SIGTERM) is before  # restored
 
 
 def test_run_stops_on_its_event_from_another_thread(robot, dds):
