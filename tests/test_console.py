@@ -1,16 +1,21 @@
 """The operator's console (``cjik console``): its inputs as a device, who may drive, the
 server's token and messages, and the page in headless Chromium driven as a person would:
-keys held and released, the deadman held on the page, a second page, the screenshot."""
+keys held and released, the deadman held on the page, a second page, the screenshot; and a
+contact (a push on the inserted link, a bridge's contact status) shown by both backends and
+on the page, and the page's Reset resuming from its hold."""
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
+import re
 import shutil
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -470,3 +475,236 @@ def test_the_console_operates_the_bridge_over_dds(tmp_path):
             p.wait(timeout=30)
     metrics = json.loads((tmp_path / "sim.json").read_text())
     assert metrics["max_axis_distance"] < 5e-5 and metrics["contact_steps"] == 0, metrics
+
+
+# -- a contact: its status from both backends, the page's line, and Reset ---------------------
+POKE = 3.0  # [N] on the inserted link, from the rim's side (along −u in the plate)
+
+
+@pytest.fixture(scope="module")
+def contact_task(tmp_path_factory):
+    """paper_sine_x with contact sensing (thresholds calibrated on 1.5 s of its noise-free
+    run: the 0.05 N·m floor on every joint) and a 3 N push on the inserted link from 0.3 to
+    0.6 s: the detector fires, the reaction backs the link off and holds. A function:
+    each call a task with its own push."""
+    import dataclasses
+
+    import mujoco
+
+    import cjik
+    from cjik.experiments.build import build_loop, calibrate_task
+    from cjik.experiments.sensing import with_sensing
+    from cjik.sensing.contact import save_thresholds
+    from cjik.sim.disturbances import Disturbance
+    from cjik.sim.faults import Faults
+
+    task = cjik.load_task("paper_sine_x")
+    thresholds, about = calibrate_task(task, duration=1.5)
+    path = save_thresholds(tmp_path_factory.mktemp("contact") / "th.json", thresholds, **about)
+    base = build_loop(task, duration=0.1)
+    body, force = base.constraint.body, -POKE * base.scene.plate_axes[:, 0]
+
+    class Push(Disturbance):
+        """The force at the link's origin between 0.3 and 0.6 s (MuJoCo's xfrc_applied)."""
+
+        def stepped(self, data: mujoco.MjData) -> None:
+            on = 0.3 <= data.time < 0.6
+            data.xfrc_applied[data.model.body(body).id] = [*(force if on else 0.0 * force), 0, 0, 0]
+
+    def make():
+        return dataclasses.replace(with_sensing(task, thresholds=str(path)),
+                                   faults=Faults(extra=(Push(),)))  # fmt: skip
+
+    return make
+
+
+def _poll(read, predicate, timeout: float):
+    """read() every 5 ms until predicate(value) (bounded by ``timeout`` [s]); the last value."""
+    end = time.monotonic() + timeout
+    value = read()
+    while not predicate(value) and time.monotonic() < end:
+        time.sleep(0.005)
+        value = read()
+    return value
+
+
+def test_the_sim_shows_a_contact_and_reset_resumes_from_its_hold(contact_task):
+    """SimBackend at real time, nobody at the page: the push is felt; the status says state
+    ``contact`` with the force the Teleop estimated at that step (3 N while felt), then
+    ``holding`` (the detector released, the opening moved); the hold lasts until
+    request("reset"), after which Teleop is idle again, the opening left where it was
+    moved, and the status has no contact."""
+    from cjik.console.backends import SimBackend
+    from cjik.teleop import State
+
+    backend = SimBackend(contact_task(), duration=8.0)
+    steps: dict = {}
+    backend.loop.observer = lambda t, step: steps.__setitem__(round(t, 4), step)
+    centre = np.array(backend.loop.scene.opening_centre)
+    seen: list = []
+
+    def read() -> dict:
+        status = backend.snapshot()["status"]
+        seen.append(status)
+        return status
+
+    backend.start()
+    try:
+        held = _poll(read, lambda s: s["t"] >= 1.5, timeout=10.0)
+        assert backend.loop.teleop.state is State.CONTACT  # 0.9 s of holding: no reset yet
+        backend.request("reset")
+        after = _poll(read, lambda s: s["t"] >= held["t"] + 0.5, timeout=5.0)
+        resumed = backend.loop.teleop.state
+    finally:
+        backend.stop()
+    json.dumps(seen, allow_nan=False)  # strict JSON all along
+    assert all(s["contact"] is None and s["state"] == "idle" for s in seen if s["t"] < 0.3)
+    felt = [s for s in seen if s["contact"] is not None and s["contact"]["detected"]]
+    assert felt and all(s["state"] == "contact" for s in felt)
+    for s in felt + [held]:  # the force and direction the Teleop estimated at that step
+        own = steps[s["t"]].contact
+        assert s["contact"]["force_n"] == pytest.approx(own.magnitude, abs=1e-4)
+        assert s["contact"]["direction_deg"] == pytest.approx(np.degrees(own.direction), abs=0.01)
+    assert max(s["contact"]["force_n"] for s in felt) == pytest.approx(POKE, rel=0.05)  # 3.04 N
+    assert held["state"] == "contact" and held["contact"]["reaction"] == "holding"
+    assert not held["contact"]["detected"] and held["speed"] == 0.0
+    # backed off 2 mm and until the detector released (3.75 mm: the push lasts 0.3 s)
+    assert held["contact"]["opening_moved_mm"] > 1.95
+    assert resumed is State.IDLE and after["state"] == "idle" and after["contact"] is None
+    moved = 1e3 * np.linalg.norm(np.array(backend.loop.constraint.opening) - centre)
+    assert moved == pytest.approx(held["contact"]["opening_moved_mm"], abs=1e-3)  # kept
+
+
+def test_the_bridge_console_shows_the_bridges_contact_and_reset_publishes_it_once():
+    """BridgeBackend on a loopback DDS domain, a test participant in the bridge's place: a
+    /cjik/status in the bridge's format (its own _contact_values) with no contact → the
+    page's Reset clears the e-stop and publishes nothing; with a contact hold → the status
+    carries the contact and state ``contact``, and one Reset publishes exactly one
+    Bool(True) on /cjik/reset."""
+    pytest.importorskip("cyclonedds")
+    import random
+
+    from conftest import until
+
+    import cjik
+    from cjik.console.bridge import BridgeBackend
+    from cjik.ros import DEFAULT_QOS, Participant, cdr
+    from cjik.ros import messages as m
+    from cjik.ros.bridge import _contact_values
+    from cjik.teleop import State
+    from cjik.teleop.controller import Contact, TeleopStep
+
+    domain = random.choice([d for d in range(1, 201) if d != 23])  # (23: the CLI test's)
+    backend = BridgeBackend(cjik.load_task("paper_sine_x"), domain=domain, duration=30.0)
+    # (Cyclone keeps one configuration per domain and process: the backend's loopback one)
+    dds = Participant(domain)
+    try:
+        status = dds.publisher("/cjik/status", m.DiagnosticArray)
+        resets = dds.subscriber("/cjik/reset", m.Bool, m.with_depth(DEFAULT_QOS, 100))
+        backend.start()
+        until(lambda: status.matched() >= 1 and resets.matched() >= 1)
+
+        def say(level: int, state: str, step: TeleopStep | None) -> dict:
+            values = {"state": state, **_contact_values("on: 7 arm joints", step)}
+            status.write_cdr(cdr.encode_diagnostic_array(time.time(), level, "cjik", state,
+                                                         "gen3", list(values.items())))  # fmt: skip
+            return _poll(lambda: backend.snapshot()["status"], lambda s: s["state"] == state, 5.0)
+
+        backend.input.emergency_stop()
+        idle = say(m.DiagnosticStatus.OK, "idle", None)
+        assert idle["state"] == "idle" and idle["contact"] is None and idle["estop"]
+        backend.request("reset")
+        time.sleep(0.3)  # (12 operator cycles)
+        assert not backend.snapshot()["status"]["estop"] and resets.take() == []
+
+        contact = Contact(np.zeros(3), 2.345, np.radians(-150.0), False, "holding", 2.0e-3)
+        step = TeleopStep(np.zeros(7), np.zeros(7), State.CONTACT, None, 0.0, "", contact=contact)
+        shown = say(m.DiagnosticStatus.WARN, "contact", step)
+        json.dumps(shown, allow_nan=False)
+        assert shown["state"] == "contact"
+        assert shown["contact"] == {"detected": False, "force_n": 2.345, "direction_deg": -150.0,
+                                    "reaction": "holding", "opening_moved_mm": 2.0}  # fmt: skip
+        backend.request("reset")
+        got: list = []
+        until(lambda: bool(got.extend(resets.take()) or got))
+        time.sleep(0.3)
+        got.extend(resets.take())
+        assert [g.data for g in got] == [True] and backend.operator.resets == 1
+    finally:
+        dds.close()
+        backend.stop()
+
+
+@contextlib.contextmanager
+def _serving(backend):
+    """A ConsoleServer for ``backend`` on a free loopback port in a thread, the backend
+    running; yields the port; stops both (bounded)."""
+    from cjik.console.server import ConsoleServer
+
+    server = ConsoleServer(backend, TOKEN, host="127.0.0.1", port=0)
+    ready, box = threading.Event(), {}
+
+    async def main() -> None:
+        box["loop"], box["until"] = asyncio.get_running_loop(), asyncio.Event()
+        started = asyncio.Event()
+        task = asyncio.create_task(server.serve(box["until"], started))
+        await started.wait()
+        ready.set()
+        await task
+
+    thread = threading.Thread(target=asyncio.run, args=(main(),), daemon=True)
+    thread.start()
+    try:
+        assert ready.wait(10.0)
+        backend.start()
+        yield server.port
+    finally:
+        if "loop" in box:
+            box["loop"].call_soon_threadsafe(box["until"].set)
+        thread.join(10.0)
+        backend.stop()
+
+
+def test_the_page_shows_the_contact_and_its_reset_resumes(contact_task, browser, tmp_path):
+    """The page in Chromium during the contact hold: the state reads CONTACT and the line
+    says the force, the hold and "press Reset"; a click on Reset resumes (Teleop idle) and
+    the line goes."""
+    from cjik.console.backends import SimBackend
+    from cjik.teleop import State
+
+    def page() -> dict:  # (one round trip: a software-rendered page answers slowly)
+        return browser.execute_script(
+            "const b = document.getElementById('contact-banner');"
+            "return {line: b.hidden ? '' : b.textContent,"
+            " state: document.getElementById('state').textContent,"
+            " control: document.getElementById('control').textContent};"
+        )
+
+    backend = SimBackend(contact_task(), duration=30.0)
+    with _serving(backend) as port:
+        browser.get(f"http://127.0.0.1:{port}/?token={TOKEN}")
+        held = _wait(port, lambda s: (s["contact"] or {}).get("reaction") == "holding", 10.0)
+        assert held["state"] == "contact", held
+        # (a frame may come before the page hears it holds control: both awaited)
+        shown = _poll(page, lambda p: "press Reset" in p["line"]
+                      and p["control"] == "you hold control", timeout=10.0)  # fmt: skip
+        line = re.fullmatch(r"contact (\d+\.\d\d) N at (-?\d+)° in the plate \(released\), "
+                            r"holding — press Reset to resume", shown["line"])  # fmt: skip
+        assert line, shown
+        c = held["contact"]  # (the page rounds: 2 decimals, whole degrees)
+        assert float(line[1]) == pytest.approx(c["force_n"], abs=0.0051)
+        assert float(line[2]) == pytest.approx(c["direction_deg"], abs=0.51)
+        assert shown["state"] == "CONTACT" and shown["control"] == "you hold control"
+        time.sleep(0.5)  # (the view drawn)
+        browser.save_screenshot(str(tmp_path / "contact.png"))
+        browser.find_element("id", "reset").click()
+        after = _wait(port, lambda s: s["state"] == "idle" and s["contact"] is None, 5.0)
+        assert after["state"] == "idle" and backend.loop.teleop.state is State.IDLE
+        shown = _poll(page, lambda p: p["state"] == "IDLE", timeout=5.0)
+        assert shown["line"] == "" and shown["state"] == "IDLE", shown
+        browser.get("about:blank")
+    from matplotlib.image import imread
+
+    pixels = imread(tmp_path / "contact.png")
+    assert pixels.shape[0] > 500 and float(np.std(pixels[..., :3])) > 0.05
+    shutil.copy(tmp_path / "contact.png", "/tmp/console_contact.png")  # (to look at)

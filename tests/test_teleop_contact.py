@@ -116,6 +116,11 @@ def test_a_felt_contact_stops_following_backs_off_holds_and_reset_resumes(robot)
     assert max(np.linalg.norm(x - p[0]) for x in p) < 3e-4
     held = [(t, s) for t, s, _ in contact if s.contact.reaction == "holding"]
     assert held and all(not np.any(s.qdot) for t, s in held if t >= 0.9)
+    # released (the push ended at 0.6 s), the report keeps the contact's largest estimate
+    released = [s.contact for t, s, _ in contact if not s.contact.detected]
+    peak = max(s.contact.magnitude for t, s, _ in contact if s.contact.detected)
+    assert released and all(x.magnitude == peak for x in released)
+    assert peak == pytest.approx(3.0, rel=0.05)
     assert max(s.axis_distance for t, s in held if t >= 0.9) <= 1e-4  # settled: 0.09 mm
     moved = np.array(c.opening) - o0
     assert np.linalg.norm(moved) == pytest.approx(0.002, abs=1e-9)

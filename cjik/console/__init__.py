@@ -9,6 +9,11 @@ held deadman and held jog keys, and says why the arm slows down or stops.
 - :mod:`cjik.console.server`: the HTTP page, its JSON API and its WebSocket (``websockets``),
   behind a token, on 127.0.0.1 by default.
 
+A contact the joint torques feel (a task with ``[sensing]``, or a bridge with it) shows as
+the state ``contact`` and a line on the page — the force, its direction in the plate,
+whether it is still felt, the reaction (backing off, holding, re-registering); Reset then
+resumes from the hold (:mod:`cjik.console.backends`).
+
 ``cjik console [TASK] [--sim | --domain N] [--host H] [--port P] [--token T]`` serves it
 (the ``[console]`` extra).
 """

@@ -9,6 +9,16 @@
 
 Both give the page a :meth:`snapshot` (the bodies' poses and the status an operator needs)
 and take the page's inputs through their :class:`cjik.console.operator.ConsoleInput`.
+
+**Contact.** With contact sensing (a task's ``[sensing]``; the bridge's) the status carries
+``contact`` (:func:`contact_status`: the estimated force [N], its direction in the plate
+[deg], whether the detector still feels it, the reaction's state, how far the opening was
+moved; null without a contact), and ``state`` is ``contact`` while the reaction backs the
+link off the rim and holds. The page's Reset then resumes, as the operator's reset does
+elsewhere: :class:`SimBackend` calls :meth:`cjik.Teleop.reset` at the last measured q
+between two control steps; :class:`cjik.console.bridge.BridgeBackend` publishes one True
+on the bridge's reset topic. Without a contact, Reset clears the emergency stop (and, with
+``--sim``, a supervisor stop) only.
 """
 
 from __future__ import annotations
@@ -29,6 +39,7 @@ from cjik.exceptions import ConstraintDefinitionError
 from cjik.experiments.taskfile import Task
 from cjik.experiments.teleop import teleop_loop
 from cjik.sim.teleop import TeleopLoop
+from cjik.teleop.controller import Contact, State
 from cjik.teleop.reasons import why
 
 #: below this real-time factor (over the last second) the page says the sim falls behind
@@ -51,6 +62,33 @@ def input_status(device: ConsoleInput) -> dict[str, Any]:
 def json_number(x: float, digits: int = 6) -> float | None:
     """A number for strict JSON (None for NaN or infinity)."""
     return round(float(x), digits) if math.isfinite(x) else None
+
+
+def contact_status(
+    detected: bool, force: float, direction_deg: float, reaction: str, moved_mm: float
+) -> dict[str, Any]:
+    """The status's ``contact`` (strict JSON): ``detected`` (the detector feels it now),
+    ``force_n`` (the estimated lateral force [N]), ``direction_deg`` (its direction in the
+    plate, from u towards v [deg]), ``reaction`` (:data:`cjik.sensing.reaction.STATES`:
+    ``backing_off``, ``holding``, ``reregistering``...; None without a reaction) and
+    ``opening_moved_mm`` (how far the reaction moved the believed opening [mm])."""
+    return {
+        "detected": bool(detected),
+        "force_n": json_number(force, 4),
+        "direction_deg": json_number(direction_deg, 2),
+        "reaction": reaction or None,
+        "opening_moved_mm": json_number(moved_mm, 4),
+    }
+
+
+def teleop_contact(contact: Contact | None) -> dict[str, Any] | None:
+    """:func:`contact_status` of a :attr:`cjik.teleop.TeleopStep.contact` (None: none)."""
+    if contact is None:
+        return None
+    return contact_status(
+        contact.detected, contact.magnitude, math.degrees(contact.direction), contact.reaction,
+        1e3 * contact.opening_moved,
+    )  # fmt: skip
 
 
 class SimBackend:
@@ -92,7 +130,9 @@ class SimBackend:
 
     # -- the page's actions (done between two control steps, in the loop's thread) -------
     def request(self, action: str) -> None:
-        """``"reset"``: clear the emergency stop and a supervisor stop (the opening kept)."""
+        """``"reset"``: clear the emergency stop; after a supervisor stop, engage again (the
+        opening kept); in a contact hold, resume (:meth:`cjik.Teleop.reset` at the last
+        measured q: following again, the opening where the reaction moved it)."""
         self._requests.append(action)
 
     def _apply_requests(self) -> None:
@@ -101,8 +141,12 @@ class SimBackend:
             if action == "reset":
                 self.input.reset_stop()
                 tel, c = self.loop.teleop, self.loop.constraint
-                if tel.state.value == "stopped" and c.opening is not None:
+                if tel.state is State.STOPPED and c.opening is not None:
                     tel.reset(self.loop.last_q, opening=np.array(c.opening))
+                elif tel.state is State.CONTACT:
+                    # the operator's reset (no opening: the reaction's moved opening and
+                    # the sensing are kept), as the bridge does on /cjik/reset
+                    tel.reset(self.loop.last_q)
 
     # -- the loop ---------------------------------------------------------------------
     def start(self) -> None:
@@ -162,6 +206,7 @@ class SimBackend:
             "speed": None if step is None else json_number(float(np.max(np.abs(step.qdot))), 6),
             # the tool's true position: MuJoCo's, not the controller's model
             "ee_position": json_vector(data.site(robot.ee_site).xpos),
+            "contact": None if step is None else teleop_contact(step.contact),
         }
         if step is not None and step.solution is not None:
             status["sigma_min"] = json_number(step.solution.sigma_min, 5)

@@ -3,15 +3,19 @@
 The page's inputs (:class:`cjik.console.operator.ConsoleInput`) go out as the bridge takes
 them — :class:`cjik.ros.operator.Operator`: TwistStamped on ``/cjik/twist`` (its frame the
 page's) and the Bool deadman on ``/cjik/enable``, at 40 Hz — and the bridge's
-``/cjik/status`` (state, solver status, axis distance, σ_min, scale, the reason) comes back
-to the page. The robot is drawn from ``/joint_states`` in the task's scene (the four flipper
-angles mapped to the flipper height as the bridge does; MuJoCo's kinematics, no physics);
-the opening is the scene's. A pose dragged on the page is not sent (the bridge takes
+``/cjik/status`` (state, solver status, axis distance, σ_min, scale, the reason, and with
+contact sensing the contact: its force, direction, whether it is still felt, the
+reaction's state) comes back to the page. The page's Reset while the bridge reports
+``contact`` publishes one True on ``/cjik/reset`` (the bridge resumes from the contact
+hold); otherwise it clears the page's emergency stop only. The robot is drawn from
+``/joint_states`` in the task's scene (the four flipper angles mapped to the flipper height
+as the bridge does; MuJoCo's kinematics, no physics); the opening is the scene's. A pose dragged on the page is not sent (the bridge takes
 twists). DDS stays on loopback unless a Cyclone DDS configuration is given.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from typing import Any
@@ -19,7 +23,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from cjik.console.backends import input_status, json_number, json_vector
+from cjik.console.backends import contact_status, input_status, json_number, json_vector
 from cjik.console.geometry import describe, poses
 from cjik.console.operator import ConsoleInput
 from cjik.exceptions import InvalidInputError
@@ -30,6 +34,7 @@ from cjik.ros.bridge import BridgeConfig, flipper_height
 from cjik.ros.messages import SENSOR_QOS
 from cjik.ros.operator import Operator
 from cjik.ros.transport import Participant, loopback_config
+from cjik.teleop.controller import State
 
 
 class BridgeBackend:
@@ -77,9 +82,14 @@ class BridgeBackend:
         return {"type": "scene", "task": self.task, "backend": "bridge", **self.geometry}
 
     def request(self, action: str) -> None:
-        """``"reset"``: clear the emergency stop (a supervisor stop is the bridge's to reset)."""
+        """``"reset"``: clear the emergency stop; while the bridge's last status says
+        ``contact``, also ask it to resume (one True on its reset topic, published by the
+        operator's next cycle). A supervisor stop is the bridge's to reset (it ignores a
+        reset from the wire outside a contact hold)."""
         if action == "reset":
             self.input.reset_stop()
+            if self.operator.status.values.get("state") == State.CONTACT.value:
+                self.input.ask_reset()
 
     def snapshot(self) -> dict[str, Any]:
         with self._lock:
@@ -173,6 +183,7 @@ class BridgeBackend:
             "behind": False,
             "speed": None,
             "bridge_level": heard.level,
+            "contact": _contact_of(values),
         }
         markers: dict[str, Any] = {"opening": json_vector(np.array(self.scene.opening_centre))}
         if self.q is not None:
@@ -187,3 +198,24 @@ class BridgeBackend:
                     "markers": markers}  # fmt: skip
         with self._lock:
             self._snapshot = snapshot
+
+
+def _contact_of(values: dict[str, str]) -> dict[str, Any] | None:
+    """The status's ``contact`` from the bridge's status values (``contact`` "detected" or
+    "released", ``contact_force_n``, ``contact_direction_deg``, ``contact_reaction``,
+    ``opening_moved_mm``: :mod:`cjik.ros.bridge`); None without a contact (``contact``
+    "none" or "off", or a bridge without sensing)."""
+    kind = values.get("contact")
+    if kind not in ("detected", "released"):
+        return None
+
+    def number(key: str) -> float:
+        try:
+            return float(values[key])
+        except (KeyError, ValueError):
+            return math.nan  # (null on the page)
+
+    return contact_status(
+        kind == "detected", number("contact_force_n"), number("contact_direction_deg"),
+        values.get("contact_reaction", ""), number("opening_moved_mm"),
+    )  # fmt: skip

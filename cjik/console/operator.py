@@ -20,6 +20,9 @@ connected and visible. :class:`ConsoleInput` turns the latest state into a
 - **pose target**: a pose dragged on the page (the gizmo) is a goal for
   :meth:`cjik.Teleop.target`; a jog key clears it.
 - **emergency stop**: latches ``deadman=False`` until a reset on the page.
+- **reset of a contact hold** (``--domain``): :meth:`ConsoleInput.ask_reset` sets
+  ``reset_asked``, which :class:`cjik.ros.operator.Operator` reads as it reads a terminal
+  keyboard's Z: one True on the bridge's reset topic, the flag cleared.
 
 :class:`ControlDesk` lets one page hold control at a time; the others see the same scene
 and status and may take control only after it was handed over (or its page left).
@@ -128,6 +131,8 @@ class ConsoleInput:
         self._received = -math.inf
         self._pose: pin.SE3 | None = None
         self.estop = False
+        # read and cleared by cjik.ros.operator.Operator.spin_once: a reset published once
+        self.reset_asked = False
         self.gaps: list[tuple[float, float]] = []  # (time, gap since the previous message)
 
     # -- written by the server (the page holding control) ----------------------------------
@@ -158,6 +163,12 @@ class ConsoleInput:
     def reset_stop(self) -> None:
         with self._lock:
             self.estop = False
+
+    def ask_reset(self) -> None:
+        """Ask the bridge to resume from a contact hold: the
+        :class:`cjik.ros.operator.Operator` that reads this device publishes one True on
+        the reset topic at its next cycle (asks before then make that one)."""
+        self.reset_asked = True
 
     def largest_gap(self) -> float:
         """The longest wait between two of the page's messages over the last second [s]."""

@@ -8,10 +8,12 @@ page gets on its first load; without it: 403):
 - ``GET /api/scene`` — the static geometry (JSON); ``GET /api/status`` — the last frame's
   status (JSON: ``t`` [s], ``state``, ``deadman``, ``solver_status``, ``message``,
   ``ee_position`` [m, world; MuJoCo's with ``--sim``], ``axis_distance_mm``,
-  ``real_time_factor``, σ_min, depth, limit use, the markers...);
+  ``real_time_factor``, σ_min, depth, limit use, ``contact`` — null, or the felt contact:
+  :func:`cjik.console.backends.contact_status` —, the markers...);
 - ``/ws`` — the live connection: the server sends ``scene`` once, ``frame``s at ``rate`` Hz
   and ``control`` (whether this page holds control); the page sends ``input`` (its held
-  keys, deadman, speeds, frame), ``target`` (a pose), ``estop`` (any page), ``reset``,
+  keys, deadman, speeds, frame), ``target`` (a pose), ``estop`` (any page), ``reset`` (the
+  e-stop cleared; in a contact hold, resume: the backend's ``request("reset")``),
   ``handover`` and ``take``. A message of a page that does not hold control moves nothing
   (``estop`` excepted).
 

@@ -204,8 +204,8 @@ class Contact:
     Attributes:
         force: the estimated lateral force of the rim on the arm, in the plate's plane
             (3,) [N, world axes] (:meth:`cjik.sensing.ContactSensing.estimate`): the latest
-            estimate while the detector sees the contact, the one that began the reaction
-            once the detector has released.
+            estimate while the detector sees the contact; once it has released, the
+            largest estimate of that contact (what the operator needs to know of it).
         magnitude: the force's size [N]; direction: its angle in the plate from u towards v [rad].
         detected: the detector sees the contact at this cycle.
         reaction: the reaction's state (:data:`cjik.sensing.reaction.STATES`; "" without
@@ -348,6 +348,8 @@ class Teleop:
             self.supervisor.attach_clearance(clearance)
         self.sensing, self.reaction = _sensing_parts(constraint, sensing, reaction)
         self._force: LateralForce | None = None  # the latest estimate (Contact.force)
+        self._peak: LateralForce | None = None  # the largest of the contact felt last
+        self._was_felt = False  # the detector saw a contact at the last report
         self._felt: float | None = None  # the last torque sample's time [s]
         self.sensing_irregular = self.sensing_restarts = 0
         self._settling = 0.0  # [s] the reaction has held (_settled)
@@ -436,7 +438,7 @@ class Teleop:
                 reaction.reset()
         if self.sensing is not None and opening is not None:
             self.sensing.reset()
-            self._felt, self._force = None, None
+            self._felt, self._force, self._peak, self._was_felt = None, None, None, False
         reset = getattr(self.solver, "reset", None)
         if callable(reset):
             reset()
@@ -730,8 +732,13 @@ class Teleop:
         if not sensing.contact and state is not State.CONTACT:
             return None
         if sensing.contact and self.constraint.engaged and all_finite(q):
-            self._force = sensing.estimate(q)
-        force = self._force
+            latest = sensing.estimate(q)
+            peak = self._peak
+            if not self._was_felt or peak is None or latest.magnitude > peak.magnitude:
+                self._peak = latest  # (a new contact starts its own peak)
+            self._force = latest
+        self._was_felt = bool(sensing.contact)
+        force = self._force if sensing.contact else (self._peak or self._force)
         if force is None:
             return None
         return Contact(

@@ -187,6 +187,8 @@ function showStatus(s) {
   $("deadman").textContent = s.deadman ? "DEADMAN HELD" : "DEADMAN RELEASED";
   $("deadman").className = s.deadman ? "held" : "released";
   $("estop-banner").hidden = !s.estop;
+  const contact = contactLine(s);
+  $("contact-banner").hidden = !contact; $("contact-banner").textContent = contact;
   $("solver").textContent = s.solver_status || "—";
   $("reason").textContent = s.estop ? "emergency stop latched" : (s.message || (state === "following" ? "following the operator" : ""));
   $("axis").textContent = fmt(s.axis_distance_mm, 4, " mm");
@@ -203,6 +205,20 @@ function showStatus(s) {
     while (history.length && history[0][0] < s.t - 10) history.shift();
     drawPlot();
   }
+}
+
+// the contact the joint torques felt (status.contact, cjik/console/backends.py), one line:
+// "contact 2.31 N at 180° in the plate (released), holding — press Reset to resume"
+const REACTION = { backing_off: "backing off the rim", holding: "holding", reregistering: "re-registering the opening", probing: "probing for the rim" };
+function contactLine(s) {
+  const c = s.contact;
+  if (!c) return "";
+  const force = c.force_n === null ? "force unknown" : `${c.force_n.toFixed(2)} N`;
+  const angle = c.direction_deg === null ? "" : ` at ${c.direction_deg.toFixed(0)}° in the plate`;
+  let line = `contact ${force}${angle} (${c.detected ? "still felt" : "released"})`;
+  if (c.reaction && c.reaction !== "following") line += `, ${REACTION[c.reaction] || c.reaction}`;
+  if (s.state === "contact") line += c.reaction === "holding" ? " — press Reset to resume" : " — Reset resumes";
+  return line;
 }
 
 function drawPlot() {
