@@ -707,4 +707,3 @@ def test_the_page_shows_the_contact_and_its_reset_resumes(contact_task, browser,
 
     pixels = imread(tmp_path / "contact.png")
     assert pixels.shape[0] > 500 and float(np.std(pixels[..., :3])) > 0.05
-    shutil.copy(tmp_path / "contact.png", "/tmp/console_contact.png")  # (to look at)
