@@ -49,7 +49,7 @@ def test_shipped_grid():
     assert stall is not None and stall.joint == "joint_3" and stall.time == 5.0
     assert solvers == ("cj", "cj-paper", "qp")
     # the faults that end on the rim, each without and with sensing (reaction "stop")
-    sensed = [c for c in cases if c.sensing]
+    sensed = [c for c in cases if c.sensing and c.reaction == "stop"]
     assert len(sensed) == 5
     for case in sensed:
         twin = next(c for c in cases if c.name == case.name.removesuffix(" + sensing"))
@@ -58,6 +58,16 @@ def test_shipped_grid():
         assert case.sensors == SensorOptions(torque_noise=NOISE)
     unsupervised = {c.name.partition(",")[0] for c in cases if not c.supervisor}
     assert unsupervised == {"opening off 6 mm", "opening off 7 mm", "joint_3 stalls at 5 s"}
+    # and the opening cases again, re-registered: the same faults and sensors
+    rereg = [c for c in cases if c.reaction == "reregister"]
+    assert [c.name for c in rereg] == [
+        "opening off 6 mm, no supervisor + reregister",
+        "opening off 7 mm, no supervisor + reregister",
+    ]
+    for case in rereg:
+        twin = next(c for c in cases if c.name == case.name.replace("reregister", "sensing"))
+        assert case.sensing and twin.faults == case.faults and not case.supervisor
+        assert case.sensors == twin.sensors
 
 
 def test_sensing_supervisor_and_sensors_keys(tmp_path):
