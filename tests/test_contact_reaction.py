@@ -338,7 +338,7 @@ def test_a_touch_is_felt_and_left(noisy_task, thresholds):
     assert held.size and np.all(log.qdot_cmd[held] == 0.0)
 
 
-def test_reregister_puts_the_opening_where_the_rim_is(noisy_task, thresholds):
+def test_reregister_puts_the_opening_where_the_rim_is(noisy_task, thresholds, tmp_path):
     """Opening 7 mm off, reaction "reregister": the first touch (27.8 s) moves the opening
     6.94 mm along the model's gap direction, the probe across touches the rim again
     (32.7 s), the fit of both touches moves it to the true centre and the task goes on:
@@ -358,6 +358,11 @@ def test_reregister_puts_the_opening_where_the_rim_is(noisy_task, thresholds):
     assert np.all(log.contact_force[done:] == 0.0)
     # the opening moved by the fault: 7 mm along the plate's u axis, back (within 0.1 mm)
     assert s["opening_moved_mm"] == pytest.approx(7.0, abs=0.1)
+    outcome = s["reaction_outcome"]  # "re-registered by 6.98 mm from 2 touches"
+    assert outcome.startswith("re-registered by ") and outcome.endswith(" mm from 2 touches")
+    assert float(outcome.split()[2]) == pytest.approx(6.98, abs=0.05)
+    reloaded = cjik.RunLog.load(log.save(tmp_path / "run.npz"))
+    assert reloaded.reaction_outcome == outcome
 
 
 def test_sensing_without_a_contact_changes_nothing(noisy_task, thresholds):

@@ -518,7 +518,8 @@ def sensing_summary(log: RunLog) -> dict[str, object]:
     the first one, its delay from the first contact, false detections (no contact within
     50 ms), and the lateral force estimate's error while in contact — the largest
     |f_est − f_true| [N] and the share of steps within 20 % + 1 N of |f_true|; the
-    reaction's last state and how far it moved the believed opening."""
+    reaction's last state, how far it moved the believed opening and how a
+    re-registration ended."""
     detections = np.asarray(log.detections, dtype=float)
     rows = np.asarray(log.force_samples, dtype=float).reshape(-1, 8)
     touching = rows[rows[:, 7] > 0.5] if rows.size else rows
@@ -552,4 +553,5 @@ def sensing_summary(log: RunLog) -> dict[str, object]:
         "peak_lateral_force_n": peak,
         "reaction_state": str(states[-1]) if states.size else "",
         "opening_moved_mm": 1e3 * float(np.linalg.norm(moved[-1])) if len(moved) else 0.0,
+        "reaction_outcome": log.reaction_outcome,
     }

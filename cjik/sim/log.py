@@ -53,7 +53,8 @@ class RunLog:
         opening; detections (D,) [s]: when detections began (to the physics step);
         force_samples (M, 8): every physics step where MuJoCo or the detector saw a
         contact, [t, estimated lateral force (3), MuJoCo's lateral force on the robot
-        (3), 1 if MuJoCo had a contact], world axes [N].
+        (3), 1 if MuJoCo had a contact], world axes [N]; reaction_outcome: how the last
+        re-registration ended (:attr:`cjik.sensing.ContactReaction.outcome`; "" without one).
     Supervisor: events (str per event, "t=… s (k=…) stop axis_distance: …"),
         stop_rule ("" when it never stopped), stop_time [s] (NaN when it never stopped).
     Metadata: scene (the simulated MJCF text), ee_site, insertion_body,
@@ -115,6 +116,7 @@ class RunLog:
     opening_moved: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     detections: np.ndarray = field(default_factory=lambda: np.zeros(0))
     force_samples: np.ndarray = field(default_factory=lambda: np.zeros((0, 8)))
+    reaction_outcome: str = ""
 
     _STRINGS = (
         "scene",
@@ -125,6 +127,7 @@ class RunLog:
         "mode",
         "stop_rule",
         "faults",
+        "reaction_outcome",
     )
     _SCALARS = (
         "flipper_index",

@@ -311,6 +311,7 @@ class ClosedLoop:
             sensing=self.sensing is not None,
             detections=np.array([] if self.sensing is None else self.sensing.detections),
             force_samples=np.array(self._force_rows).reshape(-1, 8),
+            reaction_outcome="" if self.reaction is None else self.reaction.outcome,
             **{
                 **log,
                 "controller_state": log["controller_state"].astype(str),
