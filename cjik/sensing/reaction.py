@@ -392,10 +392,11 @@ class ContactReaction:
 
         Only the plate's in-plane shift is fitted. A shift along its normal (the plate
         deeper along the link than believed) moves the rim's corners, and a touch near a
-        corner feels it as an in-plane error: a third probe, to the opposite side, with the
-        normal as a third unknown, was tried and ends farther off (0.6–0.9 mm instead of
-        0.01 mm for a purely in-plane error): the capsules' conservative ends make each
-        equation good to a fraction of a millimetre, and the normal is poorly conditioned."""
+        corner feels it as an in-plane one. Telling them apart needs a third touch with
+        another mix of the two: on the paper's task both touches are the forearm on the
+        rim's top edge (0.91–0.95 of the normal shift, 0.28–0.42 of the in-plane one), the
+        rim across the hole (75 mm inradius) is beyond the probe's reach, and a third
+        touch on the first touch's side repeats the first equation."""
         _, axes = self.clearance.plate  # type: ignore[attr-defined]
         touches = self._touches
         B = axes[:, :2]  # world ← plate (u, v)
