@@ -285,3 +285,67 @@ def test_calibrate_contact_at_a_rate_and_the_opening_error_flag(tmp_path, capsys
     assert "not a whole number of physics steps" in capsys.readouterr().err
     assert main(["sim-robot", "--opening-error", "0.01", "--duration", "1"]) == 1
     assert "--opening-error must be two numbers" in capsys.readouterr().err
+
+
+def test_the_opening_table_gives_the_bridge_its_clearance_and_reregisters(physics, dds,
+                                                                           thresholds_file):  # fmt: skip
+    """``[opening]`` (the scene's hole: 12 sides, 75 mm, 8 mm): Teleop and the sensing get
+    the clearance model. The real opening is 10 mm off along u; the operator pushes onto the
+    rim and lets go. The reaction ``reregister`` touches twice (the probe) and moves the
+    believed opening onto the real one (within 0.1 mm in the plate), with the supervisor
+    watching the link against the reaction's path (its turn into the probe included), and
+    the operator is followed again."""
+    from cjik.ros.bridge import BridgeOpening
+
+    toml = {"opening": {"hole_sides": 12, "opening_radius": 0.075, "plate_thickness": 0.008}}
+    assert BridgeConfig.from_dict(toml).opening == BridgeOpening()
+    for table, match in [
+        ({"hole_sides": 2}, "sides"),
+        ({"opening_radius": -1.0}, "inradius"),
+        ({"bodies": []}, "bodies"),
+        ({"radius": 0.05}, "unknown key opening.radius"),
+    ]:
+        with pytest.raises(BridgeConfigError, match=match):
+            BridgeConfig.from_dict({"opening": table})
+    sensing = BridgeSensing(
+        enabled=True, thresholds=str(thresholds_file),
+        reaction=cjik.sensing.ReactionOptions(mode="reregister", max_shift=0.015),
+    )  # fmt: skip
+    config = BridgeConfig(status_rate=40.0, sensing=sensing, opening=BridgeOpening())
+    wire = Wire(physics, dds, config, opening_error=(-0.010, 0.0))
+    bridge = wire.start()
+    assert bridge.teleop.clearance is not None and bridge.teleop.sensing.clearance is not None
+    reaction = bridge.teleop.reaction
+    felt, states = False, []
+    for _ in range(40 * 30):  # 30 s at most
+        step = wire.cycle(push=0.0 if felt else 0.05)
+        states.append(step.state.value)
+        felt = felt or reaction.reactions > 0
+        if felt and reaction.following and reaction.outcome:
+            break
+    assert "stopped" not in states
+    assert reaction.outcome.startswith("re-registered"), reaction.outcome
+    assert "2 touches" in reaction.outcome and reaction.reactions == 2
+    axes = np.asarray(physics.scene.plate_axes)
+    off = axes.T @ (np.asarray(bridge.teleop.constraint.opening) - wire.sim.opening_centre)
+    assert np.hypot(off[0], off[1]) < 1e-4
+    for _ in range(8):
+        step = wire.cycle(push=0.0)
+    assert step.state.value in ("idle", "following") and wire.sim.contact_steps < 200
+
+
+def test_the_readmes_bridge_sensing_block_loads(thresholds_file, tmp_path):
+    """The README's bridge ``[sensing]`` / ``[opening]`` example, as written, beside a
+    thresholds file of that name: sensing on with the defaults, the scene's opening."""
+    from pathlib import Path
+
+    from cjik.ros.bridge import BridgeOpening
+
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    start = readme.index("```toml\n", readme.index("**The bridge.** A `[sensing]` table"))
+    block = readme[start + len("```toml\n") : readme.index("```", start + 7)]
+    (tmp_path / "contact_thresholds.json").write_bytes(thresholds_file.read_bytes())
+    (tmp_path / "bridge.toml").write_text(block)
+    config = BridgeConfig.from_toml(tmp_path / "bridge.toml")
+    assert config.sensing_on and config.sensing.reaction == cjik.sensing.ReactionOptions()
+    assert config.opening == BridgeOpening()

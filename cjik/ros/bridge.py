@@ -62,7 +62,8 @@ once; :attr:`Bridge.effort_status` keeps it.
 **Contact** (a ``[sensing]`` table, :class:`BridgeSensing`: ``enabled``, ``thresholds`` — a
 ``cjik calibrate-contact`` file, required —, ``state_rate``, ``gain``, ``reaction`` and its
 options). The bridge's Teleop gets :class:`cjik.sensing.ContactSensing` (on the arm's
-torque-sensed joints, the inserted link's radius, no clearance model) and
+torque-sensed joints, the inserted link's radius, and the clearance model of an
+``[opening]`` table, :class:`BridgeOpening`, if given) and
 :class:`cjik.sensing.ContactReaction`. After the engagement, each valid joint state whose
 effort has every sensed joint's torque and whose velocity has one value per name is one
 :meth:`cjik.Teleop.feel` sample at its header stamp; the observer's dt is the joint states'
@@ -126,7 +127,7 @@ from typing import Any
 
 import numpy as np
 
-from cjik.constraints.clearance import link_radius
+from cjik.constraints.clearance import Clearance, OpeningGeometry, default_bodies, link_radius
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.exceptions import (
     CjikError,
@@ -225,6 +226,72 @@ class BridgeConfigError(InvalidInputError):
     """A bridge configuration (TOML file or keywords) with a bad or unknown entry."""
 
 
+@dataclass(frozen=True)
+class BridgeOpening:
+    """The opening's geometry on the wire (an ``[opening]`` table in the bridge's TOML): the
+    controller's true-clearance model (:class:`cjik.Clearance`), as a task file's
+    ``[scene]`` and ``[clearance]`` tables give it in simulation.
+
+    Attributes:
+        hole_sides, opening_radius, plate_thickness: the regular polygon hole, its
+            inradius [m] and the plate's thickness [m]
+            (:class:`cjik.constraints.clearance.OpeningGeometry`); the plate is placed at
+            the opening where the bridge engages, normal to the inserted link's axis.
+        bodies: the bodies whose colliding capsules count; None: the inserted body, its
+            parent and every body below it.
+
+    With it, Teleop slows down near the rim (``clearance_slow`` / ``clearance_halt``),
+    contact sensing places a force at the capsule that fits best among those the model
+    puts near the rim, and the reaction backs off along the model's gap direction and
+    re-registers from two touches; without it, along the estimated force, and
+    ``reregister`` moves the opening by ``backoff``.
+    """
+
+    hole_sides: int = 12
+    opening_radius: float = 0.075
+    plate_thickness: float = 0.008
+    bodies: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        try:
+            self.geometry  # noqa: B018 (checks the three numbers)
+        except InvalidInputError as exc:
+            raise BridgeConfigError(f"opening: {exc}") from None
+        bodies = self.bodies
+        if bodies is not None:
+            if isinstance(bodies, str) or not isinstance(bodies, (list, tuple)) or not bodies:
+                raise BridgeConfigError(f"opening.bodies must be a list of names, got {bodies!r}")
+            if not all(isinstance(b, str) and b for b in bodies) or len(set(bodies)) != len(bodies):
+                raise BridgeConfigError(f"opening.bodies must be distinct names, got {bodies!r}")
+            object.__setattr__(self, "bodies", tuple(bodies))
+
+    @property
+    def geometry(self) -> OpeningGeometry:
+        return OpeningGeometry(
+            sides=self.hole_sides, inradius=self.opening_radius, thickness=self.plate_thickness
+        )
+
+    @classmethod
+    def from_dict(cls, table: Mapping[str, Any]) -> BridgeOpening:
+        known = [f.name for f in fields(cls)]
+        for key in table:
+            if key not in known:
+                raise BridgeConfigError(
+                    f"unknown key opening.{key}{did_you_mean(key, known)}; valid: "
+                    f"{', '.join(known)}"
+                )
+        return cls(**table)
+
+    def clearance(self, robot: Robot, constraint: InsertionConstraint) -> Clearance:
+        """The model on the bridge's robot and constraint (BridgeConfigError: a body the
+        robot lacks, or no capsules on them)."""
+        try:
+            bodies = self.bodies or default_bodies(robot, constraint.body)
+            return Clearance(robot, self.geometry, constraint, bodies=bodies)
+        except CjikError as exc:
+            raise BridgeConfigError(f"opening: {exc}") from None
+
+
 #: the [sensing] keys of the bridge's TOML that are :class:`ReactionOptions` fields
 _REACTION_KEYS = tuple(f.name for f in fields(ReactionOptions) if f.name != "mode")
 
@@ -248,9 +315,9 @@ class BridgeSensing:
             tracking [s] (a task file's default, 30 s; TOML 0 or None here: off).
         reaction: :class:`cjik.sensing.ReactionOptions` (TOML: ``reaction = "stop"`` and
             ``backoff``, ``max_backoff``, ``speed``, ``min_force``... at the table's top
-            level, as in a task file's ``[sensing]``). The bridge has no clearance model:
-            a back-off goes along the estimated force, a re-registration moves by
-            ``backoff``.
+            level, as in a task file's ``[sensing]``). Without an ``[opening]`` (no
+            clearance model) a back-off goes along the estimated force and a
+            re-registration moves by ``backoff``.
 
     After validation (enabled): ``loaded`` (the :class:`cjik.sensing.Thresholds`),
     ``dt`` [s] and ``observer_gain`` [1/s] are the values the bridge uses.
@@ -394,6 +461,8 @@ class BridgeConfig:
             (``cjik bridge`` loads the robot with it).
         sensing: contact sensing (:class:`BridgeSensing`; TOML: a ``[sensing]`` table), or
             None: none.
+        opening: the opening's geometry for the true-clearance model (:class:`BridgeOpening`;
+            TOML: an ``[opening]`` table), or None: no clearance model.
     """
 
     topics: Mapping[str, str] = field(default_factory=dict)
@@ -409,6 +478,7 @@ class BridgeConfig:
     security: Security | None = None
     limits: str | None = None
     sensing: BridgeSensing | None = None
+    opening: BridgeOpening | None = None
 
     def __post_init__(self) -> None:
         if self.command_type not in COMMAND_TYPES:
@@ -474,6 +544,8 @@ class BridgeConfig:
                 raise BridgeConfigError(f"limits: {exc}") from None
         if self.sensing is not None and not isinstance(self.sensing, BridgeSensing):
             raise BridgeConfigError(f"sensing must be a BridgeSensing, got {self.sensing!r}")
+        if self.opening is not None and not isinstance(self.opening, BridgeOpening):
+            raise BridgeConfigError(f"opening must be a BridgeOpening, got {self.opening!r}")
 
     @property
     def sensing_on(self) -> bool:
@@ -494,7 +566,7 @@ class BridgeConfig:
     @classmethod
     def from_toml(cls, path: str | Path, **overrides: Any) -> BridgeConfig:
         """Read a TOML file: top-level keys are this class's fields; ``[topics]``, ``[qos]``,
-        ``[joint_names]``, ``[security]`` and ``[sensing]`` are tables. ``overrides`` (fields) replace the
+        ``[joint_names]``, ``[security]``, ``[sensing]`` and ``[opening]`` are tables. ``overrides`` (fields) replace the
         file's entries before the defaults are filled in (a ``command_type`` override moves
         the command topic to its default unless the file names one). Raises a one-line
         :class:`BridgeConfigError`."""
@@ -538,6 +610,8 @@ class BridgeConfig:
                 raise BridgeConfigError(str(exc)) from None
         if isinstance(doc.get("sensing"), Mapping):
             doc["sensing"] = BridgeSensing.from_dict(doc["sensing"], base)
+        if isinstance(doc.get("opening"), Mapping):
+            doc["opening"] = BridgeOpening.from_dict(doc["opening"])
         return cls(**doc)
 
 
@@ -641,10 +715,11 @@ class Bridge:
         self.config = config = BridgeConfig() if config is None else config
         self.period = config.period
         if teleop is None:
-            sensing, reaction = _sensing_parts(robot, constraint, config.sensing)
+            model = None if config.opening is None else config.opening.clearance(robot, constraint)
+            sensing, reaction = _sensing_parts(robot, constraint, config.sensing, model)
             teleop = Teleop(
                 robot, constraint, solver, period=self.period, sensing=sensing,
-                reaction=reaction, **teleop_options,
+                reaction=reaction, clearance=model, **teleop_options,
             )  # fmt: skip
         elif teleop_options:
             raise InvalidInputError("give either teleop= or Teleop options, not both")
@@ -1284,11 +1359,14 @@ _ABSENT = "absent: contact sensing off"
 
 
 def _sensing_parts(
-    robot: Robot, constraint: InsertionConstraint, options: BridgeSensing | None
+    robot: Robot,
+    constraint: InsertionConstraint,
+    options: BridgeSensing | None,
+    clearance: Clearance | None = None,
 ) -> tuple[ContactSensing | None, ContactReaction | None]:
     """The bridge's contact sensing and reaction (``[sensing]``, enabled), on the robot's
-    arm joints, the inserted link's radius (its largest colliding capsule), no clearance
-    model; (None, None) without it."""
+    arm joints, the inserted link's radius (its largest colliding capsule) and the
+    clearance model of ``[opening]`` if any; (None, None) without it."""
     if options is None or not options.enabled:
         return None, None
     assert options.loaded is not None
@@ -1297,10 +1375,11 @@ def _sensing_parts(
         sensing = ContactSensing(
             robot, constraint, options.loaded, options.dt, gain=options.observer_gain,
             rule=options.rule, offset_time=options.offset_time, radius=radius,
+            clearance=clearance,
         )  # fmt: skip
     except CjikError as exc:
         raise BridgeConfigError(f"sensing: {exc}") from None
-    return sensing, ContactReaction(options.reaction, constraint)
+    return sensing, ContactReaction(options.reaction, constraint, clearance)
 
 
 def _state_of(level: int, step: TeleopStep | None) -> str:

@@ -167,6 +167,7 @@ class ContactReaction:
         self.force: LateralForce | None = None
         self.reactions = 0
         self._start: np.ndarray | None = None
+        self._corner: np.ndarray | None = None
         self._origin: np.ndarray | None = None
         # a re-registration's touches (q, the believed centre, the model's distance, a) and
         # its leg: "first" (along a_1), "final" (to the fitted centre), "" otherwise
@@ -186,6 +187,33 @@ class ContactReaction:
         """Where the believed opening was when the reaction in progress (or the last one)
         began (world [m]; None before one): its path runs from there along ``direction``."""
         return None if self._start is None else self._start.copy()
+
+    def path_distance(self, q: npt.ArrayLike) -> float:
+        """The link axis's distance at q from the reaction's path [m]: the segments from
+        where the last leg began to where this one began, and from there to where the
+        opening is now (one segment in a one-leg reaction; the opening itself before any).
+        The link follows the moving opening with a lag (about the opening's speed over the
+        solver's drift gain, ~0.6–1 mm at 10 mm/s), and at a turn between legs (the probe)
+        it is still on the last one; along the path that lag is the plan, so the
+        supervisor's axis-distance rule watches this distance during a reaction (off the
+        path it is still a fault)."""
+        c = self.constraint
+        assert c.opening is not None
+        b = np.asarray(c.opening, dtype=float)
+        pose = c.pose(np.asarray(q, dtype=float))
+        z = np.asarray(pose.rotation)[:, 2]
+        p = np.asarray(pose.translation)
+        points = [x for x in (self._corner, self._start) if x is not None] + [b]
+        if len(points) == 1:
+            points.append(b)
+        best = math.inf
+        for a, e in zip(points, points[1:], strict=False):
+            x, y = p - a, e - a
+            x, y = x - (x @ z) * z, y - (y @ z) * z  # perpendicular to the axis
+            yy = float(y @ y)
+            s = 0.0 if yy == 0.0 else min(max(float(x @ y) / yy, 0.0), 1.0)
+            best = min(best, float(np.linalg.norm(x - s * y)))
+        return best
 
     @property
     def moved(self) -> np.ndarray:
@@ -219,6 +247,7 @@ class ContactReaction:
         f = as_vector(force.force, 3, "contact force")
         size = float(np.linalg.norm(f))
         self._start = np.array(o, dtype=float)
+        self._corner = None
         self.shift = 0.0
         if self.constraint.axis_distance(q) > self.options.backoff:
             # the controller is not holding its own axis (a stalled or saturated joint): a
@@ -274,6 +303,7 @@ class ContactReaction:
     def _begin_leg(self, direction: np.ndarray, planned: float, state: str) -> None:
         o = self.constraint.opening
         assert o is not None
+        self._corner = self._start  # (the last leg's start: the path keeps that leg)
         self._start = np.array(o, dtype=float)
         self.direction, self.planned, self.shift, self.state = direction, planned, 0.0, state
 

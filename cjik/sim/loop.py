@@ -55,7 +55,9 @@ reaction (:class:`cjik.sensing.reaction.ContactReaction`) and stops the drives a
 held command is zero for the rest of the period and the position servos hold the measured
 position. From the next control step the reference's clock stands still while the reaction
 moves the believed opening (the link backs off, or the opening is re-registered), and a
-holding reaction sends zero speeds, or the reflex while the contact is still felt.
+holding reaction sends zero speeds, or the reflex while the contact is still felt. While a
+reaction is in progress the supervisor's axis-distance rule watches the link axis against
+the reaction's path (:meth:`ContactReaction.path_distance`), as Teleop's does.
 """
 
 from __future__ import annotations
@@ -381,7 +383,13 @@ class ClosedLoop:
             assert sol is not None
             cmd, state = sol.qdot, ""
         else:
-            cmd, state = supervisor.step(k, t, q_meas, log["believed_axis_distance"][k], sol)
+            watched = log["believed_axis_distance"][k]
+            reaction = self.reaction
+            if reaction is not None and not reaction.following and usable:
+                # during a reaction the link follows the moving opening with a lag along
+                # the reaction's path, as planned: the supervisor watches the path
+                watched = reaction.path_distance(q_meas)
+            cmd, state = supervisor.step(k, t, q_meas, watched, sol)
         if self.reaction is not None and self.reaction.state == "holding":
             # no correction presses on: the drives hold still, or yield to a contact still felt
             cmd = self._holding_command()

@@ -703,26 +703,12 @@ class Teleop:
         return _axis_distance(self.constraint, q) <= SETTLE_DISTANCE
 
     def _path_distance(self, q: np.ndarray) -> float:
-        """The link axis's distance from the reaction's path: the segment from where the
-        opening was when the reaction began to where it is now [m]. The link follows the
-        moving opening with a lag (about the opening's speed over the solver's drift gain,
-        ~1 mm at 10 mm/s); along the path that lag is the plan, so the supervisor's
-        axis-distance rule watches this distance during a reaction (off the path it is
-        still a fault)."""
-        reaction, c = self.reaction, self.constraint
-        assert reaction is not None and c.opening is not None
-        if not all_finite(q):
-            return math.nan
-        b = np.asarray(c.opening, dtype=float)
-        a = b if reaction.start is None else reaction.start
-        pose = c.pose(q)
-        z = np.asarray(pose.rotation)[:, 2]
-        p = np.asarray(pose.translation)
-        x, y = p - a, a - b
-        x, y = x - (x @ z) * z, y - (y @ z) * z  # perpendicular to the axis
-        yy = float(y @ y)
-        s = 0.0 if yy == 0.0 else min(max(-float(x @ y) / yy, 0.0), 1.0)
-        return float(np.linalg.norm(x + s * y))
+        """The link axis's distance from the reaction's path
+        (:meth:`cjik.sensing.ContactReaction.path_distance`) [m]: the supervisor's
+        axis-distance rule watches it during a reaction."""
+        reaction = self.reaction
+        assert reaction is not None
+        return reaction.path_distance(q) if all_finite(q) else math.nan
 
     def _contact_now(self, state: State, q: np.ndarray) -> Contact | None:
         """The contact report of this cycle (:class:`Contact`): None when the detector sees
