@@ -363,6 +363,11 @@ def test_reregister_puts_the_opening_where_the_rim_is(noisy_task, thresholds, tm
     assert float(outcome.split()[2]) == pytest.approx(6.98, abs=0.05)
     reloaded = cjik.RunLog.load(log.save(tmp_path / "run.npz"))
     assert reloaded.reaction_outcome == outcome
+    # cjik run's table ends with the sensing line, the outcome in it
+    from cjik.cli.format import format_run
+
+    last = format_run(m).splitlines()[-1]
+    assert last.startswith("contact sensing: 2 detections (first at 27.8") and outcome in last
 
 
 def test_sensing_without_a_contact_changes_nothing(noisy_task, thresholds):

@@ -151,7 +151,8 @@ def supervisor_line(m: dict[str, Any]) -> str | None:
 
 def sensing_line(m: dict[str, Any]) -> str | None:
     """``contact sensing: 1 detection (first at 2.909 s, 1 ms after the first contact), 0
-    false, reaction holding, opening moved 2.00 mm``; None for a run without sensing."""
+    false, reaction holding, opening moved 2.00 mm`` (and how a re-registration ended); None
+    for a run without sensing."""
     s = m.get("sensing") or {}
     if not s.get("enabled"):
         return None
@@ -162,9 +163,11 @@ def sensing_line(m: dict[str, Any]) -> str | None:
         after = f", {1e3 * delay:.0f} ms after the first contact" if math.isfinite(delay) else ""
         first = f" (first at {s['first_detection_s']:.3f} s{after})"
     reaction = f", reaction {s['reaction_state']}" if s.get("reaction_state") else ""
+    outcome = f"; {s['reaction_outcome']}" if s.get("reaction_outcome") else ""
     return (
         f"contact sensing: {n} detection{'' if n == 1 else 's'}{first}, "
         f"{s['false_detections']} false{reaction}, opening moved {s['opening_moved_mm']:.2f} mm"
+        f"{outcome}"
     )
 
 
@@ -176,7 +179,7 @@ def format_run(m: dict[str, Any]) -> str:
     )
     rows = [(r.label, r.read(m["after_2s"]), r.read(m["whole_run"]), r.paper) for r in _ROWS]
     table = _table(("metric", "after 2 s", "whole run", "paper / bar"), rows)
-    lines = [head, table, _checks_line(m), supervisor_line(m)]
+    lines = [head, table, _checks_line(m), supervisor_line(m), sensing_line(m)]
     return "\n".join(line for line in lines if line is not None)
 
 
