@@ -174,6 +174,7 @@ class ContactReaction:
         self._touches: list[tuple[np.ndarray, np.ndarray, float, np.ndarray]] = []
         self._leg = ""
         self._slow_from = 0.0  # [m] the probe's shift from which it goes at probe_speed
+        self._first: tuple[np.ndarray, np.ndarray] | None = None  # (q, o) of a touch to plan
         self._plan: list[str] = []  # the probes still to make ("across")
         self.outcome = ""  # how the last re-registration ended (a phrase; "" before one)
 
@@ -269,19 +270,28 @@ class ContactReaction:
         if mode == "stop":
             self.planned = self.options.backoff
             self.state = "backing_off"
-        else:
-            q1, o1 = np.array(q, dtype=float), self._start.copy()
-            shift = self._to_rim(q1, o1, self.direction)
-            self.outcome = ""
-            if shift > self.options.max_shift:
-                self._decline(shift)
-                return True
-            self.planned = shift
-            self.state = "reregistering"
-            self._leg = "first"
-            self._touches = [(q1, o1, self.planned, self.direction)] if self._can_probe() else []
-            self._plan = ["across"] if self._touches else []
+        else:  # leg 1 is planned at the next step (not in the torque sample's time)
+            self._first = (np.array(q, dtype=float), self._start.copy())
+            self.planned, self.state, self._leg, self.outcome = (
+                math.nan,
+                "reregistering",
+                "first",
+                "",
+            )
         return True
+
+    def _plan_first_leg(self) -> None:
+        """Leg 1 of a re-registration (module docstring): its move, or a decline."""
+        assert self._first is not None
+        q1, o1 = self._first
+        self._first = None
+        shift = self._to_rim(q1, o1, self.direction)
+        if shift > self.options.max_shift:
+            self._decline(shift)
+            return
+        self.planned = shift
+        self._touches = [(q1, o1, shift, self.direction)] if self._can_probe() else []
+        self._plan = ["across"] if self._touches else []
 
     def _decline(self, shift: float) -> None:
         """A touch no in-plane shift up to max_shift explains (an error along the plate's
@@ -320,20 +330,36 @@ class ContactReaction:
 
     def _root(self, q: np.ndarray, centre: np.ndarray, w: np.ndarray, reach: float) -> float:
         """The least x in [0, reach] with δ(q; centre + x w) ≤ 0 — how far the plate must
-        move along w for the model to put the arm at q on its rim [m] (a scan in 0.5 mm
-        steps, then bisection to 1 µm); NaN if none within reach."""
-        lo, step = 0.0, 5e-4
-        if not self._distance(q, centre) > 0.0:
-            return 0.0
-        while lo < reach:
-            hi = min(lo + step, reach)
-            if not self._distance(q, centre + hi * w) > 0.0:
-                while hi - lo > 1e-6:
-                    mid = 0.5 * (lo + hi)
-                    lo, hi = (mid, hi) if self._distance(q, centre + mid * w) > 0.0 else (lo, mid)
-                return hi
-            lo = hi
-        return math.nan
+        move along the unit w for the model to put the arm at q on its rim [m], to 1 µm;
+        NaN if none within reach. Sphere tracing first: moving the plate by s changes the
+        distance by at most s, so x + δ(x) never passes the first root; within 0.1 mm of
+        the rim (where it slows down on a grazing approach) a doubling step brackets the
+        root and bisection ends it. Tens of the model's distance calls: a few ms."""
+
+        def gap(x: float) -> float:
+            return self._distance(q, centre + x * w)
+
+        x = 0.0
+        for _ in range(100):
+            d = gap(x)
+            if not d > 0.0:
+                return x
+            if d < 1e-4:
+                break
+            x += d
+            if x > reach:
+                return math.nan
+        step, hi = 1e-4, x + 1e-4
+        while gap(min(hi, reach)) > 0.0:
+            if hi >= reach:
+                return math.nan
+            x, step = hi, 2.0 * step
+            hi = x + step
+        hi = min(hi, reach)
+        while hi - x > 1e-6:
+            mid = 0.5 * (x + hi)
+            x, hi = (mid, hi) if gap(mid) > 0.0 else (x, mid)
+        return hi
 
     def _reach(self) -> float:
         """How far a plate move is searched: the hole's inradius (the model's own size)."""
@@ -474,6 +500,10 @@ class ContactReaction:
         if self.state not in MOVING:
             return
         assert self._start is not None
+        if self._first is not None:
+            self._plan_first_leg()
+            if self.state not in MOVING:
+                return
         if self.state == "probing":  # until the rim is felt (trigger) or as far as it reaches
             # at ``speed`` up to where the rim may be, then at ``probe_speed`` (a gentle touch)
             fast = self.shift < self._slow_from
@@ -530,4 +560,4 @@ class ContactReaction:
     def resume(self) -> None:
         """The operator's reset: back to following (the opening stays where it moved)."""
         if self.state != "following":
-            self.state, self._leg = "following", ""
+            self.state, self._leg, self._plan, self._first = "following", "", [], None
