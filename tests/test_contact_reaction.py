@@ -151,9 +151,9 @@ def _reregister(error, push, options, dt=0.001, seconds=20.0):
 )  # fmt: skip
 def test_reregister_finds_the_true_centre_from_two_touches(error, push):
     """In a round hole (an analytic model), the believed opening ends on the true centre
-    within 5 µm (the probe's step at 3 mm/s and 1 ms), after two touches, whatever the
+    within 5 µm (the probe's step at 1.5 mm/s and 1 ms), after two touches, whatever the
     error's direction against the first touch's."""
-    options = ReactionOptions(mode="reregister", speed=0.01, probe_speed=0.003)
+    options = ReactionOptions(mode="reregister", speed=0.01, probe_speed=0.0015)
     reaction, c, true_centre, touches = _reregister(error, push, options)
     assert reaction.following and len(touches) == 2, reaction.outcome
     assert reaction.outcome.startswith("re-registered") and "from 2 touches" in reaction.outcome
@@ -341,17 +341,19 @@ def test_a_touch_is_felt_and_left(noisy_task, thresholds):
 def test_reregister_puts_the_opening_where_the_rim_is(noisy_task, thresholds, tmp_path):
     """Opening 7 mm off, reaction "reregister": the first touch (27.8 s) moves the opening
     6.94 mm along the model's gap direction, the probe across touches the rim again
-    (32.7 s), the fit of both touches moves it to the true centre and the task goes on:
-    the run ends with the link axis 0.012 mm from the true opening, no contact after the
-    fit; 4.3 N at most (the probe's touch), 30 ms of contact at most, two detections and
-    no false one."""
+    (35.3 s, at 1.5 mm/s near the rim), the fit of both touches moves it to the true
+    centre and the task goes on: the run ends with the link axis 0.017 mm from the true
+    opening, no contact after the fit; 2.2 N at most (the probe's touch), 30 ms of contact
+    at most, two detections and no false one, the force estimate within 20 % + 1 N of
+    MuJoCo's at every contact step."""
     log, m = _run(noisy_task, thresholds, reaction="reregister")
     s, whole = m["sensing"], m["whole_run"]
     contacts = whole["contacts"]
     assert s["detections"] == 2 and s["false_detections"] == 0
     assert 0.0 <= s["detection_delay_s"] <= 0.02
-    assert contacts["max_force_n"] < 6.0 and contacts["longest_contact_s"] <= 0.05
+    assert contacts["max_force_n"] < 3.0 and contacts["longest_contact_s"] <= 0.05
     assert whole["axis_distance_mm"]["final"] < 0.05
+    assert s["force_estimate_within_bound"] > 0.9
     states = list(log.reaction_state)
     assert "probing" in states and states[-1] == "following"
     done = len(states) - states[::-1].index("reregistering")  # the fit's leg is over

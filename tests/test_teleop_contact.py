@@ -363,8 +363,8 @@ class LetGo:
 def test_reregister_in_teleop_ends_on_the_true_opening(noisy_task, thresholds):
     """Opening 7 mm off, reaction "reregister", the operator letting go at the touch: the
     opening is re-registered (6.99 mm; the probe across feels no rim within the 37 mm it
-    searches and comes back), Teleop follows again by itself, and the link axis ends
-    0.006 mm from the true opening; 3.6 N at most, one detection."""
+    searches and comes back: following again at 24.8 s), Teleop follows again by itself,
+    and the link axis ends 0.006 mm from the true opening; 3.6 N at most, one detection."""
     from cjik.experiments.metrics import compute, series
     from cjik.experiments.sensing import with_sensing
     from cjik.experiments.teleop import teleop_loop
@@ -376,7 +376,7 @@ def test_reregister_in_teleop_ends_on_the_true_opening(noisy_task, thresholds):
         reaction=dataclasses.replace(noisy_task.reaction, mode="reregister"),
     )
     device = LetGo()
-    loop = teleop_loop(task, device, solver="cj", duration=20.0, sensing=True,
+    loop = teleop_loop(task, device, solver="cj", duration=30.0, sensing=True,
                        thresholds=thresholds, options=TeleopOptions(supervisor=False))  # fmt: skip
     device.loop = loop
     log = loop.run()

@@ -105,7 +105,7 @@ class ReactionOptions:
     reflex: float = 0.2
     reflex_speed: float = 0.05
     probe: bool = True
-    probe_speed: float = 0.003
+    probe_speed: float = 0.0015
     max_shift: float = 0.01
 
     def __post_init__(self) -> None:
