@@ -196,6 +196,33 @@ def test_external_torque_first_order_response_and_force():
         assert np.allclose(estimate.force, f, rtol=0, atol=2e-4)
 
 
+def test_the_fast_residual_follows_a_touch_within_its_own_lag():
+    """r_E (K_E = 800/s) on the same push: the held external torque's first-order response
+    with K_E, so 5 ms after the step it is at 1 − e^{−4} = 98 % of τ_ext, where r (K_O =
+    50/s) is at 1 − e^{−0.25} = 22 %; before the step both stay at the free-motion zero."""
+    robot = cjik.load_robot("rosi_gen3")
+    constraint = cjik.InsertionConstraint(robot)
+    normal = constraint.pose(robot.q_home).rotation[:, 2]
+    f = plate_axes(normal)[:, :2] @ [3.0, -2.0]
+    t_a = 0.3
+    t, q, qdot, tau, ext = simulate(robot, 0.4, force=f, t_force=t_a, point=constraint.point,
+                                    moving=False)  # fmt: skip
+    obs = MomentumObserver(robot, K_O, DT, estimate_gain=800.0)
+    obs.reset(q[0], qdot[0])
+    slow, fast = [], []
+    for k in range(1, len(q)):
+        slow.append(obs.update(q[k], qdot[k], tau[k]))
+        fast.append(obs.fast_residual)
+    slow, fast = np.array(slow), np.array(fast)
+    assert np.abs(fast - first_order(ext, 800.0)).max() < 2e-6  # 1.2e-6: up to integration
+    k = int(round((t_a + 0.005) / DT))  # row k − 1 is sample k
+    big = np.abs(ext[k]) > 0.1
+    assert np.allclose(fast[k - 1][big] / ext[k][big], 1 - math.exp(-4.0), atol=2e-5)  # 5e-6
+    assert np.allclose(slow[k - 1][big] / ext[k][big], 1 - math.exp(-0.25), atol=2e-5)  # 2e-6
+    with pytest.raises(InvalidInputError):
+        MomentumObserver(robot, K_O, DT, estimate_gain=0.0)
+
+
 # -- the MuJoCo scene: the paper's task ---------------------------------------------------------
 @pytest.fixture(scope="module")
 def paper_task():

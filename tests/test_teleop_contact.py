@@ -268,6 +268,8 @@ def test_a_push_onto_the_rim_is_felt_and_left(noisy_task, thresholds, tmp_path):
     assert 0.0 <= s["detection_delay_s"] <= 0.02  # 1 ms
     assert contacts["max_force_n"] < 10.0  # 3.6 N
     assert contacts["longest_contact_s"] < 0.1  # 21 ms
+    # the estimate (the observer's fast residual) within 20 % + 1 N at all 21 contact steps
+    assert s["force_estimate_within_bound"] == 1.0 and s["force_estimate_error_n"] < 2.0
     first = next(step for t, step in steps if step.state is State.CONTACT)
     assert first.contact is not None and first.contact.detected
     assert first.contact.magnitude > 0.1 and np.all(np.isfinite(first.contact.force))

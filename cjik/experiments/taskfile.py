@@ -417,7 +417,7 @@ def _sensors(top: _Reader) -> SensorOptions:
 
 def _sensing(top: _Reader) -> tuple[SensingOptions, ReactionOptions]:
     """``[sensing]``: enabled (default false), gain K_O [1/s], margin, release, floor
-    [N·m], offset_time [s] (0: off), rule, thresholds (a file of ``cjik
+    [N·m], offset_time [s] (0: off), rule, estimate_gain K_E [1/s], thresholds (a file of ``cjik
     calibrate-contact``, relative to the task file), and the reaction: reaction ("stop",
     "reregister", "none"), backoff, max_backoff [m], speed [m/s], min_force [N], reflex
     [rad/(N·m·s)], reflex_speed [rad/s], probe (bool), probe_speed [m/s], max_shift [m]."""
@@ -435,6 +435,7 @@ def _sensing(top: _Reader) -> tuple[SensingOptions, ReactionOptions]:
         floor=r.positive("floor", s.floor, allow_zero=True),
         offset_time=None if not offset_time else offset_time,
         rule=r.get("rule", "string", s.rule),
+        estimate_gain=r.positive("estimate_gain", s.estimate_gain),
         thresholds=thresholds,
     )
     reaction_kwargs: dict[str, Any] = dict(

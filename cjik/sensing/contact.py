@@ -62,6 +62,8 @@ class SensingOptions:
         offset_time: T [s] of the detector's offset tracking (None: the calibrated offset
             stays; tens of seconds take up a sensor's drift).
         rule: the observer's integration rule ("trapezoid", or "euler").
+        estimate_gain: K_E [1/s] of the residual the force estimate uses (the observer's
+            faster low-pass: :mod:`cjik.sensing.observer`, **Two bandwidths**).
         thresholds: a thresholds file (``cjik calibrate-contact``), relative to the task
             file; None: calibrate on the task's own contact-free run before the run.
     """
@@ -73,6 +75,7 @@ class SensingOptions:
     floor: float = 0.05
     offset_time: float | None = 30.0
     rule: str = "trapezoid"
+    estimate_gain: float = 800.0
     thresholds: str | None = None
 
     def __post_init__(self) -> None:
@@ -86,6 +89,7 @@ class SensingOptions:
         if release >= 1.0:
             raise InvalidInputError(f"sensing release must be in [0, 1), got {release}")
         as_positive(self.floor, "sensing floor", allow_zero=True)
+        as_positive(self.estimate_gain, "sensing estimate_gain")
         if self.offset_time is not None:
             as_positive(self.offset_time, "sensing offset_time")
         if self.rule not in RULES:
@@ -103,7 +107,7 @@ class ContactSensing:
         thresholds: the detector's thresholds (one per measured joint).
         dt: the sensor's sample period [s].
         gain: K_O [1/s]; rule: the observer's rule; joints: the measured joints (default:
-            the arm's ``joint_<k>``).
+            the arm's ``joint_<k>``); estimate_gain: K_E [1/s] of the estimate's residual.
         offset_time: the detector's offset tracking [s] (None: off).
         radius: the link's radius at the opening [m] (the force is taken on its surface).
         clearance: the controller's clearance model
@@ -129,11 +133,14 @@ class ContactSensing:
         offset_time: float | None = None,
         radius: float = 0.0,
         clearance: Clearance | None = None,
+        estimate_gain: float = 800.0,
     ) -> None:
         self.robot = robot
         self.constraint = constraint
         self.dt = as_period(dt, "sensing dt")
-        self.observer = MomentumObserver(robot, gain, self.dt, joints, rule=rule)
+        self.observer = MomentumObserver(
+            robot, gain, self.dt, joints, rule=rule, estimate_gain=estimate_gain
+        )
         if not isinstance(thresholds, Thresholds) or thresholds.size != len(self.observer.joints):
             raise InvalidInputError(
                 f"contact thresholds must be a cjik.sensing.Thresholds for the "
@@ -177,6 +184,7 @@ class ContactSensing:
         return cls(
             robot, constraint, thresholds, dt, gain=options.gain, rule=options.rule,
             offset_time=options.offset_time, radius=radius, clearance=clearance,
+            estimate_gain=options.estimate_gain,
         )  # fmt: skip
 
     @property
@@ -229,7 +237,8 @@ class ContactSensing:
         return plate_frame(np.asarray(rotation)[:, 2])
 
     def estimate(self, q: npt.ArrayLike) -> LateralForce:
-        """The lateral force on the arm at the plate from the last residual, at q.
+        """The lateral force on the arm at the plate from the last residual, at q: the
+        observer's faster one, r_E (K_E, default 800/s), less the detector's offset.
 
         Where the force acts is not measured. With ``capsules`` (the controller's clearance
         model's), each capsule's surface point nearest the rim
@@ -237,14 +246,19 @@ class ContactSensing:
         the rim touches first where the model puts the arm nearest it, give or take the
         model's error, so the candidates are the capsules whose model clearance is within
         :attr:`candidate_margin` of the smallest, and of those the fit that explains the
-        residual best (the least ‖r − A a‖) is the estimate. (By the fit alone, a residual
+        residual r best (the least ‖r − A a‖) is the place, and the estimate is r_E's there.
+        (By the fit alone, a residual
         barely above the noise — the first sample of a detection — can be explained as well
         at a place far from the rim: on the paper's task the inserted link, 13 mm from the
         rim in the model, against the forearm's 3.4 mm.) Without capsules: the inserted
         link's axis point in the plate, on a link of radius ``radius``."""
         q = self.robot.check_q(q)
-        r = self.observer.residual
+        # both residuals less the detector's offset (a sensor bias is in them): the place is
+        # chosen on r (quiet), the force is r_E's there (it follows a short touch)
+        offset = self.detector.offset
+        r, fast = self.observer.residual - offset, self.observer.fast_residual - offset
         best: LateralForce | None = None
+        chosen: tuple[LateralForceEstimator, np.ndarray] | None = None
         self.away = None
         candidates = self._candidates(q)
         nearest = min((near.distance for near in self._near), default=math.inf)
@@ -253,11 +267,11 @@ class ContactSensing:
                 continue
             e = estimator.estimate(q, r, point=point)
             if best is None or e.fit_error < best.fit_error:
-                best = e
+                best, chosen = e, (estimator, point)
                 if self._near:
                     self.away = self._in_plate(self._near[k].direction)
-        assert best is not None
-        return best
+        assert chosen is not None
+        return chosen[0].estimate(q, fast, point=chosen[1])
 
     def _in_plate(self, w: np.ndarray) -> np.ndarray | None:
         n = self.plate()[:, 2]

@@ -15,6 +15,17 @@ With the generalised momentum p = M(q) q̇ and Ṁ = C + Cᵀ (true of Pinocchio
 obeys ṙ = K_O (τ_ext − r): each r_i follows τ_ext,i through a first-order low-pass of
 bandwidth K_O,i [1/s] (time constant 1/K_O,i), from r(0) = 0 at rest or in motion.
 
+**Two bandwidths.** The same mean external torque over each sample interval also feeds a
+second, faster low-pass, r_E with K_E (``estimate_gain``, default 800/s: 1.25 ms): the
+detector wants r, quiet enough for thresholds a few noise levels up (its 1/K_O = 20 ms
+lag costs a few ms of detection delay); an estimate of a contact's force wants r_E, which
+follows a touch that lasts tens of milliseconds (r reaches 1 − e^{−1} of a step only
+after 1/K_O) at the price of more noise (σ_τ √(K_E Δt / 2) against σ_τ √(K_O Δt / 2)).
+Measured on the paper's task (σ 0.1 / 0.05 N·m, the estimate against MuJoCo's lateral force,
+the share of contact steps within 20 % + 1 N): with r, 57 % of a stalled joint's 14 ms touch;
+with r_E at K_E = 500, 700, 850 and 1000/s, 93, 100, 100, 100 % there, and 100, 100, 100,
+99.9 % of 6 s of pressing on the rim detect-only (the misses: low forces at impacts).
+
 **Measured joints.** Row i of ṗ = τ + Cᵀq̇ − g + τ_ext contains τ_i alone, so the rows of
 the joints that carry a torque sensor need only those joints' torques: the observer runs
 on the *full* model (M, C and g of every joint, the measured positions and speeds of
@@ -72,7 +83,7 @@ import pinocchio as pin
 from cjik.exceptions import InvalidInputError
 from cjik.model.robot import Robot
 from cjik.sensing.joints import measured_joints, per_joint
-from cjik.validation import as_period, as_vector
+from cjik.validation import as_period, as_positive, as_vector
 
 #: the integration rules of β = Cᵀq̇ − g over a sample interval (module docstring)
 RULES = ("trapezoid", "euler")
@@ -91,11 +102,13 @@ class MomentumObserver:
             False, the default: a joint torque sensor's reading).
         rule: how β = Cᵀq̇ − g is integrated over a sample interval: "trapezoid"
             (default) or "euler" (at the interval's start; module docstring).
+        estimate_gain: K_E [1/s] of the faster residual r_E (module docstring).
 
     Attributes:
         joints: the measured joints' names; index: their velocity indices.
         gain: K_O per measured joint [1/s]; discrete_gain: K_d = (1 − e^{−K_O Δt}) / Δt.
-        residual: the last r (read-only copy), zeros before the first update.
+        residual: the last r (read-only copy), zeros before the first update;
+        fast_residual: the last r_E.
         samples: updates since the last :meth:`reset`.
     """
 
@@ -108,12 +121,15 @@ class MomentumObserver:
         *,
         armature: bool = False,
         rule: str = "trapezoid",
+        estimate_gain: float = 800.0,
     ) -> None:
         self.robot = robot
         self.joints, self.index = measured_joints(robot, joints)
         self.gain = per_joint(gain, len(self.joints), "observer gain", bound="positive")
         self.dt = as_period(dt, "observer dt")
         self.decay = np.exp(-self.gain * self.dt)  # a = e^{-K_O Δt}
+        self.estimate_gain = as_positive(estimate_gain, "observer estimate_gain")
+        self._fast_decay = float(np.exp(-self.estimate_gain * self.dt))
         self.discrete_gain = -np.expm1(-self.gain * self.dt) / self.dt
         self.armature = bool(armature)
         if rule not in RULES:
@@ -127,6 +143,7 @@ class MomentumObserver:
         self._p: np.ndarray | None = None
         self._beta: np.ndarray | None = None
         self._r = np.zeros(len(self.joints))
+        self._fast = np.zeros(len(self.joints))
         self.samples = 0
 
     # -- the model's terms ---------------------------------------------------------------
@@ -155,6 +172,7 @@ class MomentumObserver:
         self._p, self._beta = self.terms(q, qdot)
         m = len(self.joints)
         self._r = np.zeros(m) if residual is None else as_vector(residual, m, "residual").copy()
+        self._fast = self._r.copy()
         self.samples = 0
 
     def update(self, q: npt.ArrayLike, qdot: npt.ArrayLike, tau: npt.ArrayLike) -> np.ndarray:
@@ -172,6 +190,8 @@ class MomentumObserver:
         held = (1.0 - w) * self._beta + w * beta  # β over the interval
         mean_external = (p - self._p) / self.dt - tau - held  # Δ_k / Δt
         self._r = self.decay * self._r + (1.0 - self.decay) * mean_external
+        a = self._fast_decay
+        self._fast = a * self._fast + (1.0 - a) * mean_external
         self._p, self._beta = p, beta
         self.samples += 1
         return self._r.copy()
@@ -179,6 +199,11 @@ class MomentumObserver:
     @property
     def residual(self) -> np.ndarray:
         return self._r.copy()
+
+    @property
+    def fast_residual(self) -> np.ndarray:
+        """r_E: the mean external torque low-passed with K_E (module docstring)."""
+        return self._fast.copy()
 
     def __repr__(self) -> str:
         gains = np.unique(self.gain)
