@@ -137,9 +137,10 @@ def execute(args: argparse.Namespace) -> int:
     bag = args.record is not None and args.record.suffix.lower() == ".mcap"
     device = _device(args.device, args.headless)
     task = load_task(args.task)
+    _say_calibration(task, args)
     loop = teleop_loop(
         task, device, solver=args.solver, frame=args.frame, duration=args.duration,
-        mode=args.mode, thresholds=_thresholds(task, args),
+        mode=args.mode,
     )  # fmt: skip
     recorder = None
     if bag:
@@ -171,16 +172,14 @@ def execute(args: argparse.Namespace) -> int:
     return report(args, task.name, loop, log, out, video_name="teleop.mp4")
 
 
-def _thresholds(task: Any, args: argparse.Namespace) -> Any:
-    """The contact thresholds of a task with ``[sensing] enabled`` and no thresholds file:
-    a calibration run (:func:`cjik.experiments.build.calibrate_task`), said on stderr;
-    None otherwise (the file's are read by the loop's builder, or there is no sensing)."""
+def _say_calibration(task: Any, args: argparse.Namespace) -> None:
+    """Say on stderr that the loop's builder will calibrate the contact detector first (a
+    task with ``[sensing] enabled``, physics and no thresholds file: the builder runs
+    :func:`cjik.experiments.build.task_thresholds`)."""
     if not task.sensing.enabled or task.sensing.thresholds is not None:
-        return None
+        return
     if (args.mode or task.sim.mode) != "physics":
-        return None  # (the builder says that sensing needs physics)
-    from cjik.experiments.build import calibrate_task
-
+        return  # (the builder says that sensing needs physics)
     print(
         f"cjik teleop: {task.name}: [sensing] names no thresholds file: calibrating the "
         "contact detector on the task's contact-free run (cjik calibrate-contact writes "
@@ -188,7 +187,6 @@ def _thresholds(task: Any, args: argparse.Namespace) -> Any:
         file=sys.stderr,
         flush=True,
     )
-    return calibrate_task(task, args.solver)[0]
 
 
 def report(

@@ -129,7 +129,7 @@ def build_loop(
     sensed = task.sensing.enabled if sensing is None else bool(sensing)
     parts: tuple[Any, ...] = (None, None, None)
     if sensed:
-        if thresholds is None:
+        if thresholds is None and options_sim.mode == "physics":  # (else sensing_parts says)
             thresholds = task_thresholds(task, name)
         parts = sensing_parts(
             task, controller, constraint, scene, clearance, thresholds, options_sim.mode

@@ -26,7 +26,7 @@ def sensing_parts(
     constraint: InsertionConstraint,
     scene: Scene,
     clearance: Clearance | None,
-    thresholds: Thresholds,
+    thresholds: Thresholds | None,
     mode: str = "physics",
 ) -> tuple[ContactSensing, TorqueSensors, ContactReaction]:
     """The task's torque sensors (on the scene), contact sensing on the controller's model
@@ -39,6 +39,7 @@ def sensing_parts(
     """
     if mode != "physics":
         raise TaskFileError(f'{task.path}: sensing: needs [sim] mode = "physics" (torques)')
+    assert thresholds is not None  # (the builder calibrates for physics)
     try:
         sensors = task.sensors.sensors(scene.model)
         sensing = ContactSensing.from_options(

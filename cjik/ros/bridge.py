@@ -273,13 +273,7 @@ class BridgeOpening:
 
     @classmethod
     def from_dict(cls, table: Mapping[str, Any]) -> BridgeOpening:
-        known = [f.name for f in fields(cls)]
-        for key in table:
-            if key not in known:
-                raise BridgeConfigError(
-                    f"unknown key opening.{key}{did_you_mean(key, known)}; valid: "
-                    f"{', '.join(known)}"
-                )
+        _known_keys(table, "opening", [f.name for f in fields(cls)])
         return cls(**table)
 
     def clearance(self, robot: Robot, constraint: InsertionConstraint) -> Clearance:
@@ -401,13 +395,7 @@ class BridgeSensing:
         if not isinstance(table, Mapping):
             raise BridgeConfigError(f"sensing must be a table, got {table!r}")
         own = ("enabled", "thresholds", "state_rate", "gain", "rule", "offset_time", "reaction")
-        known = [*own, *_REACTION_KEYS]
-        for key in table:
-            if key not in known:
-                raise BridgeConfigError(
-                    f"unknown key sensing.{key}{did_you_mean(key, known)}; valid: "
-                    f"{', '.join(known)}"
-                )
+        _known_keys(table, "sensing", [*own, *_REACTION_KEYS])
         doc = {k: v for k, v in table.items() if k in own and k != "reaction"}
         if doc.get("offset_time") == 0:
             doc["offset_time"] = None  # (as in a task file: 0 is off)
@@ -615,16 +603,23 @@ class BridgeConfig:
         return cls(**doc)
 
 
+def _known_keys(table: Mapping[str, Any], name: str, known: list[str]) -> None:
+    """BridgeConfigError for the first key of ``table`` (TOML table ``name``) not in
+    ``known``, with the nearest known key and the valid ones."""
+    for key in table:
+        if key not in known:
+            raise BridgeConfigError(
+                f"unknown key {name}.{key}{did_you_mean(key, known)}; valid: {', '.join(known)}"
+            )
+
+
 def _table(value: object, name: str, keys: Iterable[str] | None, kind: type) -> dict[str, Any]:
     if not isinstance(value, Mapping):
         raise BridgeConfigError(f"{name} must be a table, got {value!r}")
+    if keys is not None:
+        _known_keys(value, name, list(keys))
     out = {}
     for key, item in value.items():
-        if keys is not None and key not in keys:
-            keys = list(keys)
-            raise BridgeConfigError(
-                f"unknown key {name}.{key}{did_you_mean(key, keys)}; valid: {', '.join(keys)}"
-            )
         if not isinstance(item, kind) or (kind is str and not item):
             raise BridgeConfigError(f"{name}.{key} must be a non-empty string, got {item!r}")
         out[str(key)] = item

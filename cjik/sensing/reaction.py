@@ -169,25 +169,19 @@ class ContactReaction:
         self._start: np.ndarray | None = None
         self._corner: np.ndarray | None = None
         self._origin: np.ndarray | None = None
-        # a re-registration's touches (q, the believed centre, the model's distance, a) and
-        # its leg: "first" (along a_1), "final" (to the fitted centre), "" otherwise
-        self._touches: list[tuple[np.ndarray, np.ndarray, float, np.ndarray]] = []
+        # a re-registration's touches (q, the believed centre then) and its leg: "first"
+        # (along a_1), "fit" (to the fitted centre), "back" (from a probe that felt no rim),
+        # "declined" (back to leg 1's answer, then hold), "" otherwise
+        self._touches: list[tuple[np.ndarray, np.ndarray]] = []
         self._leg = ""
         self._slow_from = 0.0  # [m] the probe's shift from which it goes at probe_speed
         self._first: tuple[np.ndarray, np.ndarray] | None = None  # (q, o) of a touch to plan
-        self._plan: list[str] = []  # the probes still to make ("across")
         self.outcome = ""  # how the last re-registration ended (a phrase; "" before one)
 
     @property
     def following(self) -> bool:
         """The operator's command is followed (no reaction in progress, not holding)."""
         return self.state == "following"
-
-    @property
-    def start(self) -> np.ndarray | None:
-        """Where the believed opening was when the reaction in progress (or the last one)
-        began (world [m]; None before one): its path runs from there along ``direction``."""
-        return None if self._start is None else self._start.copy()
 
     def path_distance(self, q: npt.ArrayLike) -> float:
         """The link axis's distance at q from the reaction's path [m]: the segments from
@@ -235,7 +229,7 @@ class ContactReaction:
         directions of the plate where the contact is on a link above the wrist."""
         mode = self.options.mode
         if self.state == "probing":
-            return self._second_touch(force, q, away)
+            return self._second_touch(force, q)
         if mode == "none" or not self.following:
             return False
         o = self.constraint.opening
@@ -290,8 +284,7 @@ class ContactReaction:
             self._decline(shift)
             return
         self.planned = shift
-        self._touches = [(q1, o1, shift, self.direction)] if self._can_probe() else []
-        self._plan = ["across"] if self._touches else []
+        self._touches = [(q1, o1)] if self._can_probe() else []
 
     def _decline(self, shift: float) -> None:
         """A touch no in-plane shift up to max_shift explains (an error along the plate's
@@ -381,32 +374,31 @@ class ContactReaction:
         return x if np.isfinite(x) else math.inf
 
     def _begin_probe(self) -> None:
-        """The probe across the first touch, along ±t = ±n × a_1 in the plate — the sign
-        along which the model puts the rim nearer — as far as that rim and a spread past it
-        (the first leg's move plus max_backoff: the error across is unknown), at
-        ``probe_speed`` within the spread of the model's rim."""
+        """At the end of leg 1 (its move x_1 = ``planned`` along a_1 = ``direction``): the
+        probe across the first touch, along ±t = ±n × a_1 in the plate — the sign along
+        which the model puts the rim nearer — as far as that rim and a spread past it (x_1
+        plus max_backoff: the error across is unknown), at ``probe_speed`` within the
+        spread of the model's rim."""
         _, axes = self.clearance.plate  # type: ignore[attr-defined]
-        q1, o1, x1, a1 = self._touches[0]
-        kind = self._plan.pop(0)
-        t = np.cross(axes[:, 2], a1)
+        q1, o1 = self._touches[0]
+        t = np.cross(axes[:, 2], self.direction)
         t /= max(float(np.linalg.norm(t)), 1e-12)
-        directions, spread = (t, -t), x1 + self.options.max_backoff
+        spread = self.planned + self.options.max_backoff
         # the link sits on the centre found so far as it sat on o1 at the first touch:
         # moving it by s along p is the plate at o1 moving by −s p
         best: tuple[float, np.ndarray] | None = None
-        for p in directions:
+        for p in (t, -t):
             s = self._root(q1, o1, -p, self._reach())
             if np.isfinite(s) and (best is None or s < best[0]):
                 best = (s, p)
         if best is None:  # the model has no rim that way within the hole's size
-            self._finish_probes(f"no rim {kind} in the model")
+            self._finish_probes("no rim across in the model")
             return
         self._slow_from = max(best[0] - spread, 0.0)
         self._begin_leg(best[1], best[0] + spread, "probing")
 
     def _finish_probes(self, why: str) -> None:
         """No further probe: the centre found so far stands, the operator is followed."""
-        self._plan = []
         n = len(self._touches)
         moved = float(np.linalg.norm(np.asarray(self.constraint.opening) - self._touches[0][1]))
         self.outcome = (
@@ -414,32 +406,31 @@ class ContactReaction:
         )
         self.state, self._leg = "following", ""
 
-    def _second_touch(
-        self, force: LateralForce, q: npt.ArrayLike, away: npt.ArrayLike | None
-    ) -> bool:
-        """A probe felt the rim at q: fit the true centre to all touches so far, move there;
-        then the next probe, or follow."""
+    def _second_touch(self, force: LateralForce, q: npt.ArrayLike) -> bool:
+        """The probe felt the rim at q: fit the true centre to both touches, move there,
+        then follow."""
         o_k = np.array(self.constraint.opening, dtype=float)
-        self._touches.append((np.array(q, dtype=float), o_k, 0.0, np.zeros(3)))
+        self._touches.append((np.array(q, dtype=float), o_k))
         self.force = force
         self.reactions += 1
-        centre, fitted = self._fit()
+        assert self._start is not None
+        c1 = self._start.copy()  # where the probe began: leg 1's answer
+        centre, fitted = self._fit(c1)
         n = len(self._touches)
         total = float(np.linalg.norm(centre - self._touches[0][1]))
         how = f"{n} touches" if fitted else "the touches one by one (the fit did not close)"
         self.outcome = f"re-registered by {1e3 * total:.2f} mm from {how}"
         self._leg = "fit"
         if total > self.options.max_shift:  # back to the first leg's centre, then hold
-            q1, o1, x1, a1 = self._touches[0]
-            centre = o1 + x1 * a1
+            centre = c1
             self._decline(total)
-            self._leg, self._plan = "declined", []
+            self._leg = "declined"
         step = centre - o_k
         size = float(np.linalg.norm(step))
         self._begin_leg(step / max(size, 1e-12), size, "reregistering")
         return True
 
-    def _fit(self) -> tuple[np.ndarray, bool]:
+    def _fit(self, c1: np.ndarray) -> tuple[np.ndarray, bool]:
         """The plate centre c with δ(q_k; c) = 0 at every touch k (module docstring, leg 3):
         Gauss–Newton (least squares, damped) over the plate's (u, v), from the first leg's
         answer c_1 = o_1 + x_1 a_1, which meets the first equation, on finite differences
@@ -456,12 +447,10 @@ class ContactReaction:
         _, axes = self.clearance.plate  # type: ignore[attr-defined]
         touches = self._touches
         B = axes[:, :2]  # world ← plate (u, v)
-        q1, o1, x1, a1 = touches[0]
-        c1 = o1 + x1 * a1
 
         def residual(x: np.ndarray) -> np.ndarray:
             c = c1 + B @ x
-            return np.array([self._distance(qk, c) for qk, *_ in touches])
+            return np.array([self._distance(qk, c) for qk, _ in touches])
 
         x = np.zeros(B.shape[1])
         f, h = residual(x), 1e-5
@@ -513,8 +502,7 @@ class ContactReaction:
                 self.shift = min(self.shift, self._slow_from)
             self._move(self._start + self.shift * self.direction)
             if self.shift >= self.planned - 1e-12:  # no rim felt: back to where it began
-                self._plan = []
-                self._leg = f"no rim felt within {1e3 * self.shift:.1f} mm"
+                self._leg = "back"
                 self._begin_leg(-self.direction, self.shift, "reregistering")
             return
         # stop: at most max_backoff in all; reregister: the planned move (a contact still
@@ -529,10 +517,10 @@ class ContactReaction:
                 self.state = "holding"
             elif self._leg == "declined":
                 self.state, self._leg = "holding", ""
-            elif self._leg in ("first", "fit") and self._plan and not contact:
-                self._begin_probe()  # the next probe (module docstring)
-            elif self._leg.startswith("no rim"):
-                self._finish_probes(self._leg)
+            elif self._leg == "first" and self._touches and not contact:
+                self._begin_probe()  # leg 2 (module docstring)
+            elif self._leg == "back":
+                self._finish_probes(f"no rim felt within {1e3 * self.planned:.1f} mm")
             else:
                 self.state, self._leg = "following", ""
 
@@ -560,4 +548,4 @@ class ContactReaction:
     def resume(self) -> None:
         """The operator's reset: back to following (the opening stays where it moved)."""
         if self.state != "following":
-            self.state, self._leg, self._plan, self._first = "following", "", [], None
+            self.state, self._leg, self._first = "following", "", None

@@ -64,8 +64,8 @@ re-registered) and solves with a zero twist towards the held reference, and send
 speeds while the reaction holds (once the link has reached the moved opening, within
 0.1 mm: it follows the moving opening about a millimetre behind; a re-registration returns
 to following once it has). During a reaction the
-supervisor's axis-distance rule measures the link axis against the opening's path (where
-it was when the reaction began to where it is). :meth:`reset` (the operator's) resumes: back to ``idle``,
+supervisor's axis-distance rule measures the link axis against the reaction's path
+(:meth:`cjik.sensing.ContactReaction.path_distance`: its last leg and the present one). :meth:`reset` (the operator's) resumes: back to ``idle``,
 the opening where the reaction moved it. A re-registration that is over returns to
 following by itself. Every step reports the contact (:attr:`TeleopStep.contact`) and, in
 ``contact``, names it in its limits. Without sensing nothing of this runs.
