@@ -156,6 +156,7 @@ class ContactSensing:
         self.clearance = clearance
         self.capsules = () if clearance is None else tuple(clearance.capsules)
         self._estimators: list[LateralForceEstimator] | None = None
+        self._by_body: dict[str, LateralForceEstimator] = {}  # (place_error)
         self._data = robot.model.createData()
         self._near: tuple = ()
         #: how much farther from the rim than the nearest capsule (in the controller's
@@ -224,6 +225,29 @@ class ContactSensing:
         if self.rising:
             self.detections.append(float(t))
         return self.contact
+
+    def place_error(
+        self, q: npt.ArrayLike, body: str, point: npt.ArrayLike, residual: npt.ArrayLike
+    ) -> float:
+        """How badly a force at ``point`` (world [m]) on ``body`` explains ``residual`` (the
+        measured joints', N·m) at q: ‖r − A a‖ / ‖r‖ of the least-squares force a there
+        (:class:`LateralForceEstimator`); 0 explains all of it, 1 none (a force on the
+        forearm, say, has no moment about the wrist's joints)."""
+        q = self.robot.check_q(q)
+        r = np.asarray(residual, dtype=float)
+        size = float(np.linalg.norm(r))
+        if size == 0.0:
+            return 0.0
+        estimator = self._by_body.get(body)
+        if estimator is None:
+            axes = self.plate()
+            estimator = LateralForceEstimator(
+                self.robot, body, np.zeros(3), axes[:, 2], self.joints, u=axes[:, 0]
+            )
+            self._by_body[body] = estimator
+        pose = self.robot.placements(q, self._data).oMf[estimator.frame_id]
+        local = np.asarray(pose.rotation).T @ (np.asarray(point, dtype=float) - pose.translation)
+        return estimator.estimate(q, r, point=local).fit_error / size
 
     def level(self) -> float:
         """max_i |r_i − o_i| / on_i: above 1 a joint triggers."""

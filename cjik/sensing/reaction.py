@@ -59,7 +59,9 @@ saturated joint), whose planned move would not be executed as planned.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -69,12 +71,20 @@ from cjik.exceptions import InvalidInputError
 from cjik.sensing.force import LateralForce
 from cjik.validation import as_positive, as_vector
 
+if TYPE_CHECKING:
+    from cjik.sensing.contact import ContactSensing
+
 #: the reaction modes (module docstring)
 REACTIONS = ("stop", "reregister", "none")
 #: the reaction's states (``ContactReaction.state``)
 STATES = ("following", "backing_off", "holding", "reregistering", "probing")
 #: the states in which the reaction moves the believed opening
 MOVING = ("backing_off", "reregistering", "probing")
+#: the height gains a re-registration may fit (:meth:`ContactReaction._fit_depth`); beyond
+#: them the touches are not a height read with a gain, and the arm holds
+MIN_GAIN, MAX_GAIN = 0.2, 2.0
+#: [m] the least height change since the registration that a gain is fitted to
+MIN_RISE = 0.001
 
 
 @dataclass(frozen=True)
@@ -176,12 +186,59 @@ class ContactReaction:
         self._leg = ""
         self._slow_from = 0.0  # [m] the probe's shift from which it goes at probe_speed
         self._first: tuple[np.ndarray, np.ndarray] | None = None  # (q, o) of a touch to plan
+        self._across = np.zeros(3)  # the first touch's gap-opening direction in the plate
+        self._depth = False  # the touches are fitted along the normal and the height
+        # the height reading h_c = h_0 + g (h − h_0) (:meth:`reading`): h_0 the registration's
+        # measured height (None: not yet read), g its gain now, and a ramp (g from, g to)
+        # over the fit's leg
+        self._h0: float | None = None
+        self.height_gain = 1.0
+        self._ramp: tuple[float, float, np.ndarray] | None = None
+        self._leg1 = np.zeros(3)  # where the probe began: leg 1's answer
+        self._peak: tuple[float, np.ndarray] | None = None  # (level, residual) at touch 2
         self.outcome = ""  # how the last re-registration ended (a phrase; "" before one)
 
     @property
     def following(self) -> bool:
         """The operator's command is followed (no reaction in progress, not holding)."""
         return self.state == "following"
+
+    def registered(self) -> None:
+        """A new registration: the height is read as measured, anchored at the next
+        :meth:`reading` (the re-registration's gain is forgotten)."""
+        self._h0, self.height_gain, self._ramp = None, 1.0, None
+
+    def reading(self, q: npt.ArrayLike) -> np.ndarray:
+        """The measured q as the controller should read it: the platform's height h (the
+        ``flipper_height`` joint) through the re-registration's height gain,
+        h_c = h_0 + g (h − h_0), with h_0 the height measured at the registration (the
+        first reading after :meth:`reset`). q itself while g = 1 (no correction, or a robot
+        without a flipper). Every controller that measures q reads it through this, once."""
+        index = self.constraint.robot.flipper_index
+        if index is None:
+            return q  # type: ignore[return-value]
+        if self._h0 is None:
+            h = float(np.asarray(q, dtype=float)[index])
+            if not math.isfinite(h):
+                return q  # type: ignore[return-value]
+            self._h0 = h
+        if self.height_gain == 1.0:
+            return q  # type: ignore[return-value]
+        out = np.array(q, dtype=float)
+        out[index] = self._h0 + self.height_gain * (out[index] - self._h0)
+        return out
+
+    def command(self, qdot: np.ndarray) -> np.ndarray:
+        """The joint speeds to send for the controller's θ̇ (the other half of
+        :meth:`reading`): the height read at gain g moves g ḣ per ḣ sent, so ḣ / g is sent,
+        within the flipper's speed limit. θ̇ itself while g = 1."""
+        index = self.constraint.robot.flipper_index
+        if index is None or self.height_gain == 1.0:
+            return qdot
+        out = np.array(qdot, dtype=float)
+        limit = float(self.constraint.robot.velocity_limits[index])
+        out[index] = min(max(out[index] / self.height_gain, -limit), limit)
+        return out
 
     def path_distance(self, q: npt.ArrayLike) -> float:
         """The link axis's distance at q from the reaction's path [m]: the segments from
@@ -261,6 +318,7 @@ class ContactReaction:
             self.planned = 0.0
             self.state = "holding"
             return True
+        self._across = self.direction.copy()
         if mode == "stop":
             self.planned = self.options.backoff
             self.state = "backing_off"
@@ -280,11 +338,29 @@ class ContactReaction:
         q1, o1 = self._first
         self._first = None
         shift = self._to_rim(q1, o1, self.direction)
+        self._depth = False
         if shift > self.options.max_shift:
-            self._decline(shift)
-            return
+            depth = self._along_normal(q1, o1)
+            if depth is None:
+                self._decline(shift)
+                return
+            self._depth = True  # leg 1 along the normal; the fit adds the height
+            self.direction, shift = depth
         self.planned = shift
         self._touches = [(q1, o1)] if self._can_probe() else []
+
+    def _along_normal(self, q: np.ndarray, o: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """Leg 1 for a touch no in-plane shift up to max_shift explains: the plate moved
+        along ±n (the sign that takes less) until the model puts the arm at q on its rim,
+        (n̂, x) with x ≤ max_shift; None if neither sign does."""
+        _, axes = self.clearance.plate  # type: ignore[attr-defined]
+        n = np.asarray(axes[:, 2], dtype=float)
+        best: tuple[np.ndarray, float] | None = None
+        for w in (n, -n):
+            x = self._root(q, o, w, self.options.max_shift + 1e-4)
+            if np.isfinite(x) and (best is None or x < best[1]):
+                best = (w, x)
+        return best
 
     def _decline(self, shift: float) -> None:
         """A touch no in-plane shift up to max_shift explains (an error along the plate's
@@ -381,7 +457,7 @@ class ContactReaction:
         spread of the model's rim."""
         _, axes = self.clearance.plate  # type: ignore[attr-defined]
         q1, o1 = self._touches[0]
-        t = np.cross(axes[:, 2], self.direction)
+        t = np.cross(axes[:, 2], self._across)
         t /= max(float(np.linalg.norm(t)), 1e-12)
         spread = self.planned + self.options.max_backoff
         # the link sits on the centre found so far as it sat on o1 at the first touch:
@@ -394,7 +470,9 @@ class ContactReaction:
         if best is None:  # the model has no rim that way within the hole's size
             self._finish_probes("no rim across in the model")
             return
-        self._slow_from = max(best[0] - spread, 0.0)
+        # after a leg 1 along the normal, the plate's in-plane error is the height's, not
+        # known before the fit: the probe goes at probe_speed all the way
+        self._slow_from = 0.0 if self._depth else max(best[0] - spread, 0.0)
         self._begin_leg(best[1], best[0] + spread, "probing")
 
     def _finish_probes(self, why: str) -> None:
@@ -408,56 +486,77 @@ class ContactReaction:
 
     def _second_touch(self, force: LateralForce, q: npt.ArrayLike) -> bool:
         """The probe felt the rim at q: fit the true centre to both touches, move there,
-        then follow."""
+        then follow. After a leg 1 along the normal the fit waits until the rim is
+        released (the link backs off by ``backoff`` along the probe's way back): the
+        joints' residual at the touch's height tells which link touched (:meth:`_fit_depth`)."""
         o_k = np.array(self.constraint.opening, dtype=float)
         self._touches.append((np.array(q, dtype=float), o_k))
         self.force = force
         self.reactions += 1
         assert self._start is not None
-        c1 = self._start.copy()  # where the probe began: leg 1's answer
-        centre, fitted = self._fit(c1)
-        n = len(self._touches)
-        total = float(np.linalg.norm(centre - self._touches[0][1]))
-        how = f"{n} touches" if fitted else "the touches one by one (the fit did not close)"
-        self.outcome = f"re-registered by {1e3 * total:.2f} mm from {how}"
-        self._leg = "fit"
-        if total > self.options.max_shift:  # back to the first leg's centre, then hold
-            centre = c1
-            self._decline(total)
-            self._leg = "declined"
-        step = centre - o_k
-        size = float(np.linalg.norm(step))
-        self._begin_leg(step / max(size, 1e-12), size, "reregistering")
+        self._leg1 = self._start.copy()  # where the probe began: leg 1's answer
+        if self._depth:
+            self._peak = None
+            self._begin_leg(-self.direction, self.options.backoff, "reregistering")
+            self._leg = "settle"
+            return True
+        centre, fitted = self._fit(self._leg1)
+        self._go_to_fit(centre, 1.0, fitted)
         return True
 
-    def _fit(self, c1: np.ndarray) -> tuple[np.ndarray, bool]:
-        """The plate centre c with δ(q_k; c) = 0 at every touch k (module docstring, leg 3):
-        Gauss–Newton (least squares, damped) over the plate's (u, v), from the first leg's
-        answer c_1 = o_1 + x_1 a_1, which meets the first equation, on finite differences
-        of the model's distance. (c, True) when every clearance ends within 0.05 mm of
-        zero; else (c_1 moved along the probe by its touch's own root, False).
+    def _go_to_fit(self, centre: np.ndarray, gain: float, fitted: bool) -> None:
+        """The last leg: to the fitted centre, the height's gain ramping with it; or, for a
+        fit beyond max_shift (or a gain outside [MIN_GAIN, MAX_GAIN]), back to leg 1's
+        answer, then hold."""
+        c1 = self._leg1
+        o1 = self._touches[0][1]
+        total = float(np.linalg.norm(centre - o1))
+        if self._depth:
+            n = self.clearance.plate[1][:, 2]  # type: ignore[attr-defined]
+            too_far = abs(float((centre - o1) @ n)) > self.options.max_shift
+            too_far = too_far or not MIN_GAIN <= gain <= MAX_GAIN
+        else:
+            too_far = total > self.options.max_shift
+        n_touches = len(self._touches)
+        how = f"{n_touches} touches" if fitted else "the touches one by one (the fit did not close)"
+        height = f", the height read × {gain:.3f}" if gain != 1.0 else ""
+        self.outcome = f"re-registered by {1e3 * total:.2f} mm{height} from {how}"
+        self._leg = "fit"
+        if too_far:  # back to the first leg's centre, then hold
+            self._decline(total)
+            if height:
+                self.outcome += f" (with the height read × {gain:.3f})"
+            centre, gain, self._leg = c1, 1.0, "declined"
+        o = np.array(self.constraint.opening, dtype=float)
+        step = centre - o
+        size = float(np.linalg.norm(step))
+        planned = size
+        if gain != 1.0:  # the reading's gain ramps with the leg, as far as its height moves
+            g0 = self.height_gain
+            self._ramp = (g0, g0 * gain, step)
+            planned = max(size, self._height_shift(self._touches[0][0], gain))
+        leg = self._leg
+        self._begin_leg(step / max(size, 1e-12), planned, "reregistering")
+        self._leg = leg
 
-        Only the plate's in-plane shift is fitted. A shift along its normal (the plate
-        deeper along the link than believed) moves the rim's corners, and a touch near a
-        corner feels it as an in-plane one. Telling them apart needs a third touch with
-        another mix of the two: on the paper's task both touches are the forearm on the
-        rim's top edge (0.91–0.95 of the normal shift, 0.28–0.42 of the in-plane one), the
-        rim across the hole (75 mm inradius) is beyond the probe's reach, and a third
-        touch on the first touch's side repeats the first equation."""
-        _, axes = self.clearance.plate  # type: ignore[attr-defined]
+    def _gauss_newton(
+        self, centres: Callable[[np.ndarray], list[np.ndarray]], start: np.ndarray
+    ) -> tuple[np.ndarray, bool]:
+        """The parameters x with δ(q_k; c_k(x)) = 0 at every touch k, least squares from
+        ``start`` (damped Gauss–Newton on finite differences of the model's distance); (x, True)
+        when every clearance ends within 0.05 mm of zero."""
         touches = self._touches
-        B = axes[:, :2]  # world ← plate (u, v)
 
         def residual(x: np.ndarray) -> np.ndarray:
-            c = c1 + B @ x
-            return np.array([self._distance(qk, c) for qk, _ in touches])
+            return np.array([self._distance(qk, c) for (qk, _), c in zip(touches, centres(x), strict=True)])
 
-        x = np.zeros(B.shape[1])
+        x = np.array(start, dtype=float)
+        m = len(x)
         f, h = residual(x), 1e-5
         for _ in range(12):
             if float(np.max(np.abs(f))) < 1e-6:
                 break
-            J = np.column_stack([(residual(x + h * e) - f) / h for e in np.eye(len(x))])
+            J = np.column_stack([(residual(x + h * e) - f) / h for e in np.eye(m)])
             dx = np.linalg.lstsq(J, -f, rcond=1e-3)[0]
             for _halve in range(6):  # a damped step: |f| must shrink
                 trial = residual(x + dx)
@@ -467,17 +566,130 @@ class ContactReaction:
             else:
                 break
             x, f = x + dx, trial
-        if float(np.max(np.abs(f))) <= 5e-5:
+        return x, bool(float(np.max(np.abs(f))) <= 5e-5)
+
+    def _fit(self, c1: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The plate centre c with δ(q_k; c) = 0 at every touch k (module docstring, leg 3):
+        over the plate's (u, v), from the first leg's answer c_1 = o_1 + x_1 a_1, which
+        meets the first equation (:meth:`_gauss_newton`). (c, True) when it closes; else
+        (c_1 moved along the probe by its touch's own root, False).
+
+        A shift along the plate's normal (the plate deeper along the link than believed)
+        moves the rim's corners, and a touch near a corner feels it as an in-plane one:
+        this fit, chosen when the first touch needs at most max_shift in the plate, takes
+        all of it as in-plane (on the paper's task both touches are the forearm on the
+        rim's top edge, 0.91–0.95 of the normal shift, 0.28–0.42 of the in-plane one; the
+        rim across the hole is beyond the probe's reach, and a third touch on the first
+        touch's side repeats the first equation)."""
+        _, axes = self.clearance.plate  # type: ignore[attr-defined]
+        B = axes[:, :2]  # world ← plate (u, v)
+        x, fitted = self._gauss_newton(lambda x: [c1 + B @ x] * len(self._touches), np.zeros(2))
+        if fitted:
             return c1 + B @ x, True
         # the fit did not close: take the last probe's touch alone along its direction
-        qk = touches[-1][0]
+        qk = self._touches[-1][0]
         s = self._root(qk, c1, self.direction, self._reach())
         return (c1 + s * self.direction if np.isfinite(s) else c1), False
 
-    def step(self, dt: float, contact: bool) -> None:
+    def _height_direction(self, q: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """(ĥ, |∂p/∂h|): where a rise of the platform's height moves F_r at q, and how far
+        per metre; None without a flipper."""
+        index = self.constraint.robot.flipper_index
+        if index is None:
+            return None
+        dq = np.zeros(len(q))
+        dq[index] = 1e-4
+        p0 = np.asarray(self.constraint.pose(q).translation)
+        dp = (np.asarray(self.constraint.pose(q + dq).translation) - p0) / 1e-4
+        size = float(np.linalg.norm(dp))
+        return (dp / size, size) if size > 1e-9 else None
+
+    def _height_shift(self, q: np.ndarray, gain: float) -> float:
+        """How far the gain moves the read height at q [m]: |(g − 1)(h − h_0)|."""
+        index = self.constraint.robot.flipper_index
+        assert index is not None and self._h0 is not None
+        return abs((gain - 1.0) * (float(q[index]) - self._h0))
+
+    def _fit_depth(
+        self, c1: np.ndarray, sensing: ContactSensing | None
+    ) -> tuple[np.ndarray, float, bool]:
+        """After a leg 1 along the plate's normal n (a touch no in-plane shift explains):
+        the two errors a registration cannot see — the plate's depth along n, and the
+        platform's height read with a gain g (an unobserved track slip, ḣ_true = (1 − s)
+        ḣ_read; a wrong flipper length) — from both touches. With x_0 along n and x_1
+        along the height's direction ĥ at the first touch, the plate at touch k is at
+        c_1 + x_0 n + x_1 w_k ĥ, w_k = (h_k − h_0) / (h_1 − h_0) (a gain moves the plate
+        in proportion to the height read since the registration h_0); then
+        g = 1 − x_1 / (|∂p/∂h| (h_1 − h_0)). If the height has not changed since the
+        registration (|h_1 − h_0| < MIN_RISE) or the robot has no flipper, x_1 ĥ is a
+        fixed shift of the plate.
+
+        The two equations can have more than one root (the second touch on another link
+        or another side of the rim); Gauss–Newton starts from leg 1's answer and from the
+        height alone (x_0 undoing leg 1, x_1 the height's own root at the first touch).
+        Of the roots that close, the one whose touching link — the model's nearest capsule
+        at the second touch — explains the joints' residual at that touch best
+        (:meth:`cjik.sensing.ContactSensing.place_error`) is taken. Returns (the centre, g,
+        closed); none closed: leg 1's answer."""
+        _, axes = self.clearance.plate  # type: ignore[attr-defined]
+        n = np.asarray(axes[:, 2], dtype=float)
+        touches = self._touches
+        q1, o1 = touches[0]
+        index = self.constraint.robot.flipper_index
+        lift = self._height_direction(q1)
+        if lift is None or self._h0 is None or index is None:
+            x, fitted = self._gauss_newton(lambda x: [c1 + x[0] * n] * len(touches), np.zeros(1))
+            return (c1 + x[0] * n, 1.0, True) if fitted else (c1, 1.0, False)
+        up, rate = lift
+        rise = float(q1[index]) - self._h0
+        gained = abs(rise) >= MIN_RISE
+        weights = [(float(qk[index]) - self._h0) / rise if gained else 1.0 for qk, _ in touches]
+
+        def centres(x: np.ndarray) -> list[np.ndarray]:
+            return [c1 + x[0] * n + x[1] * w * up for w in weights]
+
+        back = -float((c1 - o1) @ n)  # x_0 that undoes leg 1
+        alone = self._root(q1, o1, up, self._reach())
+        starts = [np.zeros(2)] + ([np.array([back, alone])] if np.isfinite(alone) else [])
+        roots: list[np.ndarray] = []
+        for start in starts:
+            x, fitted = self._gauss_newton(centres, start)
+            if fitted and all(np.linalg.norm(x - y) > 1e-4 for y in roots):
+                roots.append(x)
+        if not roots:
+            return c1, 1.0, False
+        x = roots[0]
+        if len(roots) > 1 and sensing is not None and self._peak is not None:
+            q2 = touches[-1][0]
+            scores = [self._place_error(sensing, q2, centres(y)[-1]) for y in roots]
+            x = roots[int(np.argmin(scores))]
+        if not gained:
+            return c1 + x[0] * n + x[1] * up, 1.0, True
+        return c1 + x[0] * n, 1.0 - x[1] / (rate * rise), True
+
+    def _place_error(self, sensing: ContactSensing, q: np.ndarray, centre: np.ndarray) -> float:
+        """How badly the force at the model's nearest point to the rim (the plate at
+        ``centre``) explains the residual felt at the touch (relative)."""
+        model = self.clearance
+        o, axes = model.plate  # type: ignore[attr-defined]
+        model.place(centre, axes)  # type: ignore[attr-defined]
+        try:
+            near = model.closest(q)  # type: ignore[attr-defined]
+        finally:
+            model.place(o, axes)  # type: ignore[attr-defined]
+        assert self._peak is not None
+        return sensing.place_error(q, near.body, near.surface_point, self._peak[1])
+
+    def step(self, dt: float, contact: bool, sensing: ContactSensing | None = None) -> None:
         """Advance a reaction in progress by dt [s]; ``contact``: the detector still sees
-        the contact. Moves the constraint's opening (and the clearance model's plate).
-        Holding while the contact is still felt goes on backing off, up to max_backoff."""
+        the contact (``sensing``: the sensing itself, whose residual a re-registration
+        reads at a touch). Moves the constraint's opening (and the clearance model's
+        plate). Holding while the contact is still felt goes on backing off, up to
+        max_backoff."""
+        if self._leg == "settle" and sensing is not None:
+            level = sensing.level()
+            if self._peak is None or level > self._peak[0]:
+                self._peak = (level, sensing.residual - sensing.detector.offset)
         if (
             self.state == "holding"
             and contact
@@ -510,8 +722,16 @@ class ContactReaction:
         limit = self.options.max_backoff if self.state == "backing_off" else self.planned
         target = self.planned if not contact else limit
         self.shift = min(self.shift + self.options.speed * dt, max(target, self.shift))
-        self._move(self._start + self.shift * self.direction)
+        if self._ramp is None:
+            self._move(self._start + self.shift * self.direction)
+        else:  # the fit's leg: the opening and the height's gain together, in proportion
+            g0, g1, step = self._ramp
+            part = min(self.shift / self.planned, 1.0) if self.planned > 0.0 else 1.0
+            self._move(self._start + part * step)
+            self.height_gain = g0 + part * (g1 - g0)
         reached = self.shift >= self.planned - 1e-12
+        if reached:
+            self._ramp = None
         if (reached and not contact) or self.shift >= limit - 1e-12:
             if self.state == "backing_off":
                 self.state = "holding"
@@ -521,6 +741,8 @@ class ContactReaction:
                 self._begin_probe()  # leg 2 (module docstring)
             elif self._leg == "back":
                 self._finish_probes(f"no rim felt within {1e3 * self.planned:.1f} mm")
+            elif self._leg == "settle":
+                self._go_to_fit(*self._fit_depth(self._leg1, sensing))
             else:
                 self.state, self._leg = "following", ""
 
@@ -549,3 +771,5 @@ class ContactReaction:
         """The operator's reset: back to following (the opening stays where it moved)."""
         if self.state != "following":
             self.state, self._leg, self._first = "following", "", None
+            if self._ramp is not None:  # a ramp cut short keeps the gain it had reached
+                self._ramp = None

@@ -81,7 +81,7 @@ from cjik.model.robot import Robot
 from cjik.safety.supervisor import Supervisor
 from cjik.sensing.contact import ContactSensing
 from cjik.sensing.force import LateralForce
-from cjik.sensing.reaction import ContactReaction
+from cjik.sensing.reaction import MOVING, ContactReaction
 from cjik.sim.disturbances import Disturbance
 from cjik.sim.log import RunLog
 from cjik.sim.options import MAX_DELAY, MODES, SimOptions  # noqa: F401 (MAX_DELAY, MODES: re-exported)
@@ -231,7 +231,11 @@ class ClosedLoop:
         self._attach(data)
         c = self.constraint
 
-        n, nv = self.samples, robot.nv
+        # a re-registration pauses the task's clock and then resumes the task: the run is
+        # longer by the time it took (at most twice the duration), so the task still ends
+        extend = self._extends()
+        n, nv = (2 * self.samples if extend else self.samples), robot.nv
+        end = self.samples
         log = {
             name: np.zeros((n, nv))
             for name in ("q", "qdot", "q_measured", "qdot_cmd", "qdot_drive", "qdot_solver")
@@ -254,15 +258,22 @@ class ClosedLoop:
 
         with _progress(n, progress, f"{self.task or 'run'} [{self.solver.name}]") as bar:
             for k in range(n):
+                if k >= end:
+                    n = k
+                    break
                 t = k * self.period
                 q_true = data.qpos[idx].copy()
                 q_meas = q_true
                 for d in self.disturbances:
                     q_meas = d.measure(k, q_meas)
+                q_meas = self._reading(q_meas)
                 if self.sensing is not None:  # the encoders' error, held over the period
                     error = q_meas - q_true
                     self._reading_error = np.where(np.isfinite(error), error, 0.0)
                 cmd, status[k], state[k] = self._control(k, t, q_meas, log)
+                cmd = self._command(cmd)
+                if extend and self.reaction.state in MOVING:  # type: ignore[union-attr]
+                    end = min(end + 1, 2 * self.samples)
                 self._halted = False  # the command of this period replaces a sensed stop
                 self._log_sensing(k, q_meas, log)
                 log["model_clearance"][k] = self._model_clearance(q_meas)
@@ -278,9 +289,10 @@ class ClosedLoop:
                 bar.update(1)
                 if on_step is not None and not on_step(k, t, data):
                     n = k + 1
-                    log = {name: value[:n] for name, value in log.items()}
-                    status, state = status[:n], state[:n]
                     break
+        if n < len(status):
+            log = {name: value[:n] for name, value in log.items()}
+            status, state = status[:n], state[:n]
 
         flipper = robot.flipper
         supervisor = self._watching()
@@ -323,6 +335,20 @@ class ClosedLoop:
 
     def _attach(self, data: mujoco.MjData) -> None:
         """Give what needs the simulation's state its data (a teleoperation device)."""
+
+    def _reading(self, q_meas: np.ndarray) -> np.ndarray:
+        """The measurement as the controller reads it: through the contact reaction's
+        height correction (:meth:`cjik.sensing.ContactReaction.reading`), if any."""
+        return q_meas if self.reaction is None else self.reaction.reading(q_meas)
+
+    def _extends(self) -> bool:
+        """The run is longer by the time a re-registration paused the task's clock."""
+        return self.reaction is not None and self.reaction.options.mode == "reregister"
+
+    def _command(self, cmd: np.ndarray) -> np.ndarray:
+        """The command as sent: through the reaction's height correction, if any
+        (:meth:`cjik.sensing.ContactReaction.command`)."""
+        return cmd if self.reaction is None else self.reaction.command(cmd)
 
     def _watching(self) -> Supervisor | None:
         """The supervisor whose events go to the log."""
@@ -424,7 +450,7 @@ class ClosedLoop:
         if reaction is None:
             return
         assert self.sensing is not None
-        reaction.step(self.period, self.sensing.contact)
+        reaction.step(self.period, self.sensing.contact, self.sensing)
         if not reaction.following:
             self._paused += self.period
 

@@ -124,6 +124,15 @@ class TeleopLoop(ClosedLoop):
         self.history = LimitHistory(self.period)
         self.observer: Callable[[float, TeleopStep], None] | None = None
 
+    def _reading(self, q_meas: np.ndarray) -> np.ndarray:
+        return q_meas  # (Teleop reads q and sends θ̇ through its reaction itself)
+
+    def _command(self, cmd: np.ndarray) -> np.ndarray:
+        return cmd
+
+    def _extends(self) -> bool:
+        return False  # the operator's stream keeps its own time
+
     def _watching(self) -> Supervisor | None:
         return self.teleop.supervisor
 

@@ -436,6 +436,9 @@ class Teleop:
                 reaction.resume()
             else:
                 reaction.reset()
+            if not moved:  # a new registration: the height is read as measured from here
+                reaction.registered()
+            q = reaction.reading(q)
         if self.sensing is not None and opening is not None:
             self.sensing.reset()
             self._felt, self._force, self._peak, self._was_felt = None, None, None, False
@@ -562,6 +565,8 @@ class Teleop:
         q = _vector(q, nv, "q")
         qdot = _vector(qdot, nv, "qdot")
         tau = _vector(tau, len(sensing.joints), "tau (the measured joints' torques)")
+        if self.reaction is not None:
+            q = self.reaction.reading(q)
         if type(t) is not float or not math.isfinite(t):
             t = as_finite(t, "t")
         last = self._felt
@@ -599,10 +604,15 @@ class Teleop:
 
     # -- one control cycle --------------------------------------------------------------------
     def update(self, q_measured: npt.ArrayLike, now: float) -> TeleopStep:
-        """Joint speeds for the measured q at time ``now`` [s] (module docstring)."""
+        """Joint speeds for the measured q at time ``now`` [s] (module docstring). With a
+        contact reaction, q is read and θ̇ sent through its height correction
+        (:meth:`cjik.sensing.ContactReaction.reading`, :meth:`~cjik.sensing.ContactReaction.command`)."""
         step = self._update(q_measured, now)
         if self.sensing is not None and step.contact is None:
-            step.contact = self._contact_now(step.state, np.asarray(q_measured, dtype=float))
+            assert self._q is not None
+            step.contact = self._contact_now(step.state, self._q)
+        if self.reaction is not None:
+            step.qdot = self.reaction.command(step.qdot)
         return step
 
     def _update(self, q_measured: npt.ArrayLike, now: float) -> TeleopStep:
@@ -612,6 +622,8 @@ class Teleop:
         q = np.asarray(q_measured, dtype=float)
         if q.shape != (self.robot.nv,):
             raise InvalidInputError(f"q_measured must have shape ({self.robot.nv},), got {q.shape}")
+        if self.reaction is not None:
+            q = self.reaction.reading(q)
         if self._cycle is not None:
             self._cycle.sync_opening(self.constraint)
         dt = self.period if self._now is None else min(max(now - self._now, 0.0), 4 * self.period)
@@ -663,7 +675,7 @@ class Teleop:
         goes on as the operator commands."""
         reaction, sensing = self.reaction, self.sensing
         assert reaction is not None and sensing is not None
-        reaction.step(dt, sensing.contact)
+        reaction.step(dt, sensing.contact, sensing)
         moving = reaction.state in MOVING
         settled = not moving and self._settled(q, dt)
         if reaction.following and settled:
