@@ -26,7 +26,7 @@ from cjik.experiments.taskfile import load_task
 from cjik.sensing import Thresholds
 from cjik.sensing.contact import SensingOptions, load_thresholds, save_thresholds
 from cjik.sensing.force import LateralForce
-from cjik.sensing.reaction import ContactReaction, ReactionOptions
+from cjik.sensing.reaction import SETTLE_TIME, ContactReaction, ReactionOptions
 from cjik.sim.faults import Faults
 from cjik.sim.torques import SensorOptions
 
@@ -169,6 +169,26 @@ def test_reregister_declines_a_shift_beyond_max_shift():
     assert len(touches) == 1 and reaction.state == "holding"
     assert reaction.outcome.startswith("not re-registered: the touch needs a 3.0 mm shift")
     assert np.linalg.norm(reaction.moved) == pytest.approx(options.backoff, abs=1e-9)
+
+
+def test_a_touch_on_the_way_ends_the_re_registration_in_a_hold():
+    """A new touch while the opening moves to a re-registration's answer (the answer does
+    not hold where the arm is): no further legs — it backs off ``backoff`` along the new
+    touch's direction, as "stop" does, and holds, and the outcome says so."""
+    options = ReactionOptions(mode="reregister")
+    model, c = _RoundHole(np.zeros(3)), _Axis(np.zeros(3))
+    reaction = ContactReaction(options, c, model)
+    q = np.array([0.002, 0.0, 0.0])  # 2 mm from the model's rim along +x
+    assert reaction.trigger(_force([-1.0, 0.0, 0.0]), q, np.array([-1.0, 0.0, 0.0]))
+    reaction.step(0.001, True)  # leg 1 planned and begun
+    assert reaction.state == "reregistering"
+    o = c.opening.copy()
+    assert reaction.trigger(_force([0.0, -2.0, 0.0]), q, None)  # felt again, along −y
+    assert reaction.state == "backing_off" and "touched again" in reaction.outcome
+    for _ in range(2000):
+        reaction.step(0.001, False)
+    assert reaction.state == "holding"
+    assert np.allclose(c.opening - o, [0.0, -options.backoff, 0.0], atol=1e-9)
 
 
 def test_reregister_without_a_probe_is_one_touch():
@@ -370,6 +390,75 @@ def test_reregister_puts_the_opening_where_the_rim_is(noisy_task, thresholds, tm
 
     last = format_run(m).splitlines()[-1]
     assert last.startswith("contact sensing: 2 detections (first at 27.8") and outcome in last
+
+
+@pytest.mark.parametrize(
+    "faults, gain",
+    [(Faults(slip=0.5), 0.5),                  # h_true − h_0 = (1 − s)(h_read − h_0)
+     (Faults(flipper_scale=1.05), 1 / 1.05)],  # h_read = σ h_true, ḣ_true = ḣ_sent / σ
+)  # fmt: skip
+def test_reregister_reads_the_height_with_the_gain_the_rim_says(
+    noisy_task, thresholds, faults, gain
+):
+    """Faults of the platform's height that the encoders cannot see (track slip 50 %: the
+    first touch at 28.8 s; l_f 5 % long: at 27.0 s, registered 8 mm off along the link):
+    no shift in the plate up to max_shift explains the first touch, so leg 1 goes along the
+    normal, the probe across touches again (at 1.5 mm/s all the way), and the fit of both
+    finds the height's gain the fault has — 0.5005 against 0.5, 0.9525 against 1/1.05 —
+    and the plate's depth (0.00 / 7.97 mm along n). The task then goes on (the run is
+    longer by the pause) and ends with the link axis 0.001 / 0.000 mm from the true
+    opening, no contact after the fit, 1.1 / 2.4 N at most."""
+    task = with_sensing(noisy_task)
+    task = dataclasses.replace(task, reaction=dataclasses.replace(task.reaction, mode="reregister"))
+    loop = build_loop(task, "cj", faults=faults, supervisor=False, thresholds=thresholds)
+    log = loop.run()
+    m = compute(log, loop.scene.model)[0]
+    s, whole = m["sensing"], m["whole_run"]
+    assert loop.reaction.height_gain == pytest.approx(gain, abs=0.002)
+    assert s["detections"] == 2 and s["false_detections"] == 0
+    assert whole["contacts"]["max_force_n"] < 3.0
+    assert whole["contacts"]["longest_contact_s"] <= 0.05
+    assert whole["axis_distance_mm"]["final"] < 0.05
+    assert s["force_estimate_within_bound"] == 1.0
+    states = list(log.reaction_state)
+    assert "probing" in states and states[-1] == "following"
+    done = len(states) - states[::-1].index("reregistering")
+    assert np.all(log.contact_force[done:] == 0.0)
+    # the run went on for as long as the re-registration paused the task (the task ended):
+    # the reaction, and the link's settling on the opening after it (at most SETTLE_TIME)
+    paused = np.count_nonzero(log.reaction_state != "following") / log.rate
+    assert 40.0 + paused - 1.0 / log.rate <= log.t[-1] <= 40.0 + paused + SETTLE_TIME
+    assert f"the height read × {loop.reaction.height_gain:.3f}" in s["reaction_outcome"]
+
+
+def test_the_height_gain_is_read_and_sent_both_ways(robot):
+    """reading(): h_c = h_0 + g (h − h_0) from the first reading on; command(): ḣ / g, and
+    where that is beyond the flippers' step bound at the measured height the whole θ̇
+    scaled down with it; q and θ̇ themselves while g = 1; registered() forgets both."""
+    c = InsertionConstraint(robot)
+    c.engage(robot.q_home)
+    reaction = ContactReaction(ReactionOptions(mode="reregister"), c)
+    i, dt = robot.flipper_index, 0.025
+    q0 = robot.q_home.copy()
+    assert reaction.reading(q0) is q0  # anchors h_0, no gain yet
+    qdot = np.full(robot.nv, 0.01)
+    assert reaction.command(qdot, dt) is qdot
+    reaction.height_gain = 0.5
+    q = q0.copy()
+    q[i] += 0.02
+    read = reaction.reading(q)
+    assert read[i] == pytest.approx(q0[i] + 0.01, abs=1e-15)
+    assert np.array_equal(np.delete(read, i), np.delete(q, i))
+    sent = reaction.command(qdot, dt)
+    assert sent[i] == pytest.approx(0.02) and np.array_equal(np.delete(sent, i), np.delete(qdot, i))
+    _, top = robot.flipper.height_step_bounds(q[i], dt)  # at the measured height
+    fast = qdot.copy()
+    fast[i] = top  # sent: 2 top, beyond the bound: all of θ̇ at half speed
+    sent = reaction.command(fast, dt)
+    assert sent[i] == pytest.approx(top)
+    assert np.allclose(np.delete(sent, i), 0.5 * np.delete(fast, i))
+    reaction.registered()
+    assert reaction.height_gain == 1.0 and reaction.reading(q) is q
 
 
 def test_sensing_without_a_contact_changes_nothing(noisy_task, thresholds):

@@ -58,16 +58,18 @@ def test_shipped_grid():
         assert case.sensors == SensorOptions(torque_noise=NOISE)
     unsupervised = {c.name.partition(",")[0] for c in cases if not c.supervisor}
     assert unsupervised == {"opening off 6 mm", "opening off 7 mm", "joint_3 stalls at 5 s"}
-    # and the opening cases again, re-registered: the same faults and sensors
+    # and the opening and height cases again, re-registered: the same faults and sensors
     rereg = [c for c in cases if c.reaction == "reregister"]
     assert [c.name for c in rereg] == [
         "opening off 6 mm, no supervisor + reregister",
         "opening off 7 mm, no supervisor + reregister",
+        "flipper slip 50 % (unobserved) + reregister",
+        "model: l_f +5 % + reregister",
     ]
     for case in rereg:
         twin = next(c for c in cases if c.name == case.name.replace("reregister", "sensing"))
-        assert case.sensing and twin.faults == case.faults and not case.supervisor
-        assert case.sensors == twin.sensors
+        assert case.sensing and twin.faults == case.faults
+        assert case.supervisor == twin.supervisor and case.sensors == twin.sensors
 
 
 def test_sensing_supervisor_and_sensors_keys(tmp_path):

@@ -152,6 +152,29 @@ def test_reregister_moves_the_opening_and_returns_to_following_by_itself(robot):
     assert np.linalg.norm(np.array(c.opening) - o0) == pytest.approx(0.002, abs=1e-9)
 
 
+def test_teleop_reads_and_sends_through_the_height_gain(robot):
+    """A re-registration's height gain g in Teleop: the cycle solves on the height read as
+    h_0 + g (h − h_0) and sends ḣ / g — the same command as a Teleop given the corrected
+    height itself, its flipper speed divided by g (the arm's equal)."""
+    gained, _ = _sensed(robot, "reregister", supervisor=False)
+    plain, _ = _sensed(robot, "reregister", supervisor=False)
+    gained.reaction.height_gain = 0.6  # (h_0: the height at reset)
+    i = robot.flipper_index
+    q = robot.q_home.copy()
+    q[i] += 0.002
+    corrected = q.copy()
+    corrected[i] = robot.q_home[i] + 0.6 * 0.002
+    for k in range(3):
+        t = k * T
+        for tel in (gained, plain):
+            tel.command([0.02, 0.0, -0.01, 0.0, 0.0, 0.0], t)
+        a = gained.update(q, t).qdot
+        b = plain.update(corrected, t).qdot
+        assert np.abs(b[i]) > 1e-4  # the flipper takes part
+        assert a[i] == pytest.approx(b[i] / 0.6, rel=1e-9)
+        assert np.allclose(np.delete(a, i), np.delete(b, i), rtol=0.0, atol=1e-12)
+
+
 def test_feel_refuses_bad_input(robot):
     tel, _ = _sensed(robot)
     q, qdot, tau = robot.q_home.copy(), np.zeros(robot.nv), np.zeros(7)

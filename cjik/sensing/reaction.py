@@ -41,11 +41,23 @@ Modes (``mode``):
      leg 1's answer and holds.
 
   Without ``probe`` or without a model, leg 1 alone: the least correction that explains
-  one touch (``backoff`` without a model). The clearance model's plate moves with o. The
-  fault must be a fixed shift in the plate: one that keeps moving the opening after the
-  touch (an unobserved drift of the platform's height, an error in its kinematics) needs
-  more than max_shift on the paper's task and is declined; a shift along the plate's
-  normal is felt at a corner as an in-plane one (module's limits: :meth:`_fit`).
+  one touch (``backoff`` without a model). The clearance model's plate moves with o.
+
+  A first touch that no in-plane shift up to max_shift explains is an error the
+  registration cannot see: the plate deeper along the link than believed, or the
+  platform's height read wrong — track slip (ḣ_true = (1 − s) ḣ_read) or a wrong flipper
+  length (h_read = σ h_true), both a height read with a gain g since the registration,
+  an error that grows and shrinks with the height. Leg 1 then moves o along ±n (the
+  sign that takes less) until the model puts the touching arm on its rim (at most
+  max_shift), the probe across goes at ``probe_speed`` all the way (where the rim is
+  across is not known before the fit), and the fit of both touches gives the plate's
+  depth x_0 and the gain g (:meth:`ContactReaction._fit_depth`). From then on the
+  controller reads the height as h_c = h_0 + g (h − h_0) (h_0 the height read at the
+  registration) and sends ḣ / g (:meth:`ContactReaction.reading`,
+  :meth:`ContactReaction.command`): its model moves with the chassis again. A gain
+  outside [MIN_GAIN, MAX_GAIN] or a depth beyond max_shift is declined (back to leg 1's
+  answer, then hold). A shift along the normal that comes with an in-plane one within
+  max_shift is taken as in-plane (:meth:`ContactReaction._fit`).
 - ``"none"``: detect and report only.
 
 The direction: the controller's clearance model knows where each link comes nearest the
@@ -85,6 +97,11 @@ MOVING = ("backing_off", "reregistering", "probing")
 MIN_GAIN, MAX_GAIN = 0.2, 2.0
 #: [m] the least height change since the registration that a gain is fitted to
 MIN_RISE = 0.001
+#: when a reaction's opening stops, the link settles on it — within this axis distance
+#: [m] ... (Teleop, the closed loop: the supervisor watches the path until then)
+SETTLE_DISTANCE = 1e-4
+#: ... or after this long [s]
+SETTLE_TIME = 1.0
 
 
 @dataclass(frozen=True)
@@ -104,7 +121,9 @@ class ReactionOptions:
             both components of the opening's error (module docstring).
         probe_speed: the probe's speed where the rim may be [m/s] (a slower touch).
         max_shift: the largest re-registration [m]: a touch that an in-plane shift of the
-            opening explains only with more is backed off and held as ``"stop"`` does.
+            opening explains only with more is fitted along the plate's normal and the
+            height (module docstring), and one that needs more than max_shift along the
+            normal too is backed off and held as ``"stop"`` does.
     """
 
     mode: str = "stop"
@@ -193,8 +212,9 @@ class ContactReaction:
         # over the fit's leg
         self._h0: float | None = None
         self.height_gain = 1.0
-        self._ramp: tuple[float, float, np.ndarray] | None = None
+        self._h_read = math.nan  # the last height measured (read before the gain)
         self._leg1 = np.zeros(3)  # where the probe began: leg 1's answer
+        self._centre = np.zeros(3)  # the fitted centre, after the retrace
         self._peak: tuple[float, np.ndarray] | None = None  # (level, residual) at touch 2
         self.outcome = ""  # how the last re-registration ended (a phrase; "" before one)
 
@@ -206,7 +226,7 @@ class ContactReaction:
     def registered(self) -> None:
         """A new registration: the height is read as measured, anchored at the next
         :meth:`reading` (the re-registration's gain is forgotten)."""
-        self._h0, self.height_gain, self._ramp = None, 1.0, None
+        self._h0, self.height_gain = None, 1.0
 
     def reading(self, q: npt.ArrayLike) -> np.ndarray:
         """The measured q as the controller should read it: the platform's height h (the
@@ -217,27 +237,51 @@ class ContactReaction:
         index = self.constraint.robot.flipper_index
         if index is None:
             return q  # type: ignore[return-value]
+        h = float(np.asarray(q, dtype=float)[index])
         if self._h0 is None:
-            h = float(np.asarray(q, dtype=float)[index])
             if not math.isfinite(h):
                 return q  # type: ignore[return-value]
             self._h0 = h
+        self._h_read = h
         if self.height_gain == 1.0:
             return q  # type: ignore[return-value]
         out = np.array(q, dtype=float)
         out[index] = self._h0 + self.height_gain * (out[index] - self._h0)
         return out
 
-    def command(self, qdot: np.ndarray) -> np.ndarray:
-        """The joint speeds to send for the controller's θ̇ (the other half of
-        :meth:`reading`): the height read at gain g moves g ḣ per ḣ sent, so ḣ / g is sent,
-        within the flipper's speed limit. θ̇ itself while g = 1."""
+    def reread(self, q: np.ndarray) -> np.ndarray:
+        """q (read by :meth:`reading` this cycle) read again with the present gain: a
+        re-registration that changed the gain in this cycle's :meth:`step` moved the
+        opening with it, so the rest of the cycle must read the height the new way."""
         index = self.constraint.robot.flipper_index
+        if index is None or self._h0 is None or not math.isfinite(self._h_read):
+            return q
+        out = np.array(q, dtype=float)
+        out[index] = self._h0 + self.height_gain * (self._h_read - self._h0)
+        return out
+
+    def command(self, qdot: np.ndarray, dt: float) -> np.ndarray:
+        """The joint speeds to send for the controller's θ̇ over a step of dt [s] (the
+        other half of :meth:`reading`): the height read at gain g moves g ḣ per ḣ sent, so
+        ḣ / g is sent. Where that is beyond what the flippers can do over the step
+        (:meth:`cjik.Flipper.height_step_bounds` at the measured height), the whole θ̇ is
+        scaled down with it (A θ̇ = s b: the link keeps its path, more slowly). θ̇ itself
+        while g = 1."""
+        index = self.constraint.robot.flipper_index
+        flipper = self.constraint.robot.flipper
         if index is None or self.height_gain == 1.0:
             return qdot
         out = np.array(qdot, dtype=float)
-        limit = float(self.constraint.robot.velocity_limits[index])
-        out[index] = min(max(out[index] / self.height_gain, -limit), limit)
+        h = out[index] / self.height_gain
+        s = 1.0
+        if flipper is not None and math.isfinite(self._h_read):
+            lo, hi = flipper.height_step_bounds(self._h_read, dt)
+            if h > hi:
+                s = max(hi, 0.0) / h
+            elif h < lo:
+                s = min(lo, 0.0) / h
+        out *= s
+        out[index] = s * h
         return out
 
     def path_distance(self, q: npt.ArrayLike) -> float:
@@ -252,10 +296,11 @@ class ContactReaction:
         c = self.constraint
         assert c.opening is not None
         b = np.asarray(c.opening, dtype=float)
-        pose = c.pose(np.asarray(q, dtype=float))
+        q = np.asarray(q, dtype=float)
+        points = [x for x in (self._corner, self._start) if x is not None] + [b]
+        pose = c.pose(q)
         z = np.asarray(pose.rotation)[:, 2]
         p = np.asarray(pose.translation)
-        points = [x for x in (self._corner, self._start) if x is not None] + [b]
         if len(points) == 1:
             points.append(b)
         best = math.inf
@@ -287,6 +332,8 @@ class ContactReaction:
         mode = self.options.mode
         if self.state == "probing":
             return self._second_touch(force, q)
+        if self.state == "reregistering" and self._first is None:
+            return self._touched_again(force, away)
         if mode == "none" or not self.following:
             return False
         o = self.constraint.opening
@@ -332,6 +379,29 @@ class ContactReaction:
             )
         return True
 
+    def _touched_again(self, force: LateralForce, away: npt.ArrayLike | None) -> bool:
+        """A touch on a re-registration's way (its answer does not hold where the arm is):
+        no further legs — back off as ``"stop"`` does, along the new touch's direction,
+        and hold."""
+        self.force = force
+        self.reactions += 1
+        f = as_vector(force.force, 3, "contact force")
+        size = float(np.linalg.norm(f))
+        if away is not None:
+            w = as_vector(away, 3, "away direction")
+            direction = w / max(float(np.linalg.norm(w)), 1e-12)
+        else:
+            direction = f / size if size >= self.options.min_force else np.zeros(3)
+        self.outcome = (self.outcome + "; " if self.outcome else "") + (
+            "touched again on the way: backed off and held"
+        )
+        self._leg = ""
+        if not np.any(direction):
+            self.state, self.planned = "holding", 0.0
+            return True
+        self._begin_leg(direction, self.options.backoff, "backing_off")
+        return True
+
     def _plan_first_leg(self) -> None:
         """Leg 1 of a re-registration (module docstring): its move, or a decline."""
         assert self._first is not None
@@ -363,9 +433,8 @@ class ContactReaction:
         return best
 
     def _decline(self, shift: float) -> None:
-        """A touch no in-plane shift up to max_shift explains (an error along the plate's
-        normal, or one that keeps growing: the platform's height, say): back off and hold
-        as ``"stop"`` does, and say why."""
+        """A touch no shift up to max_shift explains, in the plate or along its normal (or
+        a fit beyond it): back off and hold as ``"stop"`` does, and say why."""
         need = (
             "no shift in the hole's size" if math.isinf(shift) else f"a {1e3 * shift:.1f} mm shift"
         )
@@ -486,9 +555,9 @@ class ContactReaction:
 
     def _second_touch(self, force: LateralForce, q: npt.ArrayLike) -> bool:
         """The probe felt the rim at q: fit the true centre to both touches, move there,
-        then follow. After a leg 1 along the normal the fit waits until the rim is
-        released (the link backs off by ``backoff`` along the probe's way back): the
-        joints' residual at the touch's height tells which link touched (:meth:`_fit_depth`)."""
+        then follow. After a leg 1 along the normal the fit waits until the link has
+        backed off by ``backoff`` along the probe's way back: the joints' residual at its
+        largest in that touch tells which link touched (:meth:`_fit_depth`)."""
         o_k = np.array(self.constraint.opening, dtype=float)
         self._touches.append((np.array(q, dtype=float), o_k))
         self.force = force
@@ -505,9 +574,10 @@ class ContactReaction:
         return True
 
     def _go_to_fit(self, centre: np.ndarray, gain: float, fitted: bool) -> None:
-        """The last leg: to the fitted centre, the height's gain ramping with it; or, for a
-        fit beyond max_shift (or a gain outside [MIN_GAIN, MAX_GAIN]), back to leg 1's
-        answer, then hold."""
+        """The last leg: the height read with the fitted gain from now on
+        (:meth:`_read_with`), and the opening to the fitted centre; or, for a fit beyond
+        max_shift (or a gain outside [MIN_GAIN, MAX_GAIN]), back to leg 1's answer, then
+        hold."""
         c1 = self._leg1
         o1 = self._touches[0][1]
         total = float(np.linalg.norm(centre - o1))
@@ -527,17 +597,36 @@ class ContactReaction:
             if height:
                 self.outcome += f" (with the height read × {gain:.3f})"
             centre, gain, self._leg = c1, 1.0, "declined"
+        if gain != 1.0:
+            self._read_with(self.height_gain * gain)
+        leg = self._leg
+        if self._depth:  # back along the probe's own way first: it was free of the rim
+            self._centre, leg = centre, "retrace"
+            centre = self._leg1
+        self._head_for(centre, leg)
+
+    def _head_for(self, centre: np.ndarray, leg: str) -> None:
+        """A straight leg of ``leg`` from the opening to ``centre``."""
         o = np.array(self.constraint.opening, dtype=float)
         step = centre - o
         size = float(np.linalg.norm(step))
-        planned = size
-        if gain != 1.0:  # the reading's gain ramps with the leg, as far as its height moves
-            g0 = self.height_gain
-            self._ramp = (g0, g0 * gain, step)
-            planned = max(size, self._height_shift(self._touches[0][0], gain))
-        leg = self._leg
-        self._begin_leg(step / max(size, 1e-12), planned, "reregistering")
+        self._begin_leg(step / max(size, 1e-12), size, "reregistering")
         self._leg = leg
+
+    def _read_with(self, gain: float) -> None:
+        """From now on the height is read with ``gain``: the model's arm moves by
+        (g_1 − g_0)(h − h_0) ∂p/∂h, and the opening with it, so that the link sits where it
+        sat (the controller sees no jump); the last leg then moves the opening from there
+        to the fitted centre, on the new reading."""
+        lift = self._height_direction(self._touches[-1][0])
+        assert lift is not None and self._h0 is not None
+        shift = (gain - self.height_gain) * (self._h_read - self._h0) * lift[1] * lift[0]
+        self.height_gain = gain
+        self._move(np.asarray(self.constraint.opening, dtype=float) + shift)
+        # the path so far, as the new reading sees it (the link still lags on it)
+        self._start = None if self._start is None else self._start + shift
+        self._corner = None if self._corner is None else self._corner + shift
+        self._leg1 = self._leg1 + shift
 
     def _gauss_newton(
         self, centres: Callable[[np.ndarray], list[np.ndarray]], start: np.ndarray
@@ -603,12 +692,6 @@ class ContactReaction:
         dp = (np.asarray(self.constraint.pose(q + dq).translation) - p0) / 1e-4
         size = float(np.linalg.norm(dp))
         return (dp / size, size) if size > 1e-9 else None
-
-    def _height_shift(self, q: np.ndarray, gain: float) -> float:
-        """How far the gain moves the read height at q [m]: |(g − 1)(h − h_0)|."""
-        index = self.constraint.robot.flipper_index
-        assert index is not None and self._h0 is not None
-        return abs((gain - 1.0) * (float(q[index]) - self._h0))
 
     def _fit_depth(
         self, c1: np.ndarray, sensing: ContactSensing | None
@@ -722,16 +805,8 @@ class ContactReaction:
         limit = self.options.max_backoff if self.state == "backing_off" else self.planned
         target = self.planned if not contact else limit
         self.shift = min(self.shift + self.options.speed * dt, max(target, self.shift))
-        if self._ramp is None:
-            self._move(self._start + self.shift * self.direction)
-        else:  # the fit's leg: the opening and the height's gain together, in proportion
-            g0, g1, step = self._ramp
-            part = min(self.shift / self.planned, 1.0) if self.planned > 0.0 else 1.0
-            self._move(self._start + part * step)
-            self.height_gain = g0 + part * (g1 - g0)
+        self._move(self._start + self.shift * self.direction)
         reached = self.shift >= self.planned - 1e-12
-        if reached:
-            self._ramp = None
         if (reached and not contact) or self.shift >= limit - 1e-12:
             if self.state == "backing_off":
                 self.state = "holding"
@@ -743,6 +818,8 @@ class ContactReaction:
                 self._finish_probes(f"no rim felt within {1e3 * self.planned:.1f} mm")
             elif self._leg == "settle":
                 self._go_to_fit(*self._fit_depth(self._leg1, sensing))
+            elif self._leg == "retrace":
+                self._head_for(self._centre, "fit")
             else:
                 self.state, self._leg = "following", ""
 
@@ -771,5 +848,3 @@ class ContactReaction:
         """The operator's reset: back to following (the opening stays where it moved)."""
         if self.state != "following":
             self.state, self._leg, self._first = "following", "", None
-            if self._ramp is not None:  # a ramp cut short keeps the gain it had reached
-                self._ramp = None

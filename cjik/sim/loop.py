@@ -81,7 +81,7 @@ from cjik.model.robot import Robot
 from cjik.safety.supervisor import Supervisor
 from cjik.sensing.contact import ContactSensing
 from cjik.sensing.force import LateralForce
-from cjik.sensing.reaction import MOVING, ContactReaction
+from cjik.sensing.reaction import MOVING, SETTLE_DISTANCE, SETTLE_TIME, ContactReaction
 from cjik.sim.disturbances import Disturbance
 from cjik.sim.log import RunLog
 from cjik.sim.options import MAX_DELAY, MODES, SimOptions  # noqa: F401 (MAX_DELAY, MODES: re-exported)
@@ -89,6 +89,11 @@ from cjik.sim.scene import Scene
 from cjik.sim.torques import TorqueSensors
 from cjik.solvers import Solution, Solver
 from cjik.validation import as_positive
+
+#: [s] after a re-registration that re-read the platform's height, the task's target
+#: returns from where the tool was to the task's own pose with this time constant (the
+#: height was wrong, so was the tool's pose: it is corrected smoothly, not in a jump)
+OFFSET_TIME = 1.0
 
 
 class ClosedLoop:
@@ -190,6 +195,8 @@ class ClosedLoop:
         self._run = 0  # physics steps in contact in a row (contact_run)
         self._paused = 0.0  # [s] the reference clock stood still (a contact reaction)
         self._halted = False  # a detection stopped the drives until the next command
+        self._settle: float | None = None  # [s] since a re-registration ended, while the link settles
+        self._offset = np.zeros(3)  # [m] the task's target moved with a re-read height
         self._force_rows: list[tuple[float, ...]] = []
         self._reading_error = np.zeros(robot.nv)
         self._period_force, self._period_run = 0.0, 0
@@ -272,7 +279,7 @@ class ClosedLoop:
                     self._reading_error = np.where(np.isfinite(error), error, 0.0)
                 cmd, status[k], state[k] = self._control(k, t, q_meas, log)
                 cmd = self._command(cmd)
-                if extend and self.reaction.state in MOVING:  # type: ignore[union-attr]
+                if extend and (self.reaction.state in MOVING or self._settle is not None):  # type: ignore[union-attr]
                     end = min(end + 1, 2 * self.samples)
                 self._halted = False  # the command of this period replaces a sensed stop
                 self._log_sensing(k, q_meas, log)
@@ -348,7 +355,7 @@ class ClosedLoop:
     def _command(self, cmd: np.ndarray) -> np.ndarray:
         """The command as sent: through the reaction's height correction, if any
         (:meth:`cjik.sensing.ContactReaction.command`)."""
-        return cmd if self.reaction is None else self.reaction.command(cmd)
+        return cmd if self.reaction is None else self.reaction.command(cmd, self.period)
 
     def _watching(self) -> Supervisor | None:
         """The supervisor whose events go to the log."""
@@ -368,6 +375,8 @@ class ClosedLoop:
         self._reference: Reference | None = None
         self._paused = 0.0  # [s] the reference clock stood still (a contact reaction)
         self._halted = False  # a detection stopped the drives until the next command
+        self._settle: float | None = None  # [s] since a re-registration ended, while the link settles
+        self._offset = np.zeros(3)  # [m] the task's target moved with a re-read height
         self._force_rows: list[tuple[float, ...]] = []
         if self.sensing is not None:
             assert self.sensors is not None
@@ -393,8 +402,10 @@ class ClosedLoop:
             self._reference = self._engage(q_meas)
             self._point0, self._rotation0 = c.point.copy(), c.rotation.copy()  # F_r at t = 0
         if usable and self._reference is not None:
-            self._step_reaction()
+            q_meas = self._step_reaction(q_meas)
             target, twist_des = self._reference(t - self._paused)
+            if np.any(self._offset):
+                target = pin.SE3(target.rotation, target.translation + self._offset)
             u = self.law(robot.ee_pose(q_meas), target, twist_des[:3], twist_des[3:])
             if self._previous is None:
                 sol = self.solver.solve(q_meas, u, self.solver_dt)
@@ -411,7 +422,7 @@ class ClosedLoop:
         else:
             watched = log["believed_axis_distance"][k]
             reaction = self.reaction
-            if reaction is not None and not reaction.following and usable:
+            if reaction is not None and self._reacting() and usable:
                 # during a reaction the link follows the moving opening with a lag along
                 # the reaction's path, as planned: the supervisor watches the path
                 watched = reaction.path_distance(q_meas)
@@ -441,18 +452,43 @@ class ClosedLoop:
         for name, value in values.items():
             log[name][k] = value
 
-    def _step_reaction(self) -> None:
+    def _step_reaction(self, q: np.ndarray) -> np.ndarray:
         """A contact reaction advances one period (it moves the believed opening); while
-        it is in progress or holds, the reference's clock stands still (``_paused``): the
-        last pose asked before it, twist 0, and from there on when the operator is
-        followed again."""
+        it is in progress or holds, and after a re-registration until the link has
+        settled on the opening (within SETTLE_DISTANCE, or SETTLE_TIME), the reference's
+        clock stands still (``_paused``): the last pose asked before it, twist 0, and from
+        there on when the task is followed again. Returns q, read again if the reaction
+        changed the height's gain (:meth:`cjik.sensing.ContactReaction.reread`)."""
         reaction = self.reaction
         if reaction is None:
-            return
+            return q
         assert self.sensing is not None
+        was, gain = reaction.following, reaction.height_gain
         reaction.step(self.period, self.sensing.contact, self.sensing)
-        if not reaction.following:
+        if reaction.height_gain != gain:  # a re-registration reads the height anew: the
+            before, q = q, reaction.reread(q)  # tool's model moves, the tool does not
+            robot = self.robot
+            self._offset += robot.ee_pose(q).translation - robot.ee_pose(before).translation
+        if reaction.following and not was:
+            self._settle = 0.0
+        if self._settle is not None:
+            self._settle += self.period
+            if (
+                self.constraint.axis_distance(q) <= SETTLE_DISTANCE
+                or self._settle > SETTLE_TIME
+                or not reaction.following
+            ):
+                self._settle = None
+        if self._reacting():
             self._paused += self.period
+        # the task's own pose again, within a few OFFSET_TIMEs
+        self._offset *= math.exp(-self.period / OFFSET_TIME)
+        return q
+
+    def _reacting(self) -> bool:
+        """A reaction is in progress, holds, or its link is still settling."""
+        reaction = self.reaction
+        return reaction is not None and (not reaction.following or self._settle is not None)
 
     def _sense(self, data: mujoco.MjData, idx: np.ndarray, touching: bool) -> None:
         """One torque sample after a physics step (:meth:`_feel`): what the encoders read

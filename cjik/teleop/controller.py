@@ -96,7 +96,7 @@ from cjik.model.robot import Robot
 from cjik.safety.supervisor import Supervisor, SupervisorOptions
 from cjik.sensing.contact import ContactSensing
 from cjik.sensing.force import LateralForce
-from cjik.sensing.reaction import MOVING, ContactReaction
+from cjik.sensing.reaction import MOVING, SETTLE_DISTANCE, SETTLE_TIME, ContactReaction
 from cjik.solvers import Solution, Solver, Status, make_solver
 from cjik.teleop import cycle
 from cjik.teleop.cycle import CompiledCycle
@@ -106,10 +106,6 @@ from cjik.validation import all_finite, as_finite, as_positive, as_vector
 FRAMES = ("world", "tool", "insertion")
 #: a torque sample more than this many sensor periods after the last restarts the sensing
 RESTART_GAP = 10
-#: a holding reaction's link is on the moved opening within this axis distance [m] ...
-SETTLE_DISTANCE = 1e-4
-#: ... or after this long [s] (Teleop._settled)
-SETTLE_TIME = 1.0
 
 
 class State(str, Enum):
@@ -612,7 +608,7 @@ class Teleop:
             assert self._q is not None
             step.contact = self._contact_now(step.state, self._q)
         if self.reaction is not None:
-            step.qdot = self.reaction.command(step.qdot)
+            step.qdot = self.reaction.command(step.qdot, self.period)
         return step
 
     def _update(self, q_measured: npt.ArrayLike, now: float) -> TeleopStep:
@@ -675,7 +671,14 @@ class Teleop:
         goes on as the operator commands."""
         reaction, sensing = self.reaction, self.sensing
         assert reaction is not None and sensing is not None
+        gain = reaction.height_gain
         reaction.step(dt, sensing.contact, sensing)
+        if reaction.height_gain != gain:  # a re-registration reads the height anew:
+            before, q = q, reaction.reread(q)  # the held pose moves with the tool's model
+            self._q = q
+            shift = self.robot.ee_pose(q).translation - self.robot.ee_pose(before).translation
+            held = self._get_reference()
+            self._set_reference(pin.SE3(held.rotation, held.translation + shift))
         moving = reaction.state in MOVING
         settled = not moving and self._settled(q, dt)
         if reaction.following and settled:
