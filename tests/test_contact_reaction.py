@@ -362,7 +362,7 @@ def test_reregister_puts_the_opening_where_the_rim_is(noisy_task, thresholds, tm
     """Opening 7 mm off, reaction "reregister": the first touch (27.8 s) moves the opening
     6.94 mm along the model's gap direction, the probe across touches the rim again
     (35.3 s, at 1.5 mm/s near the rim), the fit of both touches moves it to the true
-    centre and the task goes on: the run ends with the link axis 0.017 mm from the true
+    centre and the task goes on: the run ends with the link axis 0.020 mm from the true
     opening, no contact after the fit; 2.2 N at most (the probe's touch), 30 ms of contact
     at most, two detections and no false one, the force estimate within 20 % + 1 N of
     MuJoCo's at every contact step."""

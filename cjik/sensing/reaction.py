@@ -208,8 +208,7 @@ class ContactReaction:
         self._across = np.zeros(3)  # the first touch's gap-opening direction in the plate
         self._depth = False  # the touches are fitted along the normal and the height
         # the height reading h_c = h_0 + g (h − h_0) (:meth:`reading`): h_0 the registration's
-        # measured height (None: not yet read), g its gain now, and a ramp (g from, g to)
-        # over the fit's leg
+        # measured height (None: not yet read), g its gain now
         self._h0: float | None = None
         self.height_gain = 1.0
         self._h_read = math.nan  # the last height measured (read before the gain)
@@ -296,11 +295,10 @@ class ContactReaction:
         c = self.constraint
         assert c.opening is not None
         b = np.asarray(c.opening, dtype=float)
-        q = np.asarray(q, dtype=float)
-        points = [x for x in (self._corner, self._start) if x is not None] + [b]
-        pose = c.pose(q)
+        pose = c.pose(np.asarray(q, dtype=float))
         z = np.asarray(pose.rotation)[:, 2]
         p = np.asarray(pose.translation)
+        points = [x for x in (self._corner, self._start) if x is not None] + [b]
         if len(points) == 1:
             points.append(b)
         best = math.inf
@@ -344,7 +342,6 @@ class ContactReaction:
         self.force = force
         self.reactions += 1
         f = as_vector(force.force, 3, "contact force")
-        size = float(np.linalg.norm(f))
         self._start = np.array(o, dtype=float)
         self._corner = None
         self.shift = 0.0
@@ -355,13 +352,8 @@ class ContactReaction:
             self.planned = 0.0
             self.state = "holding"
             return True
-        if away is not None:
-            w = as_vector(away, 3, "away direction")
-            self.direction = w / max(float(np.linalg.norm(w)), 1e-12)
-        elif size >= self.options.min_force:
-            self.direction = f / size
-        else:  # no direction to back off along: hold where it is
-            self.direction = np.zeros(3)
+        self.direction = self._away(f, away)
+        if not np.any(self.direction):  # no direction to back off along: hold where it is
             self.planned = 0.0
             self.state = "holding"
             return True
@@ -379,19 +371,22 @@ class ContactReaction:
             )
         return True
 
+    def _away(self, f: np.ndarray, away: npt.ArrayLike | None) -> np.ndarray:
+        """The unit direction to back off along: the model's ``away`` where given, else the
+        estimated force's; zeros for a force under min_force with no model."""
+        if away is not None:
+            w = as_vector(away, 3, "away direction")
+            return w / max(float(np.linalg.norm(w)), 1e-12)
+        size = float(np.linalg.norm(f))
+        return f / size if size >= self.options.min_force else np.zeros(3)
+
     def _touched_again(self, force: LateralForce, away: npt.ArrayLike | None) -> bool:
         """A touch on a re-registration's way (its answer does not hold where the arm is):
         no further legs — back off as ``"stop"`` does, along the new touch's direction,
         and hold."""
         self.force = force
         self.reactions += 1
-        f = as_vector(force.force, 3, "contact force")
-        size = float(np.linalg.norm(f))
-        if away is not None:
-            w = as_vector(away, 3, "away direction")
-            direction = w / max(float(np.linalg.norm(w)), 1e-12)
-        else:
-            direction = f / size if size >= self.options.min_force else np.zeros(3)
+        direction = self._away(as_vector(force.force, 3, "contact force"), away)
         self.outcome = (self.outcome + "; " if self.outcome else "") + (
             "touched again on the way: backed off and held"
         )
@@ -637,7 +632,9 @@ class ContactReaction:
         touches = self._touches
 
         def residual(x: np.ndarray) -> np.ndarray:
-            return np.array([self._distance(qk, c) for (qk, _), c in zip(touches, centres(x), strict=True)])
+            return np.array(
+                [self._distance(qk, c) for (qk, _), c in zip(touches, centres(x), strict=True)]
+            )
 
         x = np.array(start, dtype=float)
         m = len(x)

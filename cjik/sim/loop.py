@@ -195,7 +195,9 @@ class ClosedLoop:
         self._run = 0  # physics steps in contact in a row (contact_run)
         self._paused = 0.0  # [s] the reference clock stood still (a contact reaction)
         self._halted = False  # a detection stopped the drives until the next command
-        self._settle: float | None = None  # [s] since a re-registration ended, while the link settles
+        self._settle: float | None = (
+            None  # [s] since a re-registration ended, while the link settles
+        )
         self._offset = np.zeros(3)  # [m] the task's target moved with a re-read height
         self._force_rows: list[tuple[float, ...]] = []
         self._reading_error = np.zeros(robot.nv)
@@ -375,7 +377,9 @@ class ClosedLoop:
         self._reference: Reference | None = None
         self._paused = 0.0  # [s] the reference clock stood still (a contact reaction)
         self._halted = False  # a detection stopped the drives until the next command
-        self._settle: float | None = None  # [s] since a re-registration ended, while the link settles
+        self._settle: float | None = (
+            None  # [s] since a re-registration ended, while the link settles
+        )
         self._offset = np.zeros(3)  # [m] the task's target moved with a re-read height
         self._force_rows: list[tuple[float, ...]] = []
         if self.sensing is not None:
