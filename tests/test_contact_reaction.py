@@ -26,7 +26,7 @@ from cjik.experiments.taskfile import load_task
 from cjik.sensing import Thresholds
 from cjik.sensing.contact import SensingOptions, load_thresholds, save_thresholds
 from cjik.sensing.force import LateralForce
-from cjik.sensing.reaction import SETTLE_TIME, ContactReaction, ReactionOptions
+from cjik.sensing.reaction import REARM_TIME, SETTLE_TIME, ContactReaction, ReactionOptions
 from cjik.sim.faults import Faults
 from cjik.sim.torques import SensorOptions
 
@@ -174,14 +174,24 @@ def test_reregister_declines_a_shift_beyond_max_shift():
 def test_a_touch_on_the_way_ends_the_re_registration_in_a_hold():
     """A new touch while the opening moves to a re-registration's answer (the answer does
     not hold where the arm is): no further legs — it backs off ``backoff`` along the new
-    touch's direction, as "stop" does, and holds, and the outcome says so."""
+    touch's direction, as "stop" does, and holds, and the outcome says so. A detection
+    within REARM_TIME of the last contact is the touch the leg began at, felt again: it is
+    ignored, and so is one on leg 1 (which leaves the first touch)."""
     options = ReactionOptions(mode="reregister")
     model, c = _RoundHole(np.zeros(3)), _Axis(np.zeros(3))
     reaction = ContactReaction(options, c, model)
-    q = np.array([0.002, 0.0, 0.0])  # 2 mm from the model's rim along +x
+    q = np.zeros(3)  # 4 mm from the model's rim: leg 1 is 4 mm along −x
     assert reaction.trigger(_force([-1.0, 0.0, 0.0]), q, np.array([-1.0, 0.0, 0.0]))
     reaction.step(0.001, True)  # leg 1 planned and begun
-    assert reaction.state == "reregistering"
+    for _ in range(int(REARM_TIME / 0.001) + 1):
+        reaction.step(0.001, False)
+    assert not reaction.trigger(_force([-1.0, 0.0, 0.0]), q, None)  # on leg 1: ignored
+    reaction._leg = "fit"  # (on the leg to a fitted centre)
+    reaction.step(0.001, True)
+    assert not reaction.trigger(_force([-1.0, 0.0, 0.0]), q, None)  # the same touch
+    for _ in range(int(REARM_TIME / 0.001) + 1):  # the rim left behind
+        reaction.step(0.001, False)
+    assert reaction.state == "reregistering" and reaction.outcome == ""
     o = c.opening.copy()
     assert reaction.trigger(_force([0.0, -2.0, 0.0]), q, None)  # felt again, along −y
     assert reaction.state == "backing_off" and "touched again" in reaction.outcome

@@ -97,6 +97,12 @@ MOVING = ("backing_off", "reregistering", "probing")
 MIN_GAIN, MAX_GAIN = 0.2, 2.0
 #: [m] the least height change since the registration that a gain is fitted to
 MIN_RISE = 0.001
+#: the re-registration's legs towards its answer (to the fitted centre, back along the
+#: probe's way): a touch there is a new one, and ends the re-registration in a hold ...
+TOWARDS = ("fit", "retrace", "back")
+#: ... once the detector has seen no contact for this long [s] (before: the touch the leg
+#: began at, felt again as the link leaves the rim)
+REARM_TIME = 0.1
 #: when a reaction's opening stops, the link settles on it — within this axis distance
 #: [m] ... (Teleop, the closed loop: the supervisor watches the path until then)
 SETTLE_DISTANCE = 1e-4
@@ -212,6 +218,7 @@ class ContactReaction:
         self._h0: float | None = None
         self.height_gain = 1.0
         self._h_read = math.nan  # the last height measured (read before the gain)
+        self._free = 0.0  # [s] since the detector last saw a contact (step)
         self._leg1 = np.zeros(3)  # where the probe began: leg 1's answer
         self._centre = np.zeros(3)  # the fitted centre, after the retrace
         self._peak: tuple[float, np.ndarray] | None = None  # (level, residual) at touch 2
@@ -330,7 +337,9 @@ class ContactReaction:
         mode = self.options.mode
         if self.state == "probing":
             return self._second_touch(force, q)
-        if self.state == "reregistering" and self._first is None:
+        if self.state == "reregistering" and self._leg in TOWARDS:
+            if self._free < REARM_TIME:
+                return False  # the touch it left, felt again as the link leaves the rim
             return self._touched_again(force, away)
         if mode == "none" or not self.following:
             return False
@@ -766,6 +775,7 @@ class ContactReaction:
         reads at a touch). Moves the constraint's opening (and the clearance model's
         plate). Holding while the contact is still felt goes on backing off, up to
         max_backoff."""
+        self._free = 0.0 if contact else self._free + dt
         if self._leg == "settle" and sensing is not None:
             level = sensing.level()
             if self._peak is None or level > self._peak[0]:
