@@ -177,7 +177,9 @@ class ContactReaction:
         state: one of :data:`STATES`; direction: f̂ of the reaction in progress (world,
         zeros before one); shift: how far o has moved in it [m]; force: the estimate that
         started it; reactions: how many have started; moved: o's total displacement
-        from where it was first engaged (world [m]).
+        from where it was first engaged (world [m]); height_gain: g of the height's
+        reading (1 until a re-registration fits one; :meth:`reading`, :meth:`command`);
+        outcome: how the last re-registration ended, in words.
     """
 
     def __init__(
