@@ -71,7 +71,8 @@ saturated joint), whose planned move would not be executed as planned.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -220,6 +221,7 @@ class ContactReaction:
         self._h0: float | None = None
         self.height_gain = 1.0
         self._h_read = math.nan  # the last height measured (read before the gain)
+        self._read_gain = 1.0  # the gain it was read with (reread)
         self._free = 0.0  # [s] since the detector last saw a contact (step)
         self._leg1 = np.zeros(3)  # where the probe began: leg 1's answer
         self._centre = np.zeros(3)  # the fitted centre, after the retrace
@@ -250,23 +252,26 @@ class ContactReaction:
             if not math.isfinite(h):
                 return q  # type: ignore[return-value]
             self._h0 = h
-        self._h_read = h
+        self._h_read, self._read_gain = h, self.height_gain
         if self.height_gain == 1.0:
             return q  # type: ignore[return-value]
         out = np.array(q, dtype=float)
         out[index] = self._h0 + self.height_gain * (out[index] - self._h0)
         return out
 
-    def reread(self, q: np.ndarray) -> np.ndarray:
-        """q (read by :meth:`reading` this cycle) read again with the present gain: a
-        re-registration that changed the gain in this cycle's :meth:`step` moved the
-        opening with it, so the rest of the cycle must read the height the new way."""
+    def reread(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """q (read by :meth:`reading` this cycle) read again if this cycle's :meth:`step`
+        changed the gain (a re-registration moved the opening with it, so the rest of the
+        cycle must read the height the new way): (q read anew, how far the tool's model
+        moved with it [m, world]); None if the gain is the one q was read with."""
         index = self.constraint.robot.flipper_index
-        if index is None or self._h0 is None or not math.isfinite(self._h_read):
-            return q
+        if index is None or self._h0 is None or self.height_gain == self._read_gain:
+            return None
+        self._read_gain = self.height_gain
         out = np.array(q, dtype=float)
         out[index] = self._h0 + self.height_gain * (self._h_read - self._h0)
-        return out
+        robot = self.constraint.robot
+        return out, robot.ee_pose(out).translation - robot.ee_pose(q).translation
 
     def command(self, qdot: np.ndarray, dt: float) -> np.ndarray:
         """The joint speeds to send for the controller's θ̇ over a step of dt [s] (the
@@ -461,16 +466,22 @@ class ContactReaction:
         self._start = np.array(o, dtype=float)
         self.direction, self.planned, self.shift, self.state = direction, planned, 0.0, state
 
-    def _distance(self, q: np.ndarray, centre: np.ndarray) -> float:
-        """The model's clearance δ(q; c) at q with the plate's centre at c (its axes kept;
-        the plate put back where it was)."""
+    @contextmanager
+    def _plate_at(self, centre: np.ndarray) -> Iterator[object]:
+        """The clearance model with its plate's centre at ``centre`` (its axes kept), put
+        back where it was afterwards."""
         model = self.clearance
         o, axes = model.plate  # type: ignore[attr-defined]
         model.place(centre, axes)  # type: ignore[attr-defined]
         try:
-            return float(model.distance(q))  # type: ignore[attr-defined]
+            yield model
         finally:
             model.place(o, axes)  # type: ignore[attr-defined]
+
+    def _distance(self, q: np.ndarray, centre: np.ndarray) -> float:
+        """The model's clearance δ(q; c) at q with the plate's centre at c."""
+        with self._plate_at(centre) as model:
+            return float(model.distance(q))  # type: ignore[attr-defined]
 
     def _root(self, q: np.ndarray, centre: np.ndarray, w: np.ndarray, reach: float) -> float:
         """The least x in [0, reach] with δ(q; centre + x w) ≤ 0 — how far the plate must
@@ -761,13 +772,8 @@ class ContactReaction:
     def _place_error(self, sensing: ContactSensing, q: np.ndarray, centre: np.ndarray) -> float:
         """How badly the force at the model's nearest point to the rim (the plate at
         ``centre``) explains the residual felt at the touch (relative)."""
-        model = self.clearance
-        o, axes = model.plate  # type: ignore[attr-defined]
-        model.place(centre, axes)  # type: ignore[attr-defined]
-        try:
+        with self._plate_at(centre) as model:
             near = model.closest(q)  # type: ignore[attr-defined]
-        finally:
-            model.place(o, axes)  # type: ignore[attr-defined]
         assert self._peak is not None
         return sensing.place_error(q, near.body, near.surface_point, self._peak[1])
 

@@ -195,9 +195,8 @@ class ClosedLoop:
         self._run = 0  # physics steps in contact in a row (contact_run)
         self._paused = 0.0  # [s] the reference clock stood still (a contact reaction)
         self._halted = False  # a detection stopped the drives until the next command
-        self._settle: float | None = (
-            None  # [s] since a re-registration ended, while the link settles
-        )
+        # [s] since a re-registration ended, while the link settles on the opening
+        self._settle: float | None = None
         self._offset = np.zeros(3)  # [m] the task's target moved with a re-read height
         self._force_rows: list[tuple[float, ...]] = []
         self._reading_error = np.zeros(robot.nv)
@@ -377,9 +376,8 @@ class ClosedLoop:
         self._reference: Reference | None = None
         self._paused = 0.0  # [s] the reference clock stood still (a contact reaction)
         self._halted = False  # a detection stopped the drives until the next command
-        self._settle: float | None = (
-            None  # [s] since a re-registration ended, while the link settles
-        )
+        # [s] since a re-registration ended, while the link settles on the opening
+        self._settle: float | None = None
         self._offset = np.zeros(3)  # [m] the task's target moved with a re-read height
         self._force_rows: list[tuple[float, ...]] = []
         if self.sensing is not None:
@@ -467,12 +465,12 @@ class ClosedLoop:
         if reaction is None:
             return q
         assert self.sensing is not None
-        was, gain = reaction.following, reaction.height_gain
+        was = reaction.following
         reaction.step(self.period, self.sensing.contact, self.sensing)
-        if reaction.height_gain != gain:  # a re-registration reads the height anew: the
-            before, q = q, reaction.reread(q)  # tool's model moves, the tool does not
-            robot = self.robot
-            self._offset += robot.ee_pose(q).translation - robot.ee_pose(before).translation
+        anew = reaction.reread(q)
+        if anew is not None:  # the height read anew: the tool's model moves, the tool not
+            q, moved = anew
+            self._offset += moved
         if reaction.following and not was:
             self._settle = 0.0
         if self._settle is not None:

@@ -671,14 +671,13 @@ class Teleop:
         goes on as the operator commands."""
         reaction, sensing = self.reaction, self.sensing
         assert reaction is not None and sensing is not None
-        gain = reaction.height_gain
         reaction.step(dt, sensing.contact, sensing)
-        if reaction.height_gain != gain:  # a re-registration reads the height anew:
-            before, q = q, reaction.reread(q)  # the held pose moves with the tool's model
+        anew = reaction.reread(q)
+        if anew is not None:  # the height read anew: the held pose moves with the tool's model
+            q, moved = anew
             self._q = q
-            shift = self.robot.ee_pose(q).translation - self.robot.ee_pose(before).translation
             held = self._get_reference()
-            self._set_reference(pin.SE3(held.rotation, held.translation + shift))
+            self._set_reference(pin.SE3(held.rotation, held.translation + moved))
         moving = reaction.state in MOVING
         settled = not moving and self._settled(q, dt)
         if reaction.following and settled:
