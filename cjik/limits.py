@@ -44,20 +44,52 @@ only where |θ̇⁻| ≤ a_max T (a joint moving faster cannot stop in one step)
 the bounds closest to standing still is :func:`slowest` (zero where zero is inside). Without
 a previous speed (``previous=None``) or with a_max = ∞ (the ``"urdf"`` profile) the
 acceleration part is absent and the bounds are [ℓ, u].
+
+**A height read with a gain** (:class:`HeightReading`). A controller that reads the
+platform's height as h_c = h_0 + g (h − h_0) (a contact re-registration's fit of an
+unobserved track slip or a wrong flipper length, :class:`cjik.sensing.ContactReaction`)
+moves h_c by g ḣ per ḣ the flippers make, so its bounds on ḣ_c are g times the measured
+height's at h = h_0 + (h_c − h_0)/g, with the previous speed ḣ_c⁻/g: the range, the
+flippers' angle speed and the acceleration all stay the flippers' own.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from weakref import WeakKeyDictionary
 
 import numpy as np
 import numpy.typing as npt
 
+from cjik.exceptions import InvalidInputError
 from cjik.model.limits import JointLimits, Profile, limit_profiles
 from cjik.model.robot import Robot
 from cjik.validation import as_vector
+
+
+@dataclass(frozen=True)
+class HeightReading:
+    """The platform's height as a controller reads it, h_c = h_0 + g (h − h_0) of the
+    measured h (module docstring): ``gain`` g > 0, ``origin`` h_0 [m]."""
+
+    gain: float
+    origin: float
+
+    def __post_init__(self) -> None:
+        for name in ("gain", "origin"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+                raise InvalidInputError(f"height reading {name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise InvalidInputError(f"height reading {name} must be finite, got {value!r}")
+        if not self.gain > 0.0:
+            raise InvalidInputError(f"height reading gain must be > 0, got {self.gain!r}")
+
+    def measured(self, height: float) -> float:
+        """The measured h of the height read as ``height`` (h_c) [m]."""
+        return self.origin + (height - self.origin) / self.gain
 
 
 class StepBounds:
@@ -78,12 +110,29 @@ class StepBounds:
         self.flip = robot.flipper_index
 
     def __call__(
-        self, q: Sequence[float] | None, dt: float, previous: Sequence[float] | None = None
+        self,
+        q: Sequence[float] | None,
+        dt: float,
+        previous: Sequence[float] | None = None,
+        reading: HeightReading | None = None,
     ) -> tuple[list[float], list[float]]:
         """(lower, upper) for a step of dt [s] from q (finite, nv values), given the previous
         step's speeds (nv finite values; None: no acceleration bound). ``q=None``: the speed
         and acceleration parts alone (no range, the flipper height's largest speed), for a
-        measurement that is not finite."""
+        measurement that is not finite. ``reading``: q's (and previous's) flipper height is
+        read with a gain (module docstring)."""
+        i = self.flip
+        if reading is not None and i is not None:
+            g = reading.gain
+            if q is not None:
+                q = list(q)
+                q[i] = reading.measured(q[i])
+            if previous is not None:
+                previous = list(previous)
+                previous[i] /= g
+            lower, upper = self(q, dt, previous)
+            lower[i], upper[i] = g * lower[i], g * upper[i]
+            return lower, upper
         lower, upper = [], []
         if q is None:
             for v, _, _ in self.joints:
@@ -143,13 +192,15 @@ def step_bounds(
     q: np.ndarray | None,
     dt: float,
     previous: npt.ArrayLike | None = None,
+    reading: HeightReading | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) joint speed bounds for a step of length dt from q (a finite (nv,)
     array; None: no range part), given the previous step's speeds ``previous`` ((nv,)
-    finite; None: no acceleration bound). Module docstring: the equations."""
+    finite; None: no acceleration bound), with the flipper height read through
+    ``reading`` (None: as measured). Module docstring: the equations."""
     prev = None if previous is None else as_vector(previous, robot.nv, "previous").tolist()
     where = None if q is None else np.asarray(q, dtype=float).tolist()
-    lower, upper = step_bounds_of(robot)(where, float(dt), prev)
+    lower, upper = step_bounds_of(robot)(where, float(dt), prev, reading)
     return np.array(lower), np.array(upper)
 
 
@@ -160,11 +211,17 @@ def slowest(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     return np.minimum(np.maximum(0.0, lower), upper)
 
 
-def can_stop(robot: Robot, q: np.ndarray, dt: float, previous: npt.ArrayLike | None) -> bool:
+def can_stop(
+    robot: Robot,
+    q: np.ndarray,
+    dt: float,
+    previous: npt.ArrayLike | None,
+    reading: HeightReading | None = None,
+) -> bool:
     """Whether zero is inside the step's bounds: every joint can come to rest this step
     from ``previous`` (always without acceleration bounds; with them, where every
     |θ̇⁻_i| ≤ a_i T)."""
-    lower, upper = step_bounds(robot, q, dt, previous)
+    lower, upper = step_bounds(robot, q, dt, previous, reading)
     return bool(np.all(lower <= 0.0) and np.all(upper >= 0.0))
 
 
@@ -223,6 +280,7 @@ def mean_flipper_speed(flipper, h: np.ndarray, dt: float) -> np.ndarray:  # type
 
 
 __all__ = [
+    "HeightReading",
     "JointLimits",
     "Profile",
     "StepBounds",

@@ -13,7 +13,7 @@ import pytest
 
 import cjik
 from cjik.experiments.bench import DT, format_report, run_bench, workload
-from cjik.limits import step_bounds
+from cjik.limits import HeightReading, step_bounds
 from cjik.solvers import Status, kernel
 from cjik.solvers.kernel import KernelSolution
 
@@ -507,3 +507,37 @@ def test_kernel_reads_previous_speeds_like_q(rng):
             solver.solve(q, twist, DT, previous=bad)
     with pytest.raises(TypeError):
         solver.solve(q, twist, DT, previous, None)  # (five arguments)
+
+
+@pytest.mark.parametrize("name", ["cj", "qp"])
+def test_kernel_bounds_a_height_read_with_a_gain_as_the_readable_path(name, sequence):
+    """A height read with a gain (a contact re-registration's fit): the kernel's flipper
+    bounds are the readable path's (cjik.limits.HeightReading), set after the compiled step
+    was made, and back; the flippers 3 mm from their upper end and the paper's commands
+    20× larger, so that the mapped bound is the one that binds."""
+    robot, qs, twists, opening = sequence
+    i = robot.flipper_index
+    _, hi_h = robot.flipper.height_range
+    fast, slow = _pair(name, robot, opening)
+    reading = HeightReading(0.5, float(qs[0][i]) - 0.03)
+    fast.height_reading = slow.height_reading = reading
+    on_bound = 0
+    for k in range(len(qs)):
+        q = qs[k].copy()
+        q[i] = reading.origin + reading.gain * (hi_h - 0.003 - reading.origin)  # h_c read
+        a, b = fast.solve(q, twists[k] * 20.0, DT), slow.solve(q, twists[k] * 20.0, DT)
+        assert isinstance(a, KernelSolution), fast._fast.handbacks
+        _same(a, b)
+        lower, upper = step_bounds(robot, q, DT, reading=reading)
+        assert np.all(a.qdot <= upper + 1e-15) and np.all(a.qdot >= lower - 1e-15)
+        plain = step_bounds(robot, q, DT)
+        assert upper[i] < plain[1][i]  # (3 mm from the end: tighter than h_c's own)
+        on_bound += bool(a.qdot[i] >= upper[i] - 1e-9 or a.qdot[i] <= lower[i] + 1e-9)
+    assert on_bound >= len(qs) // 2, on_bound
+    mapped = a.qdot
+    fast.height_reading = slow.height_reading = None  # and back: the plain bounds again
+    a, b = fast.solve(q, twists[-1] * 20.0, DT), slow.solve(q, twists[-1] * 20.0, DT)
+    _same(a, b)
+    assert np.max(np.abs(a.qdot - mapped)) > 1e-3
+    with pytest.raises(cjik.InvalidInputError, match="height_reading"):
+        fast.height_reading = (0.5, 0.1)

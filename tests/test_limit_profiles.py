@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import cjik
-from cjik.limits import StepBounds, can_stop, slowest, step_bounds
+from cjik.limits import HeightReading, StepBounds, can_stop, slowest, step_bounds
 from cjik.model.limits import PROFILES, JointLimits, limit_profiles
 
 DT = 0.025
@@ -205,3 +205,47 @@ def test_the_bridge_toml_key(tmp_path):
     path.write_text('limits = "fast"\n')
     with pytest.raises(BridgeConfigError, match=r"bridge\.toml: limits: unknown limit profile"):
         BridgeConfig.from_toml(path)
+
+
+def test_a_height_read_with_a_gain_is_bounded_as_the_flippers_move_it(kortex, rng):
+    """A controller reading the height as h_c = h_0 + g (h − h_0) gets bounds on ḣ_c whose
+    ends, sent as ḣ_c / g, are the flippers' own bounds at the measured height (range, the
+    flippers' angle speed, acceleration): checked against the measured height's bounds,
+    the other joints untouched."""
+    i = kortex.flipper_index
+    lo_h, hi_h = kortex.flipper.height_range
+    for _ in range(200):
+        gain, origin = rng.uniform(0.3, 1.8), rng.uniform(lo_h, hi_h)
+        reading = HeightReading(gain, origin)
+        q = kortex.random_configuration(rng, margin=0.0)
+        measured = q.copy()
+        q[i] = origin + gain * (measured[i] - origin)  # what the controller reads
+        previous = rng.uniform(-1.0, 1.0, kortex.nv) * kortex.velocity_limits
+        raw_previous = previous.copy()
+        raw_previous[i] /= gain
+        lower, upper = step_bounds(kortex, q, DT, previous, reading)
+        raw_lo, raw_hi = step_bounds(kortex, measured, DT, raw_previous)
+        assert lower[i] / gain == pytest.approx(raw_lo[i], rel=1e-12, abs=1e-13)  # (q round trip)
+        assert upper[i] / gain == pytest.approx(raw_hi[i], rel=1e-12, abs=1e-13)
+        # the flippers' height after the step stays in its range at either end
+        for end in (lower[i], upper[i]):
+            assert lo_h - 1e-12 <= measured[i] + end / gain * DT <= hi_h + 1e-12
+        others = np.arange(kortex.nv) != i
+        plain = step_bounds(kortex, q, DT, previous)
+        assert np.array_equal(lower[others], plain[0][others])
+        assert np.array_equal(upper[others], plain[1][others])
+        assert can_stop(kortex, q, DT, previous, reading) == bool(
+            np.all(lower <= 0.0) and np.all(upper >= 0.0)
+        )
+    # the flippers at their upper end, read half as high: no room up, whatever h_c says
+    q = kortex.q_home.copy()
+    q[i] = hi_h
+    reading = HeightReading(0.5, lo_h)
+    q[i] = lo_h + 0.5 * (hi_h - lo_h)
+    assert step_bounds(kortex, q, DT, reading=reading)[1][i] == 0.0
+    assert step_bounds(kortex, q, DT)[1][i] > 0.0
+    for bad in ({"gain": 0.0, "origin": 0.1}, {"gain": -1.0, "origin": 0.1},
+                {"gain": math.nan, "origin": 0.1}, {"gain": 1.0, "origin": math.inf},
+                {"gain": True, "origin": 0.1}, {"gain": "1", "origin": 0.1}):  # fmt: skip
+        with pytest.raises(cjik.InvalidInputError, match="height reading"):
+            HeightReading(**bad)

@@ -400,6 +400,13 @@ class StepKernel {
     }
   }
 
+  // the flipper height in q read as h_c = h_0 + g (h − h_0) (cjik.limits.HeightReading)
+  void set_height_reading(double gain, double origin) {
+    if (!(gain > 0.0) || !std::isfinite(gain) || !std::isfinite(origin))
+      throw std::invalid_argument("set_height_reading: a finite gain > 0 and origin");
+    gain_ = gain, h0_ = origin;
+  }
+
   // What the wrapper's step needs of Python (kernel.py: CompiledStep), kept for ``call``
   void bind(nb::object fallback, nb::object constraint, nb::object solution_type,
             nb::object layout, nb::tuple conditions) {
@@ -746,10 +753,16 @@ class StepKernel {
   }
 
   // -- bounds (cjik.limits.StepBounds) ------------------------------------------------------
+  // joint i's coordinate as the flippers make it: the measured height of a height read
+  // with a gain (cjik.limits.StepBounds: bounds at h = h_0 + (h_c − h_0)/g, then × g)
+  double measured(int i, double x) const {
+    return (i == flip_ && gain_ != 1.0) ? h0_ + (x - h0_) / gain_ : x;
+  }
+
   void bounds() {
     lo_.resize(n_), hi_.resize(n_), rest_.resize(n_);
     for (int i = 0; i < n_; ++i) {
-      const double v = vlim_[i], x = q_[i];
+      const double v = vlim_[i], x = measured(i, q_[i]);
       double lo = (qmin_[i] - x) / T_;
       lo = lo < -v ? -v : (lo > 0.0 ? 0.0 : lo);
       double hi = (qmax_[i] - x) / T_;
@@ -758,7 +771,7 @@ class StepKernel {
     }
     if (flip_ >= 0) {  // Flipper.height_step_bounds
       const double hmin = lf_ * std::cos(amax_), hmax = lf_ * std::cos(amin_);
-      const double h = std::min(std::max(q_[flip_], hmin), hmax);
+      const double h = std::min(std::max(measured(flip_, q_[flip_]), hmin), hmax);
       const double alpha = std::acos(std::min(std::max(h / lf_, -1.0), 1.0));
       const double swing = aspeed_ * T_, c = std::cos(alpha);
       const double up = lf_ * (std::cos(std::max(alpha - swing, amin_)) - c) / T_;
@@ -772,7 +785,7 @@ class StepKernel {
         const double acc = alim_[i];
         if (acc == INF) continue;
         double lo = lo_[i], hi = hi_[i];
-        const double step = acc * T_, x = q_[i];
+        const double step = acc * T_, x = measured(i, q_[i]);
         // braking: the fastest speed towards a range end that a_max still stops before it
         double room = qmax_[i] - x;
         double brake = room > 0.0 ? std::sqrt(step * step + 2.0 * acc * room) - step : 0.0;
@@ -781,7 +794,7 @@ class StepKernel {
         brake = room > 0.0 ? step - std::sqrt(step * step + 2.0 * acc * room) : 0.0;
         lo = brake > lo ? brake : lo;
         // [p − aT, p + aT] ∩ [lo, hi]; disjoint: the end of [lo, hi] nearest it (ranges win)
-        const double p = prev_[i];
+        const double p = i == flip_ && gain_ != 1.0 ? prev_[i] / gain_ : prev_[i];
         double down = p - step, up = p + step;
         down = down < lo ? lo : down;
         lo_[i] = down > hi ? hi : down;
@@ -789,6 +802,7 @@ class StepKernel {
         hi_[i] = up < lo ? lo : up;
       }
     }
+    if (flip_ >= 0 && gain_ != 1.0) lo_[flip_] *= gain_, hi_[flip_] *= gain_;
     // the speeds closest to standing still (cjik.limits.slowest): zero where it is inside
     for (int i = 0; i < n_; ++i) {
       rest_[i] = std::min(std::max(0.0, lo_[i]), hi_[i]);
@@ -1446,6 +1460,7 @@ class StepKernel {
   bool unit_rows_ = false, rotation_rows_ = false, qp_ = false;
   Vec vlim_, alim_, qmin_, qmax_;
   double lf_ = 0, amin_ = 0, amax_ = 0, aspeed_ = 0;
+  double gain_ = 1.0, h0_ = 0.0;  // the height's reading (set_height_reading)
   Vec3 opening_;
   Mat3 Rref_;
   bool has_ref_ = false, engaged_ = false;
@@ -1556,6 +1571,7 @@ NB_MODULE(_step, m) {
       .def_prop_ro("record_size", &StepKernel::record_size)
       .def("set_opening", &StepKernel::set_opening)
       .def("set_options", &StepKernel::set_options)
+      .def("set_height_reading", &StepKernel::set_height_reading)
       .def_prop_ro("version", [](const StepKernel& k) { return k.opening_version(); })
       .def("bind", &StepKernel::bind)
       // the solver's solve: ``call`` as a builtin bound to this kernel (step_kernel_solve)

@@ -78,7 +78,7 @@ import numpy as np
 
 from cjik.constraints.clearance import Clearance
 from cjik.exceptions import InvalidInputError
-from cjik.limits import step_bounds
+from cjik.limits import HeightReading, step_bounds
 from cjik.model.robot import Robot
 from cjik.solvers import Solution, Status
 from cjik.validation import all_finite, as_positive
@@ -179,6 +179,9 @@ class Supervisor:
         self._ramp = 1
         self._warned = False
         self._constraint = None
+        #: how the flipper height in q is read (cjik.limits.HeightReading; None: as
+        #: measured), for the stop ramp's bounds
+        self.height_reading: HeightReading | None = None
 
     @property
     def stopped(self) -> bool:
@@ -270,7 +273,9 @@ class Supervisor:
         j = k - self.stop_event.k + 1
         s = max(0.0, 1.0 - j / self._ramp)
         finite = bool(np.all(np.isfinite(q)))
-        lower, upper = step_bounds(self._robot, q if finite else None, self._period, self._last)
+        lower, upper = step_bounds(
+            self._robot, q if finite else None, self._period, self._last, self.height_reading
+        )
         reference = self._reference
         if self._constraint is not None and finite and np.any(reference):
             # the link kept still in the opening at q: θ̇_ref − A^†(A θ̇_ref)

@@ -81,6 +81,7 @@ import numpy.typing as npt
 
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.exceptions import InvalidInputError
+from cjik.limits import HeightReading
 from cjik.sensing.force import LateralForce
 from cjik.validation import as_positive, as_vector
 
@@ -238,6 +239,16 @@ class ContactReaction:
         :meth:`reading` (the re-registration's gain is forgotten)."""
         self._h0, self.height_gain = None, 1.0
 
+    @property
+    def height_reading(self) -> HeightReading | None:
+        """How the controller reads the height now, for its step bounds
+        (:class:`cjik.limits.HeightReading`: g and h_0; None while g = 1): the flippers'
+        range and speed are the measured height's, so the controller's bounds on the
+        height it reads are g times theirs."""
+        if self.height_gain == 1.0 or self._h0 is None:
+            return None
+        return HeightReading(self.height_gain, self._h0)
+
     def reading(self, q: npt.ArrayLike) -> np.ndarray:
         """The measured q as the controller should read it: the platform's height h (the
         ``flipper_height`` joint) through the re-registration's height gain,
@@ -278,8 +289,9 @@ class ContactReaction:
         other half of :meth:`reading`): the height read at gain g moves g ḣ per ḣ sent, so
         ḣ / g is sent. Where that is beyond what the flippers can do over the step
         (:meth:`cjik.Flipper.height_step_bounds` at the measured height), the whole θ̇ is
-        scaled down with it (A θ̇ = s b: the link keeps its path, more slowly). θ̇ itself
-        while g = 1."""
+        scaled down with it (A θ̇ = s b: the link keeps its path, more slowly) — a guard:
+        a controller whose solver bounds the height through :attr:`height_reading` sends
+        nothing beyond it. θ̇ itself while g = 1."""
         index = self.constraint.robot.flipper_index
         flipper = self.constraint.robot.flipper
         if index is None or self.height_gain == 1.0:
@@ -863,3 +875,14 @@ class ContactReaction:
         """The operator's reset: back to following (the opening stays where it moved)."""
         if self.state != "following":
             self.state, self._leg, self._first = "following", "", None
+
+
+def bound_height(reaction: ContactReaction, *parts: object) -> None:
+    """Give the controller's parts that bound its steps (a solver, a supervisor: their
+    ``height_reading``) the height's reading of ``reaction``
+    (:attr:`ContactReaction.height_reading`); a part that is None or has no such attribute
+    is left alone."""
+    reading = reaction.height_reading
+    for part in parts:
+        if part is not None and hasattr(part, "height_reading"):
+            part.height_reading = reading  # type: ignore[attr-defined]

@@ -81,7 +81,13 @@ from cjik.model.robot import Robot
 from cjik.safety.supervisor import Supervisor
 from cjik.sensing.contact import ContactSensing
 from cjik.sensing.force import LateralForce
-from cjik.sensing.reaction import MOVING, SETTLE_DISTANCE, SETTLE_TIME, ContactReaction
+from cjik.sensing.reaction import (
+    MOVING,
+    SETTLE_DISTANCE,
+    SETTLE_TIME,
+    ContactReaction,
+    bound_height,
+)
 from cjik.sim.disturbances import Disturbance
 from cjik.sim.log import RunLog
 from cjik.sim.options import MAX_DELAY, MODES, SimOptions  # noqa: F401 (MAX_DELAY, MODES: re-exported)
@@ -386,6 +392,7 @@ class ClosedLoop:
             self.sensors.reset()
         if self.reaction is not None:
             self.reaction.reset()
+            bound_height(self.reaction, self.solver, self.supervisor)
         # the last command sent (only where the robot has acceleration limits: a solver that
         # predates ``previous=`` keeps working under the "urdf" profile)
         bounded = self.robot.limits.bounds_acceleration
@@ -471,6 +478,7 @@ class ClosedLoop:
         if anew is not None:  # the height read anew: the tool's model moves, the tool not
             q, moved = anew
             self._offset += moved
+            bound_height(reaction, self.solver, self.supervisor)
         if reaction.following and not was:
             self._settle = 0.0
         if self._settle is not None:

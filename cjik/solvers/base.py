@@ -76,7 +76,7 @@ import pinocchio as pin
 from cjik.constraints.insertion import InsertionConstraint
 from cjik.control.objectives import Objective
 from cjik.exceptions import InvalidInputError
-from cjik.limits import active_bounds, bound_violation, slowest, step_bounds
+from cjik.limits import HeightReading, active_bounds, bound_violation, slowest, step_bounds
 from cjik.linalg import constrained_singular_values
 from cjik.model.robot import Robot
 from cjik.validation import as_matrix, as_period, as_positive, as_twist, as_vector
@@ -242,7 +242,7 @@ _LINE_SEARCH = (1.0, 0.5, 0.25, 0.125)
 #: the options a compiled step (cjik.solvers.kernel.CompiledStep) keeps a copy of
 _KERNEL_OPTIONS = frozenset(
     {"drift_gain", "constraint_tol", "discrete", "discrete_iterations", "discrete_tol",
-     "singular_threshold", "damping", "weights"}
+     "singular_threshold", "damping", "weights", "height_reading"}
 )  # fmt: skip
 
 
@@ -397,6 +397,9 @@ class Solver(ABC):
         if not isinstance(fast, bool):
             raise InvalidInputError(f"fast must be True or False, got {fast!r}")
         self.fast = fast
+        #: how the flipper height in q is read (cjik.limits.HeightReading; None: as
+        #: measured): the step's flipper bounds are then the flippers' own, mapped
+        self.height_reading: HeightReading | None = None
         self._fast = None  # the solver's compiled step (cjik.solvers.kernel), if it has one
         self.data = robot.model.createData()
         self._next_data = robot.model.createData()  # kinematics at the predicted q⁺
@@ -417,6 +420,10 @@ class Solver(ABC):
 
     def __setattr__(self, name: str, value: object) -> None:
         # the compiled step holds a copy of the options: re-send them when one changes
+        if name == "height_reading" and not (value is None or isinstance(value, HeightReading)):
+            raise InvalidInputError(
+                f"height_reading must be a cjik.limits.HeightReading or None, got {value!r}"
+            )
         object.__setattr__(self, name, value)
         if name in _KERNEL_OPTIONS:
             fast = self.__dict__.get("_fast")
@@ -490,7 +497,7 @@ class Solver(ABC):
         A = c.jacobian(data=data)
         error = c.error(data=data)
         target = -self.drift_gain * error
-        lower, upper = step_bounds(robot, q, dt, previous)
+        lower, upper = step_bounds(robot, q, dt, previous, self.height_reading)
         qdot0 = None
         if self.secondary:
             # faded in over secondary_ramp: a self-motion that starts at full speed is a

@@ -380,6 +380,11 @@ class CompiledStep:
             float(getattr(s, "damping", 0.0)),
             np.ones(6) if weights is None else np.ascontiguousarray(weights, dtype=float),
         )
+        reading = getattr(s, "height_reading", None)
+        if reading is None:
+            self.kernel.set_height_reading(1.0, 0.0)
+        else:
+            self.kernel.set_height_reading(float(reading.gain), float(reading.origin))
 
     def _sync_opening(self) -> bool:
         c = self.constraint

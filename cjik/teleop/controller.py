@@ -96,7 +96,13 @@ from cjik.model.robot import Robot
 from cjik.safety.supervisor import Supervisor, SupervisorOptions
 from cjik.sensing.contact import ContactSensing
 from cjik.sensing.force import LateralForce
-from cjik.sensing.reaction import MOVING, SETTLE_DISTANCE, SETTLE_TIME, ContactReaction
+from cjik.sensing.reaction import (
+    MOVING,
+    SETTLE_DISTANCE,
+    SETTLE_TIME,
+    ContactReaction,
+    bound_height,
+)
 from cjik.solvers import Solution, Solver, Status, make_solver
 from cjik.teleop import cycle
 from cjik.teleop.cycle import CompiledCycle
@@ -435,6 +441,7 @@ class Teleop:
             if not moved:  # a new registration: the height is read as measured from here
                 reaction.registered()
             q = reaction.reading(q)
+            bound_height(reaction, self.solver, self.supervisor)
         if self.sensing is not None and opening is not None:
             self.sensing.reset()
             self._felt, self._force, self._peak, self._was_felt = None, None, None, False
@@ -645,7 +652,8 @@ class Teleop:
         if not active and (self.state is State.FOLLOWING or self.state is State.HALTING):
             why = "command stale" if stale else ("deadman released" if not self._deadman else "")
             twist_in = self._halt(dt)
-            if twist_in is None and not can_stop(self.robot, q, self.period, self._qdot):
+            reading = getattr(self.solver, "height_reading", None)
+            if twist_in is None and not can_stop(self.robot, q, self.period, self._qdot, reading):
                 self._anchor_here()  # the acceleration bounds: ū = 0, decelerate as they allow
                 twist_in = np.zeros(6)
             if twist_in is None:  # the ramp is over: hold, and start from here next time
@@ -676,6 +684,7 @@ class Teleop:
         if anew is not None:  # the height read anew: the held pose moves with the tool's model
             q, moved = anew
             self._q = q
+            bound_height(reaction, self.solver, self.supervisor)
             held = self._get_reference()
             self._set_reference(pin.SE3(held.rotation, held.translation + moved))
         moving = reaction.state in MOVING
@@ -1103,7 +1112,8 @@ class Teleop:
         else:
             if self._cycle is None or solution is None or solution.status is not Status.OK:
                 # (the compiled step verifies its bounds: with none active, nothing to clip)
-                lower, upper = step_bounds(self.robot, q, self.period, self._qdot)
+                reading = getattr(self.solver, "height_reading", None)
+                lower, upper = step_bounds(self.robot, q, self.period, self._qdot, reading)
                 qdot = np.clip(qdot, lower, upper)  # (already inside: the solvers keep them)
                 if solution is not None and self.state is not State.STOPPED:
                     self._note_solution(solution, lower, upper)
