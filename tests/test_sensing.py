@@ -16,10 +16,12 @@ import pinocchio as pin
 import pytest
 
 import cjik
+from cjik.constraints.clearance import Clearance
 from cjik.exceptions import InvalidInputError, ModelError, UnknownNameError
 from cjik.experiments.build import build_loop
 from cjik.sensing import (
     ContactDetector,
+    ContactSensing,
     LateralForceEstimator,
     MomentumObserver,
     Thresholds,
@@ -587,3 +589,47 @@ def test_sensors_need_physics_and_a_supported_integrator(paper_task, scene_model
     )
     with pytest.raises(ModelError, match="RK4"):
         TorqueSensors(rk4)
+
+
+def test_a_strong_residual_is_placed_where_it_is_explained():
+    """The candidate places are the capsules the model puts within candidate_margin of the
+    rim; a residual that a capsule beyond that margin explains better by more than the
+    thresholds' norm (the model's plate off: l_f 5 % long in physics) is placed there —
+    the force on it recovered to 1e-9 and the back-off direction its own — while the same
+    residual at noise level stays at the model's nearest capsule."""
+    robot = cjik.load_robot()
+    q = robot.q_home
+    c = cjik.InsertionConstraint(robot)
+    c.engage(q)
+    clearance = Clearance(robot, constraint=c)
+    th = Thresholds(on=[0.3] * 7, off=[0.15] * 7, offset=[0.0] * 7)
+    sensing = ContactSensing(robot, c, th, DT, clearance=clearance)
+    near = clearance.closest_each(q)
+    nearest = min(n.distance for n in near)
+    far = [k for k, n in enumerate(near) if n.distance > nearest + sensing.candidate_margin]
+    assert far, [n.distance for n in near]
+    axes = sensing.plate()
+    checked = 0
+    for k in far:
+        cap = clearance.capsules[k]
+        pose = robot.placements(q, robot.model.createData()).oMf[robot.body_frame_id(cap.body)]
+        local = np.asarray(pose.rotation).T @ (near[k].surface_point - np.asarray(pose.translation))
+        est = LateralForceEstimator(robot, cap.body, local, axes[:, 2], u=axes[:, 0])
+        J = est.jacobian(q)[:, est.index]
+        if np.linalg.svd(J.T @ axes[:, :2], compute_uv=False)[-1] < 0.05:
+            continue  # (the measured joints barely see a lateral force there)
+        force = 40.0 * axes[:, 0] + 15.0 * axes[:, 1]  # [N], in the plate
+        r = J.T @ force
+        sensing.observer._r[:] = sensing.observer._fast[:] = r  # (the residuals, as measured)
+        got = sensing.estimate(q)
+        assert np.allclose(got.force, force, atol=1e-9 * 40.0), (cap.body, got.force)
+        assert np.allclose(got.point, near[k].surface_point, atol=1e-12)
+        expected = sensing._in_plate(near[k].direction)  # (None: the rim's face is nearest)
+        assert (sensing.away is None) if expected is None else np.allclose(sensing.away, expected)
+        weak = r * (0.2 / np.linalg.norm(r))  # below the thresholds' norm: noise level
+        sensing.observer._r[:] = sensing.observer._fast[:] = weak
+        got = sensing.estimate(q)
+        inside = [j for j, n in enumerate(near) if n.distance <= nearest + sensing.candidate_margin]
+        assert any(np.allclose(got.point, near[j].surface_point, atol=1e-9) for j in inside)
+        checked += 1
+    assert checked >= 1

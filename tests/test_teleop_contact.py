@@ -24,6 +24,7 @@ import pytest
 
 import cjik
 from cjik.exceptions import InvalidInputError
+from cjik.limits import step_bounds
 from cjik.sensing import ContactReaction, ContactSensing, ReactionOptions, Thresholds
 from cjik.teleop import State, Teleop, TeleopOptions
 from cjik.teleop.devices import DeviceReading
@@ -131,6 +132,41 @@ def test_a_felt_contact_stops_following_backs_off_holds_and_reset_resumes(robot)
     assert all(s.state is State.FOLLOWING and s.contact is None for _, s in after)
     assert np.array_equal(np.array(c.opening) - o0, moved)
     assert tel.supervisor is not None and not tel.supervisor.events
+
+
+def test_holding_in_a_contact_still_felt_yields_to_it(robot):
+    """The push from the rim stays on: the reaction backs off as far as max_backoff (5 mm)
+    and holds; while it holds and the contact is felt, Teleop sends the reflex
+    θ̇_i = clip(K_R τ_i, ±reflex_speed) on the measured joints (τ = J_pᵀ f, the push's own
+    joint torques: K_R 0.2, 0.05 rad/s; within 2 % of its size — the residual lags the
+    moving arm by its 20 ms: 0.9 % measured), zero on the flipper, inside the step's bounds, and the
+    link gives way along the push; once the push ends, zero speeds again. (The push here
+    does not end as the arm yields, as a rim's would: the supervisor, off here, would stop
+    the link leaving the opening's axis.)"""
+    tel, c = _sensed(robot, supervisor=False)
+    u = tel.sensing.plate()[:, 0]
+    force = -3.0 * u
+    rows, _ = _run(tel, 1.6, 0.5, 1.3, force)
+    index = tel.sensing.observer.index
+    yielding = [(t, s, q) for t, s, q in rows
+                if s.state is State.CONTACT and s.contact.reaction == "holding"
+                and s.contact.detected and 0.9 <= t < 1.3]  # fmt: skip
+    assert len(yielding) >= 8, [(t, s.contact.reaction) for t, s, _ in rows if t >= 0.5]
+    options = tel.reaction.options
+    for t, step, q in yielding:
+        tau = _torques(tel, q, 0 * force) - _torques(tel, q, force)  # J_pᵀ f, measured joints
+        want = np.clip(options.reflex * tau, -options.reflex_speed, options.reflex_speed)
+        gap = np.linalg.norm(step.qdot[index] - want)
+        assert gap <= 0.02 * np.linalg.norm(want), (t, step.qdot, want)
+        others = np.setdiff1d(np.arange(robot.nv), index)
+        assert not np.any(step.qdot[others])
+        lower, upper = step_bounds(robot, q, T)
+        assert np.all(step.qdot >= lower) and np.all(step.qdot <= upper)
+        assert np.any(step.qdot)
+    moved = c.pose(yielding[-1][2]).translation - c.pose(yielding[0][2]).translation
+    assert moved @ (-u) > 0.5 * np.linalg.norm(moved) > 0.0  # along the push, off the rim
+    after = [s for t, s, _ in rows if t >= 1.45]
+    assert after and all(not np.any(s.qdot) for s in after)
 
 
 def test_reregister_moves_the_opening_and_returns_to_following_by_itself(robot):

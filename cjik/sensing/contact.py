@@ -196,6 +196,12 @@ class ContactSensing:
     def residual(self) -> np.ndarray:
         return self.observer.residual
 
+    @property
+    def external(self) -> np.ndarray:
+        """The external torque on the measured joints as the residual sees it [N·m]: r less
+        the detector's free-motion offset (a sensor bias is in r)."""
+        return self.observer.residual - self.detector.offset
+
     def reset(self) -> None:
         """Back to no contact; the observer restarts at the next :meth:`update`."""
         self.detector.reset()
@@ -274,28 +280,39 @@ class ContactSensing:
         (By the fit alone, a residual
         barely above the noise — the first sample of a detection — can be explained as well
         at a place far from the rim: on the paper's task the inserted link, 13 mm from the
-        rim in the model, against the forearm's 3.4 mm.) Without capsules: the inserted
+        rim in the model, against the forearm's 3.4 mm.) A place outside that margin is
+        taken where it explains r better by more than the detection thresholds' norm
+        ‖r_on‖ (the unexplained residuals ‖r − A a‖ compared): the model's plate is then off
+        by more than the margin (l_f 5 % long: the forearm on the rim while the model puts
+        the wrist nearer; the in-margin place left 12.7 N·m unexplained, the forearm
+        0.3 N·m), and a residual that strong is not noise. Without capsules: the inserted
         link's axis point in the plate, on a link of radius ``radius``."""
         q = self.robot.check_q(q)
         # both residuals less the detector's offset (a sensor bias is in them): the place is
         # chosen on r (quiet), the force is r_E's there (it follows a short touch)
         offset = self.detector.offset
         r, fast = self.observer.residual - offset, self.observer.fast_residual - offset
-        best: LateralForce | None = None
-        chosen: tuple[LateralForceEstimator, np.ndarray] | None = None
         self.away = None
         candidates = self._candidates(q)
         nearest = min((near.distance for near in self._near), default=math.inf)
-        for k, (estimator, point) in enumerate(candidates):
-            if self._near and self._near[k].distance > nearest + self.candidate_margin:
-                continue
-            e = estimator.estimate(q, r, point=point)
-            if best is None or e.fit_error < best.fit_error:
-                best, chosen = e, (estimator, point)
-                if self._near:
-                    self.away = self._in_plate(self._near[k].direction)
-        assert chosen is not None
-        return chosen[0].estimate(q, fast, point=chosen[1])
+        fits = [estimator.estimate(q, r, point=point) for estimator, point in candidates]
+        near = [
+            k
+            for k in range(len(candidates))
+            if not self._near or self._near[k].distance <= nearest + self.candidate_margin
+        ]
+        pick = min(near, key=lambda k: fits[k].fit_error)
+        anywhere = min(range(len(candidates)), key=lambda k: fits[k].fit_error)
+        # a place the model puts farther from the rim, where it explains the residual
+        # better by more than the detection threshold itself: the model's plate is off (a
+        # registration or a kinematic error), and the residual says where the rim is
+        scale = float(np.linalg.norm(self.detector.thresholds.on))
+        if fits[anywhere].fit_error < fits[pick].fit_error - scale:
+            pick = anywhere
+        if self._near:
+            self.away = self._in_plate(self._near[pick].direction)
+        estimator, point = candidates[pick]
+        return estimator.estimate(q, fast, point=point)
 
     def _in_plate(self, w: np.ndarray) -> np.ndarray | None:
         n = self.plate()[:, 2]

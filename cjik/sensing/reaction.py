@@ -799,7 +799,7 @@ class ContactReaction:
         if self._leg == "settle" and sensing is not None:
             level = sensing.level()
             if self._peak is None or level > self._peak[0]:
-                self._peak = (level, sensing.residual - sensing.detector.offset)
+                self._peak = (level, sensing.external)
         if (
             self.state == "holding"
             and contact

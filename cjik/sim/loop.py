@@ -544,7 +544,7 @@ class ClosedLoop:
         assert sensing is not None and reaction is not None
         if not sensing.contact or reaction.options.reflex == 0.0:
             return np.zeros(self.robot.nv)
-        return reaction.reflex(sensing.residual, sensing.observer.index, self.robot.nv)
+        return reaction.reflex(sensing.external, sensing.observer.index, self.robot.nv)
 
     def _log_sensing(self, k: int, q: np.ndarray, log: dict[str, np.ndarray]) -> None:
         sensing, reaction = self.sensing, self.reaction

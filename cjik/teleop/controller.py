@@ -355,6 +355,7 @@ class Teleop:
         self._felt: float | None = None  # the last torque sample's time [s]
         self.sensing_irregular = self.sensing_restarts = 0
         self._settling = 0.0  # [s] the reaction has held (_settled)
+        self._held = False  # the reaction holds and the link has settled
         self._segment = _segment(robot, constraint)  # (start, end) in the body frame, or None
         self._segment_length = (
             math.nan
@@ -598,7 +599,7 @@ class Teleop:
         if not reaction.trigger(force, q, sensing.away):
             return False
         self._force = force
-        self._settling = 0.0
+        self._settling, self._held = 0.0, False
         self.state = State.CONTACT
         self._q = q
         self._anchor_here()
@@ -688,7 +689,11 @@ class Teleop:
             held = self._get_reference()
             self._set_reference(pin.SE3(held.rotation, held.translation + moved))
         moving = reaction.state in MOVING
-        settled = not moving and self._settled(q, dt)
+        # once holding and settled it stays so: a reflex that yielded to the rim left the
+        # link where the rim pushed it, not to be pulled back onto the opening
+        self._held = self._held and not moving
+        settled = not moving and (self._held or self._settled(q, dt))
+        self._held = settled and reaction.state == "holding"
         if reaction.following and settled:
             self.state = State.IDLE
             self._anchor_here()
@@ -699,8 +704,8 @@ class Teleop:
         assert contact is not None
         text = contact.describe()
         self._limits.append(Limit("contact", margin=contact.magnitude, scale=0.0, text=text))
-        if settled:  # (holding)
-            step = self._hold(q, text)
+        if settled:  # (holding): still, or yielding to a contact still felt
+            step = self._yield(q, text)
         else:
             u, distance, _, _ = self._lead(q, np.zeros(6), dt)
             solution = self.solver.solve(q, u, self.period, previous=self._qdot)
@@ -1139,6 +1144,39 @@ class Teleop:
         return TeleopStep(
             qdot=np.zeros(self.robot.nv),
             q_target=q.copy() if finite else np.full(self.robot.nv, np.nan),
+            state=self.state,
+            status=None,
+            scale=0.0,
+            message=message,
+            axis_distance=_axis_distance(self.constraint, q),
+            limits=tuple(self._limits),
+        )
+
+    def _yield(self, q: np.ndarray, message: str) -> TeleopStep:
+        """The reaction holds: in a contact still felt, the reflex θ̇_i = clip(K_R r_i,
+        ±reflex_speed) on the measured joints (:meth:`cjik.sensing.ContactReaction.reflex`;
+        the rim pushes the arm off itself), else θ̇ = 0 — inside the step's bounds (with
+        acceleration limits a reflex's speed comes down at a_max, not in one step)."""
+        reaction, sensing = self.reaction, self.sensing
+        assert reaction is not None and sensing is not None
+        if not all_finite(q):
+            return self._hold(q, message)
+        nv = self.robot.nv
+        yielding = sensing.contact and reaction.options.reflex > 0.0
+        wanted = (
+            reaction.reflex(sensing.external, sensing.observer.index, nv)
+            if yielding
+            else np.zeros(nv)
+        )
+        reading = getattr(self.solver, "height_reading", None)
+        lower, upper = step_bounds(self.robot, q, self.period, self._qdot, reading)
+        if not yielding and np.all(lower <= 0.0) and np.all(upper >= 0.0):
+            return self._hold(q, message)
+        qdot = np.clip(wanted, lower, upper)
+        self._qdot = qdot
+        return TeleopStep(
+            qdot=qdot,
+            q_target=q + qdot * self.period,
             state=self.state,
             status=None,
             scale=0.0,
