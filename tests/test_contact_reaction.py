@@ -417,13 +417,21 @@ def test_reregister_reads_the_height_with_the_gain_the_rim_says(
     finds the height's gain the fault has — 0.5005 against 0.5, 0.9525 against 1/1.05 —
     and the plate's depth (0.00 / 7.97 mm along n). The task then goes on (the run is
     longer by the pause) and ends with the link axis 0.001 / 0.000 mm from the true
-    opening, no contact after the fit, 1.1 / 2.4 N at most."""
+    opening, no contact after the fit, 1.1 / 2.4 N at most. With the supervisor on and no
+    stop: the controller's flipper bounds are those of the height it reads
+    (cjik.limits.HeightReading), so the flippers' command stays within their own bounds at
+    the height their encoders read (the speed-use metric), also where the slip's legs take
+    them to their upper end. The slip's corrected height is the chassis' own to 0.06 mm (the
+    fitted gain's 0.0005 over the height's 0.1 m: 0.052 mm)."""
     task = with_sensing(noisy_task)
     task = dataclasses.replace(task, reaction=dataclasses.replace(task.reaction, mode="reregister"))
-    loop = build_loop(task, "cj", faults=faults, supervisor=False, thresholds=thresholds)
+    loop = build_loop(task, "cj", faults=faults, supervisor=True, thresholds=thresholds)
     log = loop.run()
     m = compute(log, loop.scene.model)[0]
     s, whole = m["sensing"], m["whole_run"]
+    assert log.stop_rule == "" and loop.solver.height_reading is not None
+    assert whole["speed_limits"]["samples_over_limit"] == 0
+    assert whole["speed_limits"]["max_use"] <= 1.0 + 1e-9
     assert loop.reaction.height_gain == pytest.approx(gain, abs=0.002)
     assert s["detections"] == 2 and s["false_detections"] == 0
     assert whole["contacts"]["max_force_n"] < 3.0
@@ -434,6 +442,9 @@ def test_reregister_reads_the_height_with_the_gain_the_rim_says(
     assert "probing" in states and states[-1] == "following"
     done = len(states) - states[::-1].index("reregistering")
     assert np.all(log.contact_force[done:] == 0.0)
+    f = loop.robot.flipper_index
+    if faults.slip:  # h_c = h_0 + g (h − h_0) is the chassis' height (l_f: up to the depth)
+        assert np.max(np.abs(log.q_measured[done:, f] - log.q[done:, f])) < 6e-5  # 0.052 mm
     # the run went on for as long as the re-registration paused the task (the task ended):
     # the reaction, and the link's settling on the opening after it (at most SETTLE_TIME)
     paused = np.count_nonzero(log.reaction_state != "following") / log.rate

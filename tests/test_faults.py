@@ -73,6 +73,8 @@ def test_flipper_slip_is_invisible_to_the_encoders(paper, robot):
     assert np.allclose(true_change, 0.9 * commanded, atol=1e-12)  # ḣ_true = (1 - s) ḣ_cmd
     # the controller reads l_f cos α from the encoders: the commanded height, not the true one
     assert np.allclose(log.q_measured[1:, f] - log.q[0, f], commanded, atol=1e-12)
+    # the log keeps the flippers' own height (no re-registration here: what was read)
+    assert np.array_equal(log.height_read, log.q_measured[:, f])
     _, seen = _run(paper, duration=2.0, faults=Faults(slip=0.1, slip_observed=True))
     assert np.array_equal(seen.q_measured, seen.q)
 

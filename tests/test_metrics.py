@@ -301,3 +301,20 @@ def test_flipper_faster_than_45_deg_s_fails_the_check(robot, scene):
         (1 - math.cos(math.radians(46) * 0.025)) / (1 - math.cos(math.radians(45) * 0.025))
     )
     assert m["checks"]["speed_limits_use"]["ok"] is False
+
+
+def test_the_flipper_command_is_judged_at_the_height_its_encoders_read(robot, scene):
+    """Under an unobserved track slip the chassis (MuJoCo's h) lags the flippers' own
+    height, l_f cos α, which the encoders read: the command at the exact step bound of the
+    height read uses 100 % of it, not what the true height's bound would say (older logs,
+    without ``height_read``, are judged at the true height)."""
+    log = _flipper_run(robot, scene, 45.0)
+    i = robot.flipper_index
+    read = log.q[:, i].copy()
+    slipped = log.q.copy()
+    slipped[:, i] = read[0] + 0.5 * (read - read[0])  # the chassis rose half as much
+    m, s = metrics.compute(dataclasses.replace(log, q=slipped, height_read=read))
+    assert np.allclose(s.speed_use[:, i], 1.0, rtol=1e-9)
+    assert m["whole_run"]["speed_limits"]["samples_over_limit"] == 0
+    _, old = metrics.compute(dataclasses.replace(log, q=slipped))  # (at the true height)
+    assert np.max(np.abs(old.speed_use[1:, i] - 1.0)) > 0.01

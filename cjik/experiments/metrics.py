@@ -23,8 +23,9 @@ Per sample (the control instants):
   the control period T that the commanded ḣ asks for, [arccos((h + ḣ T)/l_f) − α] / T
   (eq. 4; eq. 5's −ḣ / (l_f sin α) is its T → 0 limit, unbounded at α = 0); the use of
   each joint's speed bound, θ̇_cmd,i / θ̇_max,i (the flipper height's bounds are those of
-  a step, :meth:`cjik.Flipper.height_step_bounds` at the logged h over T, so a command on
-  the bound reads 100 %);
+  a step, :meth:`cjik.Flipper.height_step_bounds` over T at the height the flipper
+  encoders read, l_f cos α — the flippers' own angle, where a slip or a wrong l_f puts
+  the chassis elsewhere — so a command on the bound reads 100 %);
 - the flipper's speed [°/s]: |Δα| / T over each control period of the simulated h
   (α = arccos(h / l_f), :func:`cjik.limits.mean_flipper_speed`): what the drives did,
   whatever was commanded; its maximum is checked against the flipper's limit (45 °/s);
@@ -229,7 +230,11 @@ def _speed_use(log: RunLog) -> tuple[np.ndarray, np.ndarray]:
     i = log.flipper_index
     if i >= 0:
         flipper, period = _log_flipper(log), 1.0 / log.rate
-        for k, (h, h_dot) in enumerate(zip(log.q[:, i], cmd[:, i], strict=True)):
+        # the flippers' bounds are at their own angle: the height their encoders read (a
+        # slip or a wrong l_f puts the chassis elsewhere); the true height for older logs
+        read = np.asarray(log.height_read, dtype=float)
+        heights = read if read.shape == (len(log.t),) and np.all(np.isfinite(read)) else log.q[:, i]
+        for k, (h, h_dot) in enumerate(zip(heights, cmd[:, i], strict=True)):
             # the bounds the command had over the step (a height past a range end: the end's)
             lower[k, i], upper[k, i] = flipper.height_step_bounds(h, period)
             step = mean_flipper_speed(flipper, np.array([h, h + h_dot * period]), period)

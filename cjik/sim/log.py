@@ -44,7 +44,9 @@ class RunLog:
         largest sum of the robot–structure contacts' normal forces over the physics steps
         of the period after sample k; contact_run (N,): the longest run of consecutive
         physics steps in contact reached during that period (a run that goes on from the
-        period before counts from its start).
+        period before counts from its start); height_read (N,) [m]: the platform's
+        height as the flipper encoders read it, l_f cos α (before a re-registration's
+        height correction; NaN without a flipper): the flippers' own state.
     Contact sensing (``sensing``: it ran): sensing_contact (N,) bool: the detector's state
         at the sample; reaction_state (N,) str: the reaction's state
         (:data:`cjik.sensing.reaction.STATES`; "" without one); estimated_force (N, 3) [N]:
@@ -117,6 +119,7 @@ class RunLog:
     detections: np.ndarray = field(default_factory=lambda: np.zeros(0))
     force_samples: np.ndarray = field(default_factory=lambda: np.zeros((0, 8)))
     reaction_outcome: str = ""
+    height_read: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     _STRINGS = (
         "scene",

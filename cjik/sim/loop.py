@@ -261,6 +261,7 @@ class ClosedLoop:
             discrete_residual=np.full(n, np.nan),
             contact_steps=np.zeros(n, dtype=int), believed_axis_distance=np.full(n, np.nan),
             model_clearance=np.full(n, np.nan), contact_force=np.zeros(n),
+            height_read=np.full(n, np.nan),
             contact_run=np.zeros(n, dtype=int), sensing_contact=np.zeros(n, dtype=bool),
             estimated_force=np.full((n, 3), np.nan), opening_moved=np.zeros((n, 3)),
         )  # fmt: skip
@@ -280,6 +281,8 @@ class ClosedLoop:
                 q_meas = q_true
                 for d in self.disturbances:
                     q_meas = d.measure(k, q_meas)
+                if robot.flipper_index is not None:  # the flippers' own (their encoders')
+                    log["height_read"][k] = q_meas[robot.flipper_index]
                 q_meas = self._reading(q_meas)
                 if self.sensing is not None:  # the encoders' error, held over the period
                     error = q_meas - q_true
