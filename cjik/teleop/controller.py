@@ -1137,13 +1137,14 @@ class Teleop:
             limits=tuple(self._limits),
         )
 
-    def _hold(self, q: np.ndarray, message: str) -> TeleopStep:
-        """θ̇ = 0: the drives hold position."""
+    def _hold(self, q: np.ndarray, message: str, qdot: np.ndarray | None = None) -> TeleopStep:
+        """θ̇ = 0: the drives hold position (``qdot``: a hold that still moves, :meth:`_yield`)."""
         finite = bool(np.all(np.isfinite(q)))
-        self._qdot = np.zeros(self.robot.nv)
+        qdot = np.zeros(self.robot.nv) if qdot is None else qdot
+        self._qdot = qdot
         return TeleopStep(
-            qdot=np.zeros(self.robot.nv),
-            q_target=q.copy() if finite else np.full(self.robot.nv, np.nan),
+            qdot=qdot,
+            q_target=q + qdot * self.period if finite else np.full(self.robot.nv, np.nan),
             state=self.state,
             status=None,
             scale=0.0,
@@ -1172,18 +1173,7 @@ class Teleop:
         lower, upper = step_bounds(self.robot, q, self.period, self._qdot, reading)
         if not yielding and np.all(lower <= 0.0) and np.all(upper >= 0.0):
             return self._hold(q, message)
-        qdot = np.clip(wanted, lower, upper)
-        self._qdot = qdot
-        return TeleopStep(
-            qdot=qdot,
-            q_target=q + qdot * self.period,
-            state=self.state,
-            status=None,
-            scale=0.0,
-            message=message,
-            axis_distance=_axis_distance(self.constraint, q),
-            limits=tuple(self._limits),
-        )
+        return self._hold(q, message, np.clip(wanted, lower, upper))
 
     def _stopped(self, q: np.ndarray) -> TeleopStep:
         """After the supervisor's stop: its ramp to zero (inside the bounds), then zero."""
