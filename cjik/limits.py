@@ -63,10 +63,9 @@ from weakref import WeakKeyDictionary
 import numpy as np
 import numpy.typing as npt
 
-from cjik.exceptions import InvalidInputError
 from cjik.model.limits import JointLimits, Profile, limit_profiles
 from cjik.model.robot import Robot
-from cjik.validation import as_vector
+from cjik.validation import as_finite, as_positive, as_vector
 
 
 @dataclass(frozen=True)
@@ -78,14 +77,8 @@ class HeightReading:
     origin: float
 
     def __post_init__(self) -> None:
-        for name in ("gain", "origin"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
-                raise InvalidInputError(f"height reading {name} must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise InvalidInputError(f"height reading {name} must be finite, got {value!r}")
-        if not self.gain > 0.0:
-            raise InvalidInputError(f"height reading gain must be > 0, got {self.gain!r}")
+        object.__setattr__(self, "gain", as_positive(self.gain, "height reading gain"))
+        object.__setattr__(self, "origin", as_finite(self.origin, "height reading origin"))
 
     def measured(self, height: float) -> float:
         """The measured h of the height read as ``height`` (h_c) [m]."""

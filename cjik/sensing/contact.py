@@ -295,20 +295,25 @@ class ContactSensing:
         self.away = None
         candidates = self._candidates(q)
         nearest = min((near.distance for near in self._near), default=math.inf)
-        fits = [estimator.estimate(q, r, point=point) for estimator, point in candidates]
         near = [
             k
             for k in range(len(candidates))
             if not self._near or self._near[k].distance <= nearest + self.candidate_margin
         ]
-        pick = min(near, key=lambda k: fits[k].fit_error)
-        anywhere = min(range(len(candidates)), key=lambda k: fits[k].fit_error)
+        fit = {k: candidates[k][0].estimate(q, r, point=candidates[k][1]) for k in near}
+        pick = min(near, key=lambda k: fit[k].fit_error)
         # a place the model puts farther from the rim, where it explains the residual
         # better by more than the detection threshold itself: the model's plate is off (a
-        # registration or a kinematic error), and the residual says where the rim is
+        # registration or a kinematic error), and the residual says where the rim is (only
+        # sought where the nearest places leave more than that unexplained)
         scale = float(np.linalg.norm(self.detector.thresholds.on))
-        if fits[anywhere].fit_error < fits[pick].fit_error - scale:
-            pick = anywhere
+        if fit[pick].fit_error > scale:
+            for k in range(len(candidates)):
+                if k not in fit:
+                    fit[k] = candidates[k][0].estimate(q, r, point=candidates[k][1])
+            anywhere = min(fit, key=lambda k: fit[k].fit_error)
+            if fit[anywhere].fit_error < fit[pick].fit_error - scale:
+                pick = anywhere
         if self._near:
             self.away = self._in_plate(self._near[pick].direction)
         estimator, point = candidates[pick]

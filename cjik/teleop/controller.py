@@ -91,7 +91,7 @@ from cjik.constraints.insertion import InsertionConstraint
 from cjik.constraints.opening import OpeningConstraint, default_segment
 from cjik.control.pose import PoseLaw
 from cjik.exceptions import ConstraintDefinitionError, InvalidInputError
-from cjik.limits import can_stop, step_bounds
+from cjik.limits import HeightReading, can_stop, step_bounds
 from cjik.model.robot import Robot
 from cjik.safety.supervisor import Supervisor, SupervisorOptions
 from cjik.sensing.contact import ContactSensing
@@ -653,7 +653,7 @@ class Teleop:
         if not active and (self.state is State.FOLLOWING or self.state is State.HALTING):
             why = "command stale" if stale else ("deadman released" if not self._deadman else "")
             twist_in = self._halt(dt)
-            reading = getattr(self.solver, "height_reading", None)
+            reading = self._height_reading
             if twist_in is None and not can_stop(self.robot, q, self.period, self._qdot, reading):
                 self._anchor_here()  # the acceleration bounds: ū = 0, decelerate as they allow
                 twist_in = np.zeros(6)
@@ -1117,8 +1117,7 @@ class Teleop:
         else:
             if self._cycle is None or solution is None or solution.status is not Status.OK:
                 # (the compiled step verifies its bounds: with none active, nothing to clip)
-                reading = getattr(self.solver, "height_reading", None)
-                lower, upper = step_bounds(self.robot, q, self.period, self._qdot, reading)
+                lower, upper = self._step_bounds(q)
                 qdot = np.clip(qdot, lower, upper)  # (already inside: the solvers keep them)
                 if solution is not None and self.state is not State.STOPPED:
                     self._note_solution(solution, lower, upper)
@@ -1169,11 +1168,20 @@ class Teleop:
             if yielding
             else np.zeros(nv)
         )
-        reading = getattr(self.solver, "height_reading", None)
-        lower, upper = step_bounds(self.robot, q, self.period, self._qdot, reading)
-        if not yielding and np.all(lower <= 0.0) and np.all(upper >= 0.0):
-            return self._hold(q, message)
-        return self._hold(q, message, np.clip(wanted, lower, upper))
+        lower, upper = self._step_bounds(q)
+        qdot = np.clip(wanted, lower, upper)  # (not yielding: the bounds' slowest speeds)
+        return self._hold(q, message, qdot if np.any(qdot) else None)
+
+    def _step_bounds(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """This cycle's step bounds at q from the last command, the height read as the
+        solver reads it (:attr:`cjik.solvers.Solver.height_reading`)."""
+        return step_bounds(self.robot, q, self.period, self._qdot, self._height_reading)
+
+    @property
+    def _height_reading(self) -> HeightReading | None:
+        """How the solver reads the flipper height (None: as measured, or a solver that
+        does not say)."""
+        return getattr(self.solver, "height_reading", None)
 
     def _stopped(self, q: np.ndarray) -> TeleopStep:
         """After the supervisor's stop: its ramp to zero (inside the bounds), then zero."""
